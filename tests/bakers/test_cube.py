@@ -1,0 +1,339 @@
+"""texbake cube: the contract, energy, poles, seams, degenerate sizes, determinism."""
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import direction_panorama
+from texbake import conventions
+from texbake.bakers import cube
+from texbake.formats import ktx2
+from texbake.kernels import resample, sphere
+
+PRESETS = conventions.LATLONG_PRESETS
+
+
+def bake(pano, size, filter_name="bilinear", preset="openexr", yaw=0.0, mips=False, layout="ktx"):
+    spec = cube.CubeSpec(input="x", size=size, filter=filter_name, latlong=preset, yaw=yaw, mips=mips).validate()
+    return cube.bake(spec, pano, layout=layout)
+
+
+def angles(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0))
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("yaw", [0.0, 37.5])
+def test_contract_direction_coded_bilinear(preset, yaw):
+    """Stored value == panorama at the texel-centre direction (its own frame, yaw applied)."""
+    pano = direction_panorama(512, 1024, preset)
+    size = 96
+    faces = bake(pano, size, "bilinear", preset, yaw).levels[0]
+    expected = conventions.face_directions(size) @ conventions.yaw_matrix(yaw).T
+    error = angles(faces.astype(np.float64), expected)
+    texel = 2.0 / size
+    assert error.max() <= 0.5 * texel
+    assert np.isfinite(faces).all()
+
+
+def uv_coded_panorama(height, width):
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([np.cos(2 * np.pi * uu), np.sin(2 * np.pi * uu), vv], -1).astype(np.float32)
+
+
+def decode_uv(value):
+    return np.mod(np.arctan2(value[..., 1], value[..., 0]) / (2 * np.pi), 1.0), value[..., 2]
+
+
+# Literal (u, v) at each face centre, per preset (None: any u at a pole).
+FACE_CENTRES = {
+    "openexr": [(0.25, 0.5), (0.75, 0.5), (None, 0.0), (None, 1.0), (0.5, 0.5), (0.0, 0.5)],
+    "gltf": [(0.5, 0.5), (0.0, 0.5), (None, 0.0), (None, 1.0), (0.75, 0.5), (0.25, 0.5)],
+    "cmft": [(0.75, 0.5), (0.25, 0.5), (None, 0.0), (None, 1.0), (0.5, 0.5), (0.0, 0.5)],
+}
+
+
+def circular(a, b):
+    d = np.abs(a - b) % 1.0
+    return np.minimum(d, 1.0 - d)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_face_centres_literal_table(preset):
+    faces = bake(uv_coded_panorama(256, 512), 33, "bilinear", preset).levels[0]
+    for face, (u, v) in enumerate(FACE_CENTRES[preset]):
+        got_u, got_v = decode_uv(faces[face, 16, 16].astype(np.float64))
+        if u is not None:
+            assert circular(got_u, u) < 2e-3, (face, got_u, u)
+        assert abs(got_v - v) < (2e-3 if u is not None else 0.02), (face, got_v, v)
+
+
+def test_yaw_turns_the_environment_right_handed():
+    """yaw 90: what the panorama shows at +Z is now seen at +X."""
+    faces = bake(uv_coded_panorama(256, 512), 33, "bilinear", "openexr", 90.0).levels[0]
+    got_u, _ = decode_uv(faces[0, 16, 16].astype(np.float64))
+    assert circular(got_u, 0.5) < 2e-3
+
+
+# The 12 cube-edge midpoints and their (u, v) under the openexr preset.
+EDGE_MIDPOINTS = [
+    ((1, 1, 0), 0.25, 0.25), ((1, -1, 0), 0.25, 0.75), ((-1, 1, 0), 0.75, 0.25), ((-1, -1, 0), 0.75, 0.75),
+    ((1, 0, 1), 0.375, 0.5), ((1, 0, -1), 0.125, 0.5), ((-1, 0, 1), 0.625, 0.5), ((-1, 0, -1), 0.875, 0.5),
+    ((0, 1, 1), 0.5, 0.25), ((0, 1, -1), 0.0, 0.25), ((0, -1, 1), 0.5, 0.75), ((0, -1, -1), 0.0, 0.75),
+]
+
+
+def test_edge_midpoints_literal_table():
+    size = 65
+    faces = bake(uv_coded_panorama(512, 1024), size, "bilinear").levels[0].astype(np.float64)
+    centres = conventions.face_directions(size)
+    for edge, u, v in EDGE_MIDPOINTS:
+        e = np.array(edge, float) / math.sqrt(2)
+        # The texel on each of the two faces sharing the edge whose centre is nearest to it.
+        cosines = centres @ e
+        picks = []
+        for face in np.argsort(-cosines.reshape(6, -1).max(axis=1))[:2]:
+            j, i = np.unravel_index(np.argmax(cosines[face]), (size, size))
+            picks.append(faces[face, j, i])
+        mean = 0.5 * (picks[0] + picks[1])
+        got_u, got_v = decode_uv(mean)
+        assert circular(got_u, u) < 2e-3 and abs(got_v - v) < 2e-3, (edge, got_u, got_v)
+
+
+def exr_direction_independent(face, col, row, size):
+    """OpenEXR's ImfEnvmap.cpp, written out: strip pixel -> face position -> direction."""
+    s = size - 1
+    # invert CubeMap::pixelPosition for this face
+    pif = {
+        0: (s - row, col), 1: (s - row, s - col), 2: (col, s - row),
+        3: (col, row), 4: (s - col, s - row), 5: (col, s - row),
+    }[face]
+    px, py = pif[0] / s * 2 - 1, pif[1] / s * 2 - 1
+    d = [(1, px, py), (-1, px, py), (px, 1, py), (px, -1, py), (px, py, 1), (px, py, -1)][face]
+    return np.array(d, float) / np.linalg.norm(d)
+
+
+def test_exr_output_decodes_with_openexr_face_formulas(tmp_path):
+    from texbake.formats.exr import read_exr, write_exr
+
+    size = 17
+    texture = bake(direction_panorama(256, 512), size, "bilinear", layout="openexr")
+    path = tmp_path / "cube.exr"
+    write_exr(texture, path, pixel_type="float")
+    back = read_exr(path)
+    assert back.kind == "cube" and back.metadata["cube_convention"] == "openexr"
+    import OpenEXR
+
+    header = OpenEXR.File(str(path)).header()
+    assert int(header["envmap"]) == int(OpenEXR.ENVMAP_CUBE)
+    strip = back.levels[0]
+    worst = 0.0
+    for face in range(6):
+        for row in range(size):
+            for col in range(size):
+                expected = exr_direction_independent(face, col, row, size)
+                worst = max(worst, float(angles(strip[face, row, col].astype(float), expected)))
+    assert worst <= 0.5 * 2.0 / (size - 1)
+
+
+@pytest.mark.parametrize("filter_name", ["nearest", "bilinear", "area"])
+def test_constant_panorama_every_texel_every_mip(filter_name):
+    pano = np.full((64, 128, 3), 3.25, np.float32)
+    levels = bake(pano, 32, filter_name, mips=True).levels
+    assert len(levels) == 6
+    for level in levels:
+        np.testing.assert_allclose(level, 3.25, rtol=1e-6, atol=0)
+
+
+def panorama_integral(pano):
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    return (pano.astype(np.float64) * weights[:, None, None]).sum(axis=(0, 1))
+
+
+def cube_integral(faces):
+    omega = sphere.texel_solid_angles(faces.shape[1])
+    return (faces.astype(np.float64) * omega[None, :, :, None]).sum(axis=(0, 1, 2))
+
+
+def test_energy_random_hdr_area(rng):
+    pano = np.exp(rng.normal(0.0, 1.0, (256, 512, 3))).astype(np.float32)
+    faces = bake(pano, 64, "area").levels[0]
+    relative = np.abs(cube_integral(faces) / panorama_integral(pano) - 1.0)
+    assert relative.max() <= 1e-3
+
+
+def sun_panorama(where):
+    height, width = 512, 1024
+    pano = np.full((height, width, 3), 0.01, np.float32)
+    if where == "pole":
+        rows, cols = slice(0, 3), slice(100, 103)
+    elif where == "seam":
+        rows, cols = slice(255, 258), np.array([width - 1, 0, 1])
+    else:  # the cube corner (+1, +1, +1) under the openexr preset
+        d = np.ones(3) / math.sqrt(3)
+        u, v = conventions.direction_to_latlong(d, "openexr")
+        c, r = int(u * width), int(v * height)
+        rows, cols = slice(r - 1, r + 2), slice(c - 1, c + 2)
+    pano[rows, cols] = 1e5
+    return pano
+
+
+@pytest.mark.parametrize("where", ["pole", "corner", "seam"])
+def test_sun_energy_kept_by_area_filter(where):
+    pano = sun_panorama(where)
+    truth = panorama_integral(pano)[0]
+    size = matched = cube.matched_size(pano.shape[1])
+    assert matched == 256
+    errors = {}
+    for name in ("nearest", "bilinear", "area"):
+        faces = bake(pano, size, name).levels[0]
+        errors[name] = abs(cube_integral(faces)[0] / truth - 1.0)
+    assert errors["area"] <= 0.01, errors
+    # Point sampling misses or multiplies the sun: show how far off it is.
+    assert max(errors["nearest"], errors["bilinear"]) > 3 * errors["area"], errors
+
+
+def test_pole_centres_equal_row_means_and_no_nan():
+    height, width = 128, 256
+    u = (np.arange(width) + 0.5) / width
+    pano = np.zeros((height, width, 3), np.float32)
+    pano[:] = 1.0
+    pano[:16] = (2.0 + np.cos(2 * np.pi * u))[None, :, None]   # top cap: mean 2
+    pano[-16:] = (5.0 + np.sin(4 * np.pi * u))[None, :, None]  # bottom cap: mean 5
+    faces = bake(pano, 9, "area").levels[0]
+    assert np.isfinite(faces).all()
+    np.testing.assert_allclose(faces[2, 4, 4], 2.0, rtol=2e-3)
+    np.testing.assert_allclose(faces[3, 4, 4], 5.0, rtol=2e-3)
+    for name in ("nearest", "bilinear"):
+        assert np.isfinite(bake(pano, 9, name).levels[0]).all()
+
+
+def smooth_function(d):
+    return 2.0 + d[..., 0] + 0.5 * d[..., 1] ** 2 - 0.7 * d[..., 2] + 0.3 * d[..., 0] * d[..., 2]
+
+
+def smooth_panorama(height, width, preset="openexr"):
+    d = direction_panorama(height, width, preset).astype(np.float64)
+    return np.repeat(smooth_function(d)[..., None], 3, axis=-1).astype(np.float32)
+
+
+def edge_neighbours(size):
+    """For each border texel: (face, j, i) of its neighbour across the edge and one step inside."""
+    step = 2.0 / size
+    centre = (np.arange(size) + 0.5) * step - 1.0
+    pairs = []
+    for face in range(6):
+        for k in range(size):
+            for (i, j, da, db) in ((0, k, -1, 0), (size - 1, k, 1, 0), (k, 0, 0, -1), (k, size - 1, 0, 1)):
+                a, b = centre[i] + da * step, centre[j] + db * step
+                d = conventions.FACE_MAJOR[face] + a * conventions.FACE_U[face] + b * conventions.FACE_V[face]
+                f2, s, t = conventions.direction_to_face(d[None])
+                i2 = min(int(s[0] * size), size - 1)
+                j2 = min(int(t[0] * size), size - 1)
+                pairs.append(((face, j, i), (int(f2[0]), j2, i2), (face, j - db, i - da)))
+    return pairs
+
+
+@pytest.mark.parametrize("filter_name", ["bilinear", "area"])
+def test_no_seams_at_cube_edges_any_mip(filter_name):
+    levels = bake(smooth_panorama(256, 512), 32, filter_name, mips=True).levels
+    for level in levels[:-2]:
+        size = level.shape[1]
+        across, inside = [], []
+        for here, there, inward in edge_neighbours(size):
+            across.append(abs(level[here][0] - level[there][0]))
+            inside.append(abs(level[here][0] - level[inward][0]))
+        assert np.mean(across) <= 1.5 * np.mean(inside), (size, np.mean(across), np.mean(inside))
+
+
+def test_no_column_seam_at_u_wrap():
+    """-Z straddles u = 0/1 under openexr: it must be as accurate as +Z, which does not."""
+    size = 64
+    faces = bake(smooth_panorama(256, 512), size, "bilinear").levels[0].astype(np.float64)
+    truth = smooth_function(conventions.face_directions(size))
+    error = np.abs(faces[..., 0] - truth)
+    assert error[5].max() <= 2.0 * error[4].max() + 1e-4
+
+
+@pytest.mark.parametrize("size", [1, 2, 3])
+@pytest.mark.parametrize("filter_name", ["nearest", "bilinear", "area"])
+def test_degenerate_sizes_write_every_texel(size, filter_name):
+    pano = smooth_panorama(64, 128)
+    out = np.full((6, size, size, 3), np.nan, np.float32)
+    resample.resample_faces(pano, size, 0, np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
+                            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, filter_name, out=out)
+    assert np.isfinite(out).all()
+    levels = bake(pano, size, filter_name, mips=True).levels
+    assert [lv.shape[1] for lv in levels] == [max(1, size >> k) for k in range(size.bit_length())]
+
+
+def test_tiny_panorama_upsampled():
+    pano = smooth_panorama(4, 8)
+    texture = bake(pano, 64, "area", mips=True)
+    assert len(texture.levels) == 7 and texture.levels[-1].shape == (6, 1, 1, 3)
+    assert all(np.isfinite(lv).all() for lv in texture.levels)
+    # The 1x1 level is the solid-angle mean: the panorama's mean radiance.
+    mean = panorama_integral(pano)[0] / (4 * np.pi)
+    top = cube_integral(texture.levels[-1])[0] / (4 * np.pi)
+    assert abs(top - mean) / mean < 0.02
+
+
+def test_matched_size_rule():
+    assert [cube.matched_size(w) for w in (8, 512, 1024, 4096, 8192)] == [2, 128, 256, 1024, 2048]
+
+
+def test_nonfinite_policy_and_message():
+    from texbake.errors import InputError
+
+    pano = np.ones((8, 16, 3), np.float32)
+    pano[2, 5, 1] = np.nan
+    pano[3, 1, 0] = np.inf
+    spec = cube.CubeSpec(input="sky.exr").validate()
+    with pytest.raises(InputError, match=r"sky\.exr: 2 NaN/Inf value\(s\), first at pixel \(x=5, y=2\)"):
+        cube.prepare_panorama(pano, spec, "sky.exr")
+    clean, counts = cube.prepare_panorama(pano, cube.CubeSpec(input="s", nonfinite="zero").validate(), "s")
+    assert counts["nonfinite"] == 2 and np.isfinite(clean).all() and clean[2, 5, 1] == 0.0
+
+
+def test_aspect_ratio_policy():
+    from texbake.errors import InputError
+
+    with pytest.raises(InputError, match=r"p\.exr: panorama is 30x10, expected a 2:1"):
+        cube.prepare_panorama(np.ones((10, 30, 3), np.float32), cube.CubeSpec(input="p").validate(), "p.exr")
+    cube.prepare_panorama(np.ones((10, 30, 3), np.float32), cube.CubeSpec(input="p", allow_aspect=True).validate(), "p")
+
+
+def write_exr_input(path, pano):
+    import OpenEXR
+
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": pano.astype(np.float32)}).write(str(path))
+
+
+def run_cli(args, env_extra=None, cwd=None):
+    env = dict(os.environ, **(env_extra or {}))
+    return subprocess.run([sys.executable, "-m", "texbake.cli", *args], capture_output=True, text=True, env=env,
+                          cwd=cwd)
+
+
+def test_cli_bytes_identical_across_thread_counts(tmp_path, rng):
+    pano = np.exp(rng.normal(0, 1, (64, 128, 3))).astype(np.float32)
+    src = tmp_path / "pano.exr"
+    write_exr_input(src, pano)
+    outputs = []
+    for threads in ("1", "2"):
+        out = tmp_path / f"c{threads}.ktx2"
+        result = run_cli(["cube", str(src), "-o", str(out), "--size", "16"], {"NUMBA_NUM_THREADS": threads})
+        assert result.returncode == 0, result.stderr
+        outputs.append(out.read_bytes())
+        info = ktx2.parse_ktx2(outputs[-1])
+        assert info.faces == 6 and info.levels == 5
+    assert outputs[0] == outputs[1]

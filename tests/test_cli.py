@@ -1,0 +1,82 @@
+"""CLI contract: help, version, exit codes, one-line errors, no heavy imports on --help."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import texbake
+from texbake.errors import EXIT_CONFIG, EXIT_IO, EXIT_USAGE
+
+COMMANDS = ("cube", "noise3d", "normalmap", "inspect")
+
+
+def run(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "texbake.cli", *args], capture_output=True, text=True,
+                          env=dict(os.environ, **(env or {})))
+
+
+def test_help_lists_commands_and_imports_nothing_heavy():
+    code = (
+        "import sys\n"
+        "from click.testing import CliRunner\n"
+        "from texbake.cli import main\n"
+        "r = CliRunner().invoke(main, ['--help'])\n"
+        "heavy = [m for m in ('numba', 'OpenImageIO', 'OpenEXR', 'moderngl', 'scipy') if m in sys.modules]\n"
+        "print(r.output)\n"
+        "print('HEAVY', heavy)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "HEAVY []" in result.stdout, result.stdout
+    for command in COMMANDS:
+        assert command in result.stdout
+
+
+def test_version():
+    result = run("--version")
+    assert result.returncode == 0 and texbake.__version__ in result.stdout
+
+
+def test_usage_error_is_exit_2():
+    assert run("cube").returncode == EXIT_USAGE
+
+
+def test_missing_input_is_one_line_exit_4(tmp_path):
+    out = tmp_path / "o.ktx2"
+    result = run("cube", str(tmp_path / "nope.exr"), "-o", str(out))
+    assert result.returncode == EXIT_IO
+    assert result.stderr.strip().count("\n") == 0
+    assert "nope.exr: input file does not exist" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_bad_option_value_is_exit_3(tmp_path):
+    result = run("cube", "x.exr", "-o", str(tmp_path / "o.ktx2"), "--filter", "lanczos")
+    assert result.returncode == EXIT_CONFIG
+    assert "filter: expected one of nearest, bilinear, area, got 'lanczos'" in result.stderr
+
+
+def test_json_report_on_stdout_and_inspect(tmp_path):
+    import OpenEXR
+
+    pano = np.ones((16, 32, 3), np.float32)
+    src = tmp_path / "p.exr"
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"RGB": pano}).write(str(src))
+    out = tmp_path / "c.ktx2"
+    result = run("cube", str(src), "-o", str(out), "--size", "8", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["size"] == 8 and report["levels"] == 4 and report["filter"] == "area"
+    assert set(report["timings"]) >= {"read", "bake", "write", "total"}
+    inspected = run("inspect", str(out), "--json")
+    summary = json.loads(inspected.stdout)
+    assert summary["kind"] == "cube" and summary["levels"] == 4 and summary["format"] == "rgba16f"
+    assert summary["min"] == pytest.approx(1.0) and summary["max"] == pytest.approx(1.0)
+    bad = tmp_path / "bad.ktx2"
+    bad.write_bytes(out.read_bytes()[:100])
+    result = run("inspect", str(bad))
+    assert result.returncode == EXIT_IO and "not a valid KTX2 file" in result.stderr

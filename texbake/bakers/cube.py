@@ -1,0 +1,214 @@
+"""Equirectangular HDR panorama -> cube map (environment mapping).
+
+``bake(spec, pano)`` is pure: it validates, resamples and builds mips.  The face
+size defaults to the *matched size*: the power of two nearest (in log scale) to
+``W / pi``, where the face centre's angular density (N/2 texels per radian)
+equals the panorama's equatorial density (W / 2 pi).  4096 x 2048 -> 1024.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import conventions
+from ..errors import ConfigError, InputError
+from ..texture import Texture
+from .common import DEFAULT_MAX_MEMORY, check_memory, first_nonfinite, parse_memory
+
+CUBE_FILTERS = ("nearest", "bilinear", "area")
+CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
+OVERFLOW_POLICIES = ("clamp", "error")
+NONFINITE_POLICIES = ("error", "zero")
+CUBE_LAYOUTS = ("ktx", "openexr")
+MAX_FACE_SIZE = 16384
+
+
+@dataclass
+class CubeSpec:
+    """Options of ``texbake cube`` (also the YAML keys of a ``type: cube`` asset).
+
+    Attributes
+    ----------
+    input : str
+        Panorama file (any format OpenImageIO reads).
+    size : int
+        Face size N; 0 picks the matched size for the input.
+    filter : str
+        ``nearest``, ``bilinear`` or ``area`` (default).
+    latlong : str
+        Lat-long preset: ``openexr`` (default), ``gltf``, ``cmft``.
+    yaw : float
+        Environment yaw about +Y in degrees.
+    mips : bool
+        Full, seamless mip chain (KTX2 only).
+    format : str
+        ``rgba16f`` (default), ``rgba32f``, ``rgb9e5``, ``b10g11r11``.
+    overflow : str
+        ``clamp`` (default, counted) or ``error`` for values beyond the format.
+    nonfinite : str
+        ``error`` (default) or ``zero`` for NaN/Inf input pixels.
+    allow_aspect : bool
+        Accept a panorama that is not 2:1.
+    max_memory : str
+        Memory budget, e.g. ``8G``.
+    ktx_metadata : bool
+        Write texbake metadata as KTX2 keys (a ``ktx validate`` warning).
+    """
+
+    input: str = ""
+    size: int = 0
+    filter: str = "area"
+    latlong: str = "openexr"
+    yaw: float = 0.0
+    mips: bool = True
+    format: str = "rgba16f"
+    overflow: str = "clamp"
+    nonfinite: str = "error"
+    allow_aspect: bool = False
+    max_memory: str = "8G"
+    ktx_metadata: bool = False
+
+    def validate(self) -> "CubeSpec":
+        """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
+        for name, choices in (("filter", CUBE_FILTERS), ("latlong", conventions.LATLONG_PRESETS),
+                              ("format", CUBE_FORMATS), ("overflow", OVERFLOW_POLICIES),
+                              ("nonfinite", NONFINITE_POLICIES)):
+            try:
+                setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        if not isinstance(self.size, int) or isinstance(self.size, bool) or self.size < 0:
+            raise ConfigError(f"size: expected a positive integer face size (or 0 for the matched size), got {self.size!r}")
+        if self.size > MAX_FACE_SIZE:
+            raise ConfigError(f"size: face size {self.size} exceeds the GL limit {MAX_FACE_SIZE}")
+        if not math.isfinite(float(self.yaw)):
+            raise ConfigError(f"yaw: expected a finite angle in degrees, got {self.yaw!r}")
+        parse_memory(self.max_memory)
+        return self
+
+
+def matched_size(width: int) -> int:
+    """Face size whose centre density matches a W-wide panorama's equator.
+
+    Parameters
+    ----------
+    width : int
+        Panorama width.
+
+    Returns
+    -------
+    int
+        The power of two nearest ``W / pi`` in log scale (at least 1).
+    """
+    target = max(width / math.pi, 1.0)
+    return 1 << max(0, int(round(math.log2(target))))
+
+
+def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
+    """Validate and normalise a panorama: RGB float32, finite, 2:1 unless allowed.
+
+    Parameters
+    ----------
+    pixels : numpy.ndarray
+        ``(H, W, C)`` float32 as read.
+    spec : CubeSpec
+        Provides the aspect and non-finite policies.
+    source : str
+        File name for messages.
+
+    Returns
+    -------
+    pano : numpy.ndarray
+        ``(H, W, 3)`` float32.
+    counts : dict
+        ``nonfinite`` and ``negative`` input counts.
+
+    Raises
+    ------
+    InputError
+        Bad aspect ratio, degenerate size, or NaN/Inf under policy ``error``.
+    """
+    height, width = pixels.shape[:2]
+    if height < 2 or width < 2:
+        raise InputError(f"{source}: panorama is {width}x{height}; need at least 4x2 pixels")
+    if width != 2 * height and not spec.allow_aspect:
+        raise InputError(
+            f"{source}: panorama is {width}x{height}, expected a 2:1 lat-long image (use --allow-aspect to accept it)"
+        )
+    channels = pixels.shape[2]
+    if channels >= 3:
+        pano = pixels[..., :3]
+    else:
+        pano = np.repeat(pixels[..., :1], 3, axis=2)
+    pano = np.ascontiguousarray(pano, dtype=np.float32)
+    count, first = first_nonfinite(pano)
+    if count:
+        if spec.nonfinite == "error":
+            raise InputError(
+                f"{source}: {count} NaN/Inf value(s), first at pixel (x={first[0]}, y={first[1]}); "
+                "use --nonfinite zero to replace them with 0"
+            )
+        pano = np.where(np.isfinite(pano), pano, 0.0).astype(np.float32)
+    return pano, {"nonfinite": count, "negative": int((pano < 0).sum())}
+
+
+def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str) -> int:
+    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering) and prefix sums."""
+    faces = 6 * size * size * 3
+    total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
+    if filter_name == "area":
+        total += height * (width + 1) * 3 * 8
+    return int(total + width * height * 3 * 4)
+
+
+def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx", prefix: np.ndarray | None = None):
+    """Resample a validated panorama into a cube-map Texture.
+
+    Parameters
+    ----------
+    spec : CubeSpec
+        Validated options.
+    pano : numpy.ndarray
+        ``(H, W, 3)`` float32 from :func:`prepare_panorama`.
+    layout : {'ktx', 'openexr'}
+        ``ktx``: GL/KTX faces, texel-centre sampling, optional mips.
+        ``openexr``: OpenEXR strip orientation and border sampling, level 0 only.
+    prefix : numpy.ndarray, optional
+        Cached row prefix sums of ``pano`` (area filter), reused across a batch.
+
+    Returns
+    -------
+    Texture
+        ``cube`` texture with conventions in its metadata.
+    """
+    from ..kernels import mips as mip_kernels
+    from ..kernels import resample, sphere
+
+    if layout not in CUBE_LAYOUTS:
+        raise ConfigError(f"layout: expected one of {CUBE_LAYOUTS}, got {layout!r}")
+    height, width = pano.shape[:2]
+    size = spec.size or matched_size(width)
+    want_mips = spec.mips and layout == "ktx"
+    check_memory(estimate_memory(width, height, size, want_mips, spec.filter), parse_memory(spec.max_memory),
+                 f"a {size}x{size} cube from a {width}x{height} panorama")
+    rotation = conventions.yaw_matrix(spec.yaw)
+    if layout == "ktx":
+        axis_u, axis_v = conventions.FACE_U, conventions.FACE_V
+        scale, offset, half = 2.0 / size, 1.0 / size - 1.0, 1.0 / size
+    else:
+        axis_u, axis_v = conventions.EXR_FACE_U, conventions.EXR_FACE_V
+        scale, offset, half = conventions.exr_face_coordinates(size)
+    faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[spec.latlong], rotation, conventions.FACE_MAJOR,
+                                    axis_u, axis_v, scale, offset, half, spec.filter, prefix)
+    levels = mip_kernels.cube_mip_chain(faces) if want_mips else [faces]
+    metadata = {
+        "latlong": spec.latlong,
+        "yaw": repr(float(spec.yaw)),
+        "filter": spec.filter,
+        "cube_convention": layout,
+        "source_size": f"{width}x{height}",
+    }
+    return Texture("cube", levels, semantic="color", colorspace="linear", metadata=metadata)

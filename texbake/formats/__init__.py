@@ -1,0 +1,179 @@
+"""Containers: KTX2 and OpenEXR writers/readers, image input, PNG/TIFF output.
+
+:func:`write_texture` and :func:`read_texture` pick the container from the file
+extension.  Heavy libraries (OpenImageIO, OpenEXR) load only when used.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+from .pixels import EncodeStats, encode, get_format
+
+KTX2_EXTENSIONS = (".ktx2",)
+EXR_EXTENSIONS = (".exr",)
+IMAGE_EXTENSIONS = (".png", ".tif", ".tiff")
+OUTPUT_EXTENSIONS = KTX2_EXTENSIONS + EXR_EXTENSIONS + IMAGE_EXTENSIONS
+
+
+def container_of(path) -> str:
+    """Container name (``ktx2``, ``exr`` or ``image``) for an output path.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file name.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ConfigError
+        If the extension is not one texbake writes.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix in KTX2_EXTENSIONS:
+        return "ktx2"
+    if suffix in EXR_EXTENSIONS:
+        return "exr"
+    if suffix in IMAGE_EXTENSIONS:
+        return "image"
+    raise ConfigError(f"{path}: output extension must be one of {', '.join(OUTPUT_EXTENSIONS)}")
+
+
+def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", zstd_level: int = 0,
+                  ktx_metadata: bool = False) -> EncodeStats:
+    """Write a texture to ``path``; the extension picks the container.
+
+    Parameters
+    ----------
+    texture : Texture
+        What to write.
+    path : str or os.PathLike
+        ``.ktx2`` (all levels), ``.exr`` (level 0; half for 16-bit formats, float
+        for 32-bit ones) or ``.png``/``.tif`` (level 0 of a 2d texture, 8 or 16 bit).
+    format_name : str
+        Storage format (``pixels.FORMATS``).
+    overflow : {'clamp', 'error'}
+        Out-of-range policy.
+    zstd_level : int
+        KTX2 Zstandard level, 0 for none.
+    ktx_metadata : bool
+        Write ``texbake.*`` keys into KTX2.
+
+    Returns
+    -------
+    EncodeStats
+    """
+    container = container_of(path)
+    fmt = get_format(format_name)
+    if container == "ktx2":
+        from .ktx2 import write_ktx2
+
+        return write_ktx2(texture, path, fmt.name, overflow=overflow, zstd_level=zstd_level,
+                          ktx_metadata=ktx_metadata)
+    if container == "exr":
+        from .exr import write_exr
+
+        if fmt.encoding != "sfloat":
+            raise ConfigError(f"{path}: EXR stores half or float; format {fmt.name} needs .ktx2 or .png")
+        return write_exr(texture, path, pixel_type="half" if fmt.type_size == 2 else "float", overflow=overflow)
+    from .image import write_image
+
+    if texture.kind != "2d":
+        raise ConfigError(f"{path}: PNG/TIFF hold 2d textures only; use .ktx2 or .exr for {texture.kind}")
+    if fmt.encoding not in ("unorm", "srgb"):
+        raise ConfigError(f"{path}: PNG/TIFF store 8/16-bit UNORM; format {fmt.name} needs .ktx2 or .exr")
+    data, stats = encode(texture.levels[0], fmt, overflow)
+    if data.ndim == 2:
+        data = data[..., None]
+    metadata = dict(texture.metadata, semantic=texture.semantic, format=fmt.name)
+    write_image(path, np.ascontiguousarray(data), metadata)
+    return stats
+
+
+def read_texture(path):
+    """Read a texbake output back into a Texture (KTX2, EXR, PNG/TIFF).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    Texture
+    """
+    container = container_of(path)
+    if container == "ktx2":
+        from .ktx2 import read_ktx2
+
+        return read_ktx2(path)
+    if container == "exr":
+        from .exr import read_exr
+
+        return read_exr(path)
+    from ..texture import Texture
+    from .image import read_image, read_image_metadata
+
+    metadata = read_image_metadata(path)
+    role = "color" if metadata.get("semantic", "color") == "color" else "data"
+    pixels, _ = read_image(path, role=role)
+    semantic = metadata.pop("semantic", "color")
+    return Texture("2d", [pixels], semantic=semantic, metadata=metadata)
+
+
+def describe_file(path) -> dict:
+    """Validate a texbake output and summarise it for ``texbake inspect``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A .ktx2, .exr, .png or .tif file.
+
+    Returns
+    -------
+    dict
+        kind, size, format, levels, faces/depth, value range and metadata.
+
+    Raises
+    ------
+    FormatError
+        If the file fails validation (the CLI exits 1... 4 with the message).
+    """
+    from .image import check_readable
+
+    check_readable(path)
+    container = container_of(path)
+    texture = read_texture(path)
+    width, height, depth = texture.extent
+    summary = {
+        "file": str(path),
+        "container": container,
+        "kind": texture.kind,
+        "size": f"{width}x{height}" + (f"x{depth}" if texture.kind == "volume" else ""),
+        "channels": texture.channels,
+        "levels": len(texture.levels),
+        "semantic": texture.semantic,
+        "colorspace": texture.colorspace,
+        "min": float(min(level.min() for level in texture.levels)),
+        "max": float(max(level.max() for level in texture.levels)),
+    }
+    if texture.kind == "cube":
+        summary["faces"] = 6
+    if container == "ktx2":
+        from .image import read_file_bytes
+        from .ktx2 import parse_ktx2
+
+        info = parse_ktx2(read_file_bytes(path), path)
+        summary["format"] = info.format_name
+        summary["vk_format"] = info.vk_format
+        summary["supercompression"] = {0: "none", 2: "zstd"}.get(info.supercompression, info.supercompression)
+        summary["keys"] = sorted(info.keys)
+    summary["metadata"] = dict(sorted(texture.metadata.items()))
+    return summary

@@ -1,0 +1,206 @@
+"""Input images through OpenImageIO, and 8/16-bit PNG/TIFF output.
+
+Any format OpenImageIO reads is accepted as input (.exr .hdr .png .tif .jpg ...).
+Integer colour images are sRGB-decoded unless their metadata says linear; inputs
+read with ``role='data'`` (height maps) are never decoded, only scaled to [0, 1].
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError, InputError, OutputError
+from .atomic import atomic_path
+from .pixels import srgb_decode
+
+IMAGE_ROLES = ("color", "data")
+
+
+def check_readable(path) -> Path:
+    """Raise a one-line InputError unless ``path`` is a readable regular file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The input file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: input file does not exist")
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, expected an image file")
+    if not os.access(p, os.R_OK):
+        raise InputError(f"{p}: input file is not readable (permission denied)")
+    return p
+
+
+def read_file_bytes(path) -> bytes:
+    """Read a whole file, with the same one-line errors as :func:`check_readable`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    bytes
+    """
+    p = check_readable(path)
+    try:
+        return p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+
+
+def _oiio():
+    try:
+        import OpenImageIO as oiio
+    except ImportError:  # pragma: no cover - declared dependency
+        raise InputError("reading images needs OpenImageIO: pip install OpenImageIO") from None
+    return oiio
+
+
+def read_image(path, role: str = "color"):
+    """Read an image as float32 ``(H, W, C)`` plus facts about it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any image OpenImageIO can read.
+    role : {'color', 'data'}
+        ``color`` sRGB-decodes integer images (unless tagged linear); ``data``
+        never does.
+
+    Returns
+    -------
+    pixels : numpy.ndarray
+        ``(H, W, C)`` float32, row 0 at the top.
+    info : dict
+        ``bits`` (8, 16, 32 or 'half'), ``colorspace`` of the returned values
+        (always ``linear``), ``source_colorspace``, ``channels``, ``format`` and
+        ``channel_names``.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, unreadable, not an image or truncated.
+    """
+    if role not in IMAGE_ROLES:
+        raise ConfigError(f"role: expected one of {IMAGE_ROLES}, got {role!r}")
+    p = check_readable(path)
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        message = oiio.geterror().strip().splitlines()
+        raise InputError(f"{p}: cannot read image ({message[0] if message else 'unknown format'})")
+    try:
+        spec = inp.spec()
+        if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
+            raise InputError(f"{p}: image has no pixels ({spec.width}x{spec.height}x{spec.nchannels})")
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        error = inp.geterror() if hasattr(inp, "geterror") else ""
+        if pixels is None or error:
+            detail = (error or oiio.geterror() or "truncated or corrupt").strip().splitlines()
+            raise InputError(f"{p}: cannot decode image ({detail[0] if detail else 'truncated or corrupt'})")
+        fmt = str(spec.format)
+        source_space = str(spec.getattribute("oiio:ColorSpace") or "")
+        names = list(spec.channelnames)
+    finally:
+        inp.close()
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    bits = {"uint8": 8, "uint16": 16, "half": "half", "float": 32}.get(fmt, fmt)
+    integer = fmt.startswith("uint") or fmt.startswith("int")
+    linear_tag = source_space.lower() in ("linear", "lin_rec709", "scene_linear", "lin_srgb", "raw")
+    if role == "color" and integer and not linear_tag:
+        colour = min(3, pixels.shape[-1])
+        pixels = pixels.copy()
+        pixels[..., :colour] = srgb_decode(pixels[..., :colour]).astype(np.float32)
+    info = {
+        "bits": bits,
+        "format": fmt,
+        "channels": int(spec.nchannels),
+        "channel_names": names,
+        "source_colorspace": source_space or ("sRGB" if integer else "linear"),
+        "colorspace": "linear",
+        "width": int(spec.width),
+        "height": int(spec.height),
+    }
+    return np.ascontiguousarray(pixels), info
+
+
+def read_image_metadata(path) -> dict:
+    """String metadata of an image (PNG text chunks, TIFF tags) under ``texbake:``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The image.
+
+    Returns
+    -------
+    dict of str to str
+        Keys without the ``texbake:`` prefix.
+    """
+    p = check_readable(path)
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        raise InputError(f"{p}: cannot read image ({oiio.geterror().strip()})")
+    try:
+        spec = inp.spec()
+        out = {}
+        for attribute in spec.extra_attribs:
+            if attribute.name.startswith("texbake:"):
+                out[attribute.name[len("texbake:"):]] = str(attribute.value)
+        return out
+    finally:
+        inp.close()
+
+
+def write_image(path, data: np.ndarray, metadata: dict | None = None) -> None:
+    """Write an 8- or 16-bit image (PNG, TIFF) atomically through OpenImageIO.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file; the extension picks the format.
+    data : numpy.ndarray
+        ``(H, W, C)`` uint8 or uint16 (a 2-D array would be written transposed by
+        OpenImageIO, so the channel axis is required).
+    metadata : dict, optional
+        Written as ``texbake:<key>`` string attributes (PNG text chunks).
+
+    Raises
+    ------
+    OutputError
+        If the image cannot be written.
+    """
+    if data.ndim != 3:
+        raise OutputError(f"{path}: image data must be (H, W, C), got shape {data.shape}")
+    oiio = _oiio()
+    type_name = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16"}.get(data.dtype)
+    if type_name is None:
+        raise OutputError(f"{path}: images are written as uint8 or uint16, got {data.dtype}")
+    height, width, channels = data.shape
+    spec = oiio.ImageSpec(width, height, channels, type_name)
+    for key, value in (metadata or {}).items():
+        spec.attribute(f"texbake:{key}", str(value))
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise OutputError(f"{path}: no image writer for this extension ({oiio.geterror().strip()})")
+        try:
+            if not out.open(str(tmp), spec):
+                raise OutputError(f"{path}: cannot open for writing ({out.geterror().strip()})")
+            if not out.write_image(np.ascontiguousarray(data)):
+                raise OutputError(f"{path}: cannot write pixels ({out.geterror().strip()})")
+        finally:
+            out.close()

@@ -1,0 +1,195 @@
+"""Mip chains: cube (solid-angle box), volume (wrap-around), normal maps.
+
+Sizes halve as ``max(1, n >> 1)``.  When a dimension halves exactly, each parent
+covers two children; otherwise (odd sizes) parents take the children they overlap,
+weighted by the overlap length, so every level is an exact box integral of the
+one above and a constant stays exactly constant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..texture import mip_extent
+from .sphere import texel_solid_angles
+
+
+def overlap_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out, n_in)`` weights: overlap of output cell o with input cell i, rows sum to 1.
+
+    Parameters
+    ----------
+    n_in, n_out : int
+        Cell counts over the same unit interval.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 weights.
+    """
+    edges_in = np.linspace(0.0, 1.0, n_in + 1)
+    edges_out = np.linspace(0.0, 1.0, n_out + 1)
+    lo = np.maximum(edges_out[:-1, None], edges_in[None, :-1])
+    hi = np.minimum(edges_out[1:, None], edges_in[None, 1:])
+    weights = np.clip(hi - lo, 0.0, None)
+    return weights / weights.sum(axis=1, keepdims=True)
+
+
+def box_downsample(array: np.ndarray, axes, sizes) -> np.ndarray:
+    """Box-filter ``array`` down to ``sizes`` along ``axes`` (float64 result).
+
+    Parameters
+    ----------
+    array : numpy.ndarray
+        Input values.
+    axes : sequence of int
+        Axes to shrink.
+    sizes : sequence of int
+        Target size per axis.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    out = np.asarray(array, dtype=np.float64)
+    for axis, size in zip(axes, sizes):
+        n = out.shape[axis]
+        if n == size:
+            continue
+        if n == 2 * size:
+            moved = np.moveaxis(out, axis, 0)
+            out = np.moveaxis(0.5 * (moved[0::2] + moved[1::2]), 0, axis)
+        else:
+            out = np.moveaxis(np.tensordot(overlap_matrix(n, size), np.moveaxis(out, axis, 0), axes=(1, 0)), 0, axis)
+    return out
+
+
+def wrap_downsample(array: np.ndarray, axes, sizes) -> np.ndarray:
+    """Halve along ``axes`` with the [1, 3, 3, 1] / 8 filter and wrap-around borders.
+
+    The filter reaches one texel past each parent's two children, so a tileable
+    texture's last and first texels are blended: the mip tiles like the base.
+    Odd sizes fall back to the box filter (wrap-free, exact partition).
+
+    Parameters
+    ----------
+    array : numpy.ndarray
+        Input values.
+    axes : sequence of int
+        Axes to shrink.
+    sizes : sequence of int
+        Target sizes.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64.
+    """
+    out = np.asarray(array, dtype=np.float64)
+    for axis, size in zip(axes, sizes):
+        n = out.shape[axis]
+        if n == size:
+            continue
+        if n != 2 * size or n < 4:
+            out = box_downsample(out, [axis], [size])
+            continue
+        moved = np.moveaxis(out, axis, 0)
+        left = np.roll(moved, 1, axis=0)[0::2]
+        right = np.roll(moved, -1, axis=0)[1::2]
+        out = np.moveaxis((left + 3.0 * moved[0::2] + 3.0 * moved[1::2] + right) * 0.125, 0, axis)
+    return out
+
+
+def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
+    """Seamless cube mip chain: each parent is the solid-angle-weighted mean of its children.
+
+    Parameters
+    ----------
+    level0 : numpy.ndarray
+        ``(6, N, N, C)`` faces in KTX orientation with texel-centre sampling.
+    count : int, optional
+        Number of levels, default the full chain to 1x1.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        float32 levels, level 0 first.
+    """
+    size = level0.shape[1]
+    count = count or int(size).bit_length()
+    levels = [np.ascontiguousarray(level0, dtype=np.float32)]
+    current = level0.astype(np.float64)
+    for level in range(1, count):
+        child_size = current.shape[1]
+        parent = mip_extent(size, level)
+        omega = texel_solid_angles(child_size)[None, :, :, None]
+        weighted = box_downsample(current * omega, (1, 2), (parent, parent))
+        weight = box_downsample(np.broadcast_to(omega, (1, child_size, child_size, 1)), (1, 2), (parent, parent))
+        current = weighted / weight
+        levels.append(current.astype(np.float32))
+    return levels
+
+
+def volume_mip_chain(level0: np.ndarray, count: int | None = None, wrap: bool = True) -> list:
+    """3D mip chain of a ``(D, H, W, C)`` volume, wrap-around filtered when ``wrap``.
+
+    Parameters
+    ----------
+    level0 : numpy.ndarray
+        The volume.
+    count : int, optional
+        Levels, default full chain.
+    wrap : bool
+        Use the wrap-around [1,3,3,1] filter (tileable volumes) instead of a box.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        float32 levels.
+    """
+    depth, height, width = level0.shape[:3]
+    count = count or int(max(depth, height, width)).bit_length()
+    levels = [np.ascontiguousarray(level0, dtype=np.float32)]
+    current = level0.astype(np.float64)
+    shrink = wrap_downsample if wrap else box_downsample
+    for level in range(1, count):
+        sizes = (mip_extent(depth, level), mip_extent(height, level), mip_extent(width, level))
+        current = shrink(current, (0, 1, 2), sizes)
+        levels.append(current.astype(np.float32))
+    return levels
+
+
+def normal_mip_chain(normals: np.ndarray, count: int | None = None, keep_length: bool = False) -> list:
+    """Normal-map mips from averaged unnormalised vectors, renormalised per level.
+
+    Each level's vector is the mean of the level-0 unit normals over its footprint
+    (a box chain), so its length ``|mean| <= 1`` measures how much the normals
+    vary there (Toksvig).  The stored xyz is that mean renormalised.
+
+    Parameters
+    ----------
+    normals : numpy.ndarray
+        ``(H, W, 3)`` unit normals.
+    count : int, optional
+        Levels, default full chain.
+    keep_length : bool
+        Append ``|mean|`` as a fourth channel.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        float32 ``(h, w, 3)`` or ``(h, w, 4)`` levels.
+    """
+    height, width = normals.shape[:2]
+    count = count or int(max(height, width)).bit_length()
+    mean = normals.astype(np.float64)
+    levels = []
+    for level in range(count):
+        if level:
+            mean = box_downsample(mean, (0, 1), (mip_extent(height, level), mip_extent(width, level)))
+        length = np.sqrt((mean * mean).sum(axis=-1, keepdims=True))
+        unit = np.where(length > 0, mean / np.where(length > 0, length, 1.0), np.array([0.0, 0.0, 1.0]))
+        if keep_length:
+            unit = np.concatenate([unit, np.minimum(length, 1.0)], axis=-1)
+        levels.append(unit.astype(np.float32))
+    return levels

@@ -1,0 +1,301 @@
+"""Equirectangular panorama -> cube faces: nearest, bilinear and area filters.
+
+One kernel evaluates every output texel independently (parallel over face rows,
+so the result does not depend on the thread count).  A face is described by its
+basis (``MAJOR + a U + b V``) and the face-plane coordinate of texel i,
+``a = i * scale + offset``, which covers both GL texel centres and OpenEXR's
+border sampling.
+
+Panorama addressing: pixel (c, r) covers u in [c/W, (c+1)/W] and v in
+[r/H, (r+1)/H].  Columns wrap (the u = 0/1 meridian is seamless).  A tap above
+the first row (or below the last) crosses the pole: it reads the mirrored row
+shifted by half a turn in u, which is the correct neighbour on the sphere.
+
+Filters
+-------
+``nearest``
+    The pixel containing the texel-centre direction.
+``bilinear``
+    Bilinear interpolation between the four nearest pixel centres.  Aliases when
+    the face is coarser than the panorama and near the poles, where the
+    panorama is oversampled by 1/sin(theta) in longitude.
+``area``
+    Integrates the panorama over the texel footprint.  The texel is split into
+    k x k sub-texels, k = ceil(texel angular size / panorama row height)
+    (1..16), each weighted by its solid angle (the cube-map Jacobian
+    ``(1 + a^2 + b^2)^-3/2``).  Each sub-texel's value is the exact mean of the
+    piecewise-constant panorama over the sub-texel's longitude extent (per-row
+    prefix sums, at least one pixel wide), interpolated linearly between rows.
+    With a one-pixel extent this is exactly bilinear; near the poles it averages
+    the thin longitude wedges instead of skipping them.  The remaining error is
+    the axis-aligned approximation of the footprint (rotated footprints on the
+    +-Y faces are under-blurred by up to sqrt 2 in longitude) and the tent in
+    latitude; benchmarks/accuracy_vs_time.py measures it against a converged
+    reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .sphere import latlong_uv
+
+FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
+MAX_SUBSAMPLES = 16
+MAX_REFINED = 64
+#: Sub-sample contrast (max - min) / (|max| + |min|) above which a texel is refined.
+CONTRAST = 0.25
+
+
+@numba.njit(cache=True, inline="always")
+def _reflect_row(row, shift, height, width):
+    if row < 0:
+        return -row - 1, shift + width * 0.5
+    if row >= height:
+        return 2 * height - 1 - row, shift + width * 0.5
+    return row, shift
+
+
+@numba.njit(cache=True)
+def _nearest(pano, u, v, out):
+    height, width, channels = pano.shape
+    col = int(math.floor(u * width)) % width
+    row = min(int(math.floor(v * height)), height - 1)
+    for c in range(channels):
+        out[c] = pano[row, col, c]
+
+
+@numba.njit(cache=True)
+def _bilinear(pano, u, v, out):
+    height, width, channels = pano.shape
+    x = u * width - 0.5
+    y = v * height - 0.5
+    x0 = math.floor(x)
+    y0 = math.floor(y)
+    fx = x - x0
+    fy = y - y0
+    for c in range(channels):
+        out[c] = 0.0
+    for dy in range(2):
+        wy = fy if dy else 1.0 - fy
+        row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
+        for dx in range(2):
+            wx = fx if dx else 1.0 - fx
+            col = int(x0 + dx + shift) % width
+            weight = wx * wy
+            for c in range(channels):
+                out[c] += weight * pano[row, col, c]
+
+
+@numba.njit(cache=True, inline="always")
+def _prefix_at(prefix, row, x, width, c):
+    """Integral of row ``row`` from 0 to x (pixel units, x may be outside [0, W])."""
+    turns = math.floor(x / width)
+    xr = x - turns * width
+    i = int(xr)
+    if i >= width:
+        i = width - 1
+    frac = xr - i
+    lo = prefix[row, i, c]
+    return turns * prefix[row, width, c] + lo + frac * (prefix[row, i + 1, c] - lo)
+
+
+@numba.njit(cache=True)
+def _footprint(pano, prefix, u, v, width_px, out):
+    height, width, channels = pano.shape
+    x = u * width
+    y = v * height - 0.5
+    y0 = math.floor(y)
+    fy = y - y0
+    half = 0.5 * width_px
+    for c in range(channels):
+        out[c] = 0.0
+    for dy in range(2):
+        wy = fy if dy else 1.0 - fy
+        if wy == 0.0:
+            continue
+        row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
+        x0 = x + shift - half
+        x1 = x + shift + half
+        for c in range(channels):
+            out[c] += wy * (_prefix_at(prefix, row, x1, width, c) - _prefix_at(prefix, row, x0, width, c)) / width_px
+
+
+@numba.njit(cache=True)
+def _region_mean(pano, prefix, u, v, width_px, height_rows):
+    """Unweighted mean of the panorama over a u-box x v-box around (u, v) (detector only)."""
+    height, width, channels = pano.shape
+    x = u * width
+    y0 = v * height - 0.5 * height_rows
+    y1 = v * height + 0.5 * height_rows
+    total = 0.0
+    count = 0.0
+    half = 0.5 * width_px
+    for r in range(int(math.floor(y0)), int(math.floor(y1)) + 1):
+        cover = min(y1, r + 1.0) - max(y0, float(r))
+        if cover <= 0.0:
+            continue
+        row, shift = _reflect_row(r, 0.0, height, width)
+        for c in range(channels):
+            total += cover * (_prefix_at(prefix, row, x + shift + half, width, c)
+                              - _prefix_at(prefix, row, x + shift - half, width, c)) / width_px
+        count += cover
+    return total / count
+
+
+@numba.njit(cache=True)
+def _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode, value, acc):
+    """Weighted mean over k x k sub-texels; returns (min, max) of the sub-sample sums."""
+    height, width, channels = pano.shape
+    step = 2.0 * half / k
+    for c in range(channels):
+        acc[c] = 0.0
+    weight_sum = 0.0
+    lo = np.inf
+    hi = -np.inf
+    for sj in range(k):
+        b = b0 - half + (sj + 0.5) * step if mode == 2 else b0
+        for si in range(k):
+            a = a0 - half + (si + 0.5) * step if mode == 2 else a0
+            dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
+            dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
+            dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
+            px = rotation[0, 0] * dx + rotation[0, 1] * dy + rotation[0, 2] * dz
+            py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
+            pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
+            u, v = latlong_uv(preset, px, py, pz)
+            if mode == 0:
+                _nearest(pano, u, v, value)
+                weight = 1.0
+            elif mode == 1:
+                _bilinear(pano, u, v, value)
+                weight = 1.0
+            else:
+                r2 = 1.0 + a * a + b * b
+                weight = r2 ** -1.5
+                angular = math.sqrt(weight) * step
+                sin_theta = math.sqrt((px * px + pz * pz) / r2)
+                # A footprint wider than the whole row (at a pole) averages the row.
+                ring = 2.0 * math.pi * sin_theta
+                width_px = angular * width / ring if angular < ring else float(width)
+                width_px = min(max(width_px, 1.0), float(width))
+                _footprint(pano, prefix, u, v, width_px, value)
+            total = 0.0
+            for c in range(channels):
+                acc[c] += weight * value[c]
+                total += value[c]
+            lo = min(lo, total)
+            hi = max(hi, total)
+            weight_sum += weight
+    for c in range(channels):
+        acc[c] /= weight_sum
+    return lo, hi
+
+
+@numba.njit(parallel=True, cache=True)
+def _resample(pano, prefix, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode, density,
+              refine, out):
+    height, width, channels = pano.shape
+    row_angle = math.pi / height
+    for task in numba.prange(6 * size):
+        face = task // size
+        j = task - face * size
+        b0 = j * scale + offset
+        value = np.empty(channels)
+        acc = np.empty(channels)
+        for i in range(size):
+            a0 = i * scale + offset
+            k = 1
+            if mode == 2:
+                jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
+                k = int(math.ceil(density * 2.0 * half * jac0 / row_angle - 1e-9))
+                k = max(2, min(k, MAX_SUBSAMPLES))
+            lo, hi = _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode,
+                            value, acc)
+            contrast = hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
+            if mode == 2 and refine > 1 and not contrast:
+                # Sub-samples can all miss a small bright feature at the footprint's rim: compare
+                # with the mean over the whole footprint plus one pixel of margin.
+                dx = major[face, 0] + a0 * axis_u[face, 0] + b0 * axis_v[face, 0]
+                dy = major[face, 1] + a0 * axis_u[face, 1] + b0 * axis_v[face, 1]
+                dz = major[face, 2] + a0 * axis_u[face, 2] + b0 * axis_v[face, 2]
+                px = rotation[0, 0] * dx + rotation[0, 1] * dy + rotation[0, 2] * dz
+                py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
+                pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
+                u, v = latlong_uv(preset, px, py, pz)
+                r2 = 1.0 + a0 * a0 + b0 * b0
+                angular = 2.0 * half * r2 ** -0.75 * 1.5
+                ring = 2.0 * math.pi * math.sqrt((px * px + pz * pz) / r2)
+                width_px = angular * width / ring if angular < ring else float(width)
+                width_px = min(width_px + 2.0, float(width))
+                around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
+                estimate = 0.0
+                for c in range(channels):
+                    estimate += acc[c]
+                contrast = abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
+            if mode == 2 and refine > 1 and contrast:
+                # High contrast inside the footprint (a sun, a sharp edge): resolve it finer.
+                _texel(pano, prefix, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation, major,
+                       axis_u, axis_v, mode, value, acc)
+            for c in range(channels):
+                out[face, j, i, c] = acc[c]
+
+
+def row_prefix_sums(pano: np.ndarray) -> np.ndarray:
+    """Per-row prefix sums ``P[r, c] = sum(pano[r, :c])`` in float64, ``(H, W+1, C)``."""
+    height, width, channels = pano.shape
+    prefix = np.zeros((height, width + 1, channels), dtype=np.float64)
+    np.cumsum(pano, axis=1, dtype=np.float64, out=prefix[:, 1:, :])
+    return prefix
+
+
+def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.ndarray, major: np.ndarray,
+                   axis_u: np.ndarray, axis_v: np.ndarray, scale: float, offset: float, half: float,
+                   filter_name: str, prefix: np.ndarray | None = None, out: np.ndarray | None = None,
+                   density: float = 1.0, refine: int = 8) -> np.ndarray:
+    """Sample a lat-long panorama onto six faces.
+
+    Parameters
+    ----------
+    pano : numpy.ndarray
+        ``(H, W, C)`` float32 panorama, finite.
+    size : int
+        Face size N.
+    preset_id : int
+        Lat-long preset id (``sphere.PRESET_IDS``).
+    rotation : numpy.ndarray
+        ``(3, 3)`` world -> panorama rotation (yaw).
+    major, axis_u, axis_v : numpy.ndarray
+        ``(6, 3)`` face bases (GL/KTX or OpenEXR, from ``conventions``).
+    scale, offset : float
+        Face-plane coordinate of texel i is ``i * scale + offset``.
+    half : float
+        Half-width of a texel footprint in face-plane units.
+    filter_name : {'nearest', 'bilinear', 'area'}
+        The filter.
+    prefix : numpy.ndarray, optional
+        Cached :func:`row_prefix_sums` of ``pano`` (area filter only).
+    out : numpy.ndarray, optional
+        ``(6, N, N, C)`` float32 array to fill (every texel is written).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(6, N, N, C)`` float32.
+    """
+    mode = FILTER_IDS[filter_name]
+    pano64 = np.ascontiguousarray(pano, dtype=np.float32)
+    if mode == 2 and prefix is None:
+        prefix = row_prefix_sums(pano64)
+    if prefix is None:
+        prefix = np.zeros((1, 2, 1))
+    if out is None:
+        out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
+    _resample(pano64, prefix, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
+              np.ascontiguousarray(major, dtype=np.float64), np.ascontiguousarray(axis_u, dtype=np.float64),
+              np.ascontiguousarray(axis_v, dtype=np.float64), float(scale), float(offset), float(half), mode, float(density),
+              int(refine), out)
+    return out

@@ -1,0 +1,68 @@
+"""Directions, solid angles and lat-long lookups on the sphere.
+
+The lat-long maps are the ones defined in :mod:`texbake.conventions`, compiled
+with numba here rather than restated, so kernels and tests share one definition.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .. import conventions
+
+PRESET_IDS = {name: index for index, name in enumerate(conventions.LATLONG_PRESETS)}
+
+_openexr = numba.njit(cache=True)(conventions.openexr_dir_to_uv)
+_gltf = numba.njit(cache=True)(conventions.gltf_dir_to_uv)
+_cmft = numba.njit(cache=True)(conventions.cmft_dir_to_uv)
+
+
+@numba.njit(cache=True)
+def latlong_uv(preset, x, y, z):
+    """(u, v) of direction (x, y, z) under preset id ``preset``; u in [0, 1)."""
+    if preset == 0:
+        u, v = _openexr(x, y, z)
+    elif preset == 1:
+        u, v = _gltf(x, y, z)
+    else:
+        u, v = _cmft(x, y, z)
+    u = u - np.floor(u)
+    return u, v
+
+
+@numba.njit(cache=True)
+def _area_element(x, y):
+    return np.arctan2(x * y, np.sqrt(x * x + y * y + 1.0))
+
+
+def texel_solid_angles(size: int) -> np.ndarray:
+    """Exact solid angle of each texel of one cube face (same for all six faces).
+
+    Uses ``A(x, y) = atan2(x y, sqrt(x^2 + y^2 + 1))`` over the texel's corners in
+    face-plane coordinates; the 6 N^2 texels sum to 4 pi to rounding.
+
+    Parameters
+    ----------
+    size : int
+        Face size N.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, N)`` float64 steradians, rows top to bottom.
+    """
+    edges = np.linspace(-1.0, 1.0, size + 1)
+    y, x = np.meshgrid(edges, edges, indexing="ij")
+    a = np.arctan2(x * y, np.sqrt(x * x + y * y + 1.0))
+    return a[1:, 1:] - a[:-1, 1:] - a[1:, :-1] + a[:-1, :-1]
+
+
+def latlong_pixel_solid_angles(height: int, width: int) -> np.ndarray:
+    """Solid angle of each row's pixels of a lat-long image, ``(H,)`` float64.
+
+    Row j spans polar angles ``[pi j / H, pi (j+1) / H]``; each of its W pixels
+    covers ``2 pi / W * (cos theta0 - cos theta1)``.
+    """
+    theta = np.linspace(0.0, np.pi, height + 1)
+    return (2.0 * np.pi / width) * (np.cos(theta[:-1]) - np.cos(theta[1:]))

@@ -1,0 +1,231 @@
+"""Height field -> normal map (bump mapping) and displacement map.
+
+Height channel: a 1-channel image is used as is; 2 channels (grey + alpha) use the
+first; 3 or 4 channels use the Rec. 709 luma of RGB (alpha ignored).  Heights are
+data: integer images are scaled to [0, 1], never sRGB-decoded, and 16-bit inputs
+keep their full precision (the kernel runs in float64).
+
+Strength
+--------
+``strength`` is height units per texel.  With ``height_range`` H (world units of
+height 1.0) and ``world_size`` L (world units the texture spans),
+``s = H * width / L``, so the same surface gives the same normals at any
+resolution.
+
+Storage
+-------
+UNORM formats store ``n * 0.5 + 0.5`` (flat = (128, 128, 255) in 8 bit, rounded to
+nearest); float formats store n itself (``normal_encoding`` metadata says which).
+``rg8`` / ``rg16f`` keep x and y; consumers rebuild ``z = sqrt(max(0, 1 - x^2 - y^2))``.
+Alpha is 1, or ``|mean normal|`` per mip with ``mip_length_alpha`` (Toksvig).
+
+Displacement: float formats store ``(h - midlevel) * scale``; ``r16`` stores h
+itself (``stored = height``) so consumers compute ``(h - midlevel) * scale``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import conventions
+from ..errors import ConfigError, InputError
+from ..texture import Texture
+from .common import check_memory, first_nonfinite, parse_memory
+
+NORMAL_KERNELS = ("central", "sobel", "scharr", "prewitt")
+NORMAL_FORMATS = ("rgba8", "rgba16", "rgba16f", "rgba32f", "rg8", "rg16f")
+DISP_FORMATS = ("r16f", "r32f", "r16")
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+@dataclass
+class NormalMapSpec:
+    """Options of ``texbake normalmap`` (also the YAML keys of a ``type: normalmap`` asset).
+
+    Attributes
+    ----------
+    input : str
+        Height image.
+    kernel : str
+        ``central``, ``sobel`` (default), ``scharr``, ``prewitt``.
+    strength : float
+        Height units per texel (default 1; ignored when the world units are given).
+    height_range, world_size : float
+        World units of height 1.0 and of the texture's width; both or neither.
+    convention : str
+        ``opengl`` (default, +Y up the image) or ``directx``.
+    wrap : bool
+        Tileable borders (default) or clamped.
+    invert : bool
+        The input is depth: height = 1 - value.
+    format : str
+        Normal map storage format (default ``rgba8``).
+    mips : bool
+        Renormalised mip chain (KTX2 only).
+    mip_length_alpha : bool
+        Keep ``|mean normal|`` in alpha.
+    midlevel, scale : float
+        Displacement = (h - midlevel) * scale.
+    disp_format : str
+        ``r16f`` (default), ``r32f`` or ``r16``.
+    overflow : str
+        ``clamp`` or ``error`` for displacement values beyond half range.
+    max_memory : str
+        Memory budget.
+    ktx_metadata : bool
+        Write texbake.* keys into KTX2.
+    """
+
+    input: str = ""
+    kernel: str = "sobel"
+    strength: float = 1.0
+    height_range: float = 0.0
+    world_size: float = 0.0
+    convention: str = "opengl"
+    wrap: bool = True
+    invert: bool = False
+    format: str = "rgba8"
+    mips: bool = False
+    mip_length_alpha: bool = False
+    midlevel: float = 0.5
+    scale: float = 1.0
+    disp_format: str = "r16f"
+    overflow: str = "clamp"
+    max_memory: str = "8G"
+    ktx_metadata: bool = False
+
+    def validate(self) -> "NormalMapSpec":
+        """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
+        for name, choices in (("kernel", NORMAL_KERNELS), ("convention", tuple(conventions.NORMAL_CONVENTIONS)),
+                              ("format", NORMAL_FORMATS), ("disp_format", DISP_FORMATS),
+                              ("overflow", ("clamp", "error"))):
+            try:
+                setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        for name in ("strength", "height_range", "world_size", "midlevel", "scale"):
+            if not np.isfinite(float(getattr(self, name))):
+                raise ConfigError(f"{name}: expected a finite number, got {getattr(self, name)!r}")
+        if (self.height_range > 0) != (self.world_size > 0):
+            raise ConfigError("height_range: give both height_range and world_size (positive), or neither")
+        if self.height_range < 0 or self.world_size < 0:
+            raise ConfigError("world_size: height_range and world_size must be positive")
+        parse_memory(self.max_memory)
+        return self
+
+    def texel_strength(self, width: int) -> float:
+        """``s`` in height units per texel for a ``width``-texel-wide map."""
+        if self.world_size > 0:
+            return self.height_range * width / self.world_size
+        return float(self.strength)
+
+
+def prepare_height(pixels: np.ndarray, spec: NormalMapSpec, source: str = "input") -> np.ndarray:
+    """Pick the height channel, check it, apply ``invert``; float64 ``(H, W)``.
+
+    Raises
+    ------
+    InputError
+        NaN/Inf values, naming the first pixel.
+    """
+    channels = pixels.shape[2]
+    if channels >= 3:
+        height = pixels[..., :3].astype(np.float64) @ LUMA
+    else:
+        height = pixels[..., 0].astype(np.float64)
+    count, first = first_nonfinite(height)
+    if count:
+        raise InputError(f"{source}: height map holds {count} NaN/Inf value(s), first at pixel (x={first[0]}, y={first[1]})")
+    if spec.invert:
+        height = 1.0 - height
+    return height
+
+
+def bake(spec: NormalMapSpec, height: np.ndarray):
+    """Normal map of a height field.
+
+    Parameters
+    ----------
+    spec : NormalMapSpec
+        Validated options.
+    height : numpy.ndarray
+        ``(H, W)`` float64 from :func:`prepare_height`.
+
+    Returns
+    -------
+    texture : Texture
+        ``2d`` normal texture in its storage representation.
+    facts : dict
+        Strength used, max slope angle, encoding.
+    """
+    from ..kernels import gradient, mips
+
+    rows, cols = height.shape
+    channels = 2 if spec.format in ("rg8", "rg16f") else 4
+    levels_estimate = 4 / 3 if spec.mips else 1.0
+    check_memory(int(rows * cols * (8 + 12 + 8 * 3 * levels_estimate + 4 * channels * levels_estimate)),
+                 parse_memory(spec.max_memory), f"a {cols}x{rows} normal map")
+    strength = spec.texel_strength(cols)
+    normals = gradient.height_to_normals(height, spec.kernel, strength, spec.convention, spec.wrap)
+    if spec.mips:
+        levels = mips.normal_mip_chain(normals, keep_length=spec.mip_length_alpha)
+    else:
+        levels = [normals]
+    biased = spec.format in ("rgba8", "rgba16", "rg8")
+    stored = []
+    for level in levels:
+        xyz = level[..., :3].astype(np.float64)
+        alpha = level[..., 3:4] if level.shape[-1] == 4 else np.ones(level.shape[:2] + (1,))
+        value = xyz * 0.5 + 0.5 if biased else xyz
+        if channels == 2:
+            stored.append(value[..., :2].astype(np.float32))
+        else:
+            stored.append(np.concatenate([value, alpha], axis=-1).astype(np.float32))
+    metadata = {
+        "convention": spec.convention,
+        "kernel": spec.kernel,
+        "strength": repr(strength),
+        "wrap": "repeat" if spec.wrap else "clamp",
+        "normal_encoding": "biased" if biased else "signed",
+        "alpha": "mip-length" if spec.mip_length_alpha else ("none" if channels == 2 else "one"),
+    }
+    if channels == 2:
+        metadata["z"] = "sqrt(max(0, 1 - x^2 - y^2))"
+    slope = np.degrees(np.arccos(np.clip(normals[..., 2].astype(np.float64), -1.0, 1.0)))
+    facts = {"strength": strength, "kernel": spec.kernel, "convention": spec.convention,
+             "max_slope_degrees": float(slope.max()), "mean_slope_degrees": float(slope.mean())}
+    return Texture("2d", stored, semantic="normal", colorspace="linear", metadata=metadata), facts
+
+
+def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> Texture:
+    """Displacement map of a height field (see the module docstring for storage).
+
+    Parameters
+    ----------
+    spec : NormalMapSpec
+        Validated options (midlevel, scale, disp_format).
+    height : numpy.ndarray
+        ``(H, W)`` float64 heights.
+
+    Returns
+    -------
+    Texture
+        ``2d`` one-channel displacement texture.
+    """
+    from ..kernels import gradient
+
+    if spec.disp_format == "r16":
+        stored, kind = height, "height"
+    else:
+        stored, kind = gradient.displacement(height, spec.midlevel, spec.scale), "displacement"
+    metadata = {
+        "midlevel": repr(float(spec.midlevel)),
+        "scale": repr(float(spec.scale)),
+        "stored": kind,
+        "units": "world" if spec.world_size > 0 else "height",
+        "formula": "(h - midlevel) * scale",
+        "wrap": "repeat" if spec.wrap else "clamp",
+    }
+    return Texture("2d", [stored[..., None].astype(np.float32)], semantic="displacement", metadata=metadata)

@@ -1,0 +1,272 @@
+"""Tileable 3D noise volumes and the wood / marble solid textures built from them.
+
+The volume tiles under GL_REPEAT on S, T and R: voxel n of N samples the lattice at
+``(n + 0.5) P / N``, so voxel N would be voxel 0 again (no duplicated border).
+
+Storage (raw material)
+----------------------
+Float formats (``r16f``, ``r32f``, ``rgba16f``) store the fractal sum itself.
+UNORM formats store an exactly normalised value using the analytic bound
+``B * sum(gain^o)`` (B = 1.03635 for Perlin, 1 for simplex):
+``none``/``fbm``: ``0.5 + 0.5 v / bound``; ``turbulence``: ``v / bound``;
+``ridged``: ``v / sum(gain^o)``.  This bound is conservative (a 4-octave fBm
+spans about +-0.6 of it), but it never clips and never depends on the data.
+
+Materials (wood, marble) store linear RGB through a colour ramp (default
+``rgba8-srgb``); see :mod:`texbake.kernels.materials`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import conventions
+from ..errors import ConfigError
+from ..texture import Texture
+from .common import check_memory, parse_memory, parse_triple
+
+NOISE_KINDS = ("perlin", "simplex")
+NOISE_FRACTALS = ("none", "fbm", "turbulence", "ridged")
+MATERIALS = ("raw", "wood", "marble")
+NOISE_FORMATS = ("r8", "r16", "r16f", "r32f", "rgba8", "rgba8-srgb", "rgba16f")
+MAX_PERIOD = 1 << 30
+MAX_SIZE = 4096
+
+
+@dataclass
+class Noise3DSpec:
+    """Options of ``texbake noise3d`` (also the YAML keys of a ``type: noise3d`` asset).
+
+    Attributes
+    ----------
+    noise : str
+        ``perlin`` (default) or ``simplex``.
+    size : int or str or list
+        Voxels per tile, ``N`` or ``X,Y,Z`` (default 64).
+    period : int or str or list
+        Lattice cells per tile per axis (default 4).
+    fractal : str
+        ``none``, ``fbm`` (default), ``turbulence``, ``ridged``.
+    octaves : int
+        Octaves (default 4).
+    lacunarity : int
+        Integer frequency ratio (default 2), so every octave tiles.
+    gain : float
+        Amplitude ratio (default 0.5).
+    seed : int
+        Any 64-bit integer.
+    offset : int or str or list
+        Integer lattice offset X,Y,Z.
+    material : str
+        ``raw`` (default), ``wood``, ``marble``.
+    format : str
+        Storage format; empty picks ``r8`` (raw) or ``rgba8-srgb`` (materials).
+    mips : bool
+        Wrap-around 3D mip chain (KTX2 only).
+    ramp : list
+        Colour ramp ``[[position, [r, g, b]], ...]`` in linear RGB (YAML).
+    rings : float
+        Wood: rings from the axis to the tile edge (default 6).
+    stripes : int or str or list
+        Marble: integer wave vector, cycles per tile (default 2,1,0).
+    distortion : float
+        Noise amplitude inside the material's phase (0 = material default).
+    max_memory : str
+        Memory budget.
+    ktx_metadata : bool
+        Write texbake.* keys into KTX2.
+    """
+
+    noise: str = "perlin"
+    size: object = 64
+    period: object = 4
+    fractal: str = "fbm"
+    octaves: int = 4
+    lacunarity: int = 2
+    gain: float = 0.5
+    seed: int = 0
+    offset: object = 0
+    material: str = "raw"
+    format: str = ""
+    mips: bool = False
+    ramp: object = None
+    rings: float = 6.0
+    stripes: object = field(default_factory=lambda: [2, 1, 0])
+    distortion: float = 0.0
+    max_memory: str = "8G"
+    ktx_metadata: bool = False
+
+    def validate(self) -> "Noise3DSpec":
+        """Check and normalise every field; ConfigError ``field: ...`` on the first bad one."""
+        for name, choices in (("noise", NOISE_KINDS), ("fractal", NOISE_FRACTALS), ("material", MATERIALS)):
+            try:
+                setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        if self.format:
+            try:
+                self.format = conventions.validate_choice(self.format, NOISE_FORMATS, "format")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        self.size = parse_triple(self.size, "size")
+        if any(s < 1 for s in self.size):
+            raise ConfigError(f"size: voxel counts must be at least 1, got {self.size}")
+        if any(s > MAX_SIZE for s in self.size):
+            raise ConfigError(f"size: at most {MAX_SIZE} voxels per axis, got {self.size}")
+        self.period = parse_triple(self.period, "period")
+        if any(p < 1 for p in self.period):
+            raise ConfigError(f"period: lattice periods must be positive integers, got {self.period}")
+        self.offset = parse_triple(self.offset, "offset")
+        self.stripes = parse_triple(self.stripes, "stripes")
+        if not isinstance(self.octaves, int) or not 1 <= self.octaves <= 16:
+            raise ConfigError(f"octaves: expected an integer from 1 to 16, got {self.octaves!r}")
+        if not isinstance(self.lacunarity, int) or self.lacunarity < 1:
+            raise ConfigError(f"lacunarity: expected a positive integer (so octaves tile), got {self.lacunarity!r}")
+        octaves = self.octaves if self.fractal != "none" else 1
+        top = max(self.period) * self.lacunarity ** (octaves - 1)
+        if top > MAX_PERIOD:
+            raise ConfigError(f"octaves: the finest octave's period {top} exceeds {MAX_PERIOD}; use fewer octaves")
+        if not np.isfinite(self.gain) or self.gain <= 0:
+            raise ConfigError(f"gain: expected a positive number, got {self.gain!r}")
+        if not -(1 << 63) <= int(self.seed) < (1 << 64):
+            raise ConfigError(f"seed: expected a 64-bit integer, got {self.seed!r}")
+        if not np.isfinite(self.rings) or not np.isfinite(self.distortion):
+            raise ConfigError("rings: rings and distortion must be finite numbers")
+        if self.ramp is not None:
+            self.ramp = _validate_ramp(self.ramp)
+        parse_memory(self.max_memory)
+        return self
+
+
+def _validate_ramp(ramp):
+    if not isinstance(ramp, (list, tuple)) or len(ramp) < 2:
+        raise ConfigError("ramp: expected a list of at least two [position, [r, g, b]] stops")
+    stops = []
+    for index, stop in enumerate(ramp):
+        try:
+            position, colour = stop
+            position = float(position)
+            colour = [float(c) for c in colour]
+        except (TypeError, ValueError):
+            raise ConfigError(f"ramp[{index}]: expected [position, [r, g, b]], got {stop!r}") from None
+        if len(colour) != 3 or not 0.0 <= position <= 1.0 or not all(np.isfinite(colour)):
+            raise ConfigError(f"ramp[{index}]: position must be in [0, 1] and the colour three finite numbers")
+        stops.append([position, colour])
+    positions = [s[0] for s in stops]
+    if positions != sorted(positions):
+        raise ConfigError("ramp: stop positions must be in increasing order")
+    return stops
+
+
+def output_format(spec: Noise3DSpec) -> str:
+    """The storage format: the spec's, or ``r8`` (raw) / ``rgba8-srgb`` (materials)."""
+    if spec.format:
+        return spec.format
+    return "r8" if spec.material == "raw" else "rgba8-srgb"
+
+
+def plan_for(spec: Noise3DSpec):
+    """The exact per-octave lattice plan of a spec."""
+    from ..kernels.noise import OctavePlan
+
+    octaves = spec.octaves if spec.fractal != "none" else 1
+    return OctavePlan(spec.period, octaves, spec.lacunarity, spec.gain, spec.seed, spec.offset)
+
+
+def noise_bound(spec: Noise3DSpec) -> float:
+    """Analytic bound of |value| of the fractal (see the module docstring)."""
+    from ..kernels.noise import PERLIN_BOUND, SIMPLEX_BOUND
+
+    basis = PERLIN_BOUND if spec.noise == "perlin" else SIMPLEX_BOUND
+    octaves = spec.octaves if spec.fractal != "none" else 1
+    amplitude = sum(spec.gain**o for o in range(octaves))
+    if spec.fractal == "ridged":
+        return amplitude
+    return basis * amplitude
+
+
+def field_values(spec: Noise3DSpec, region=None) -> np.ndarray:
+    """The raw fractal noise block ``(D, H, W)`` float64 of a validated spec."""
+    from ..kernels.noise import noise_grid
+
+    return noise_grid(spec.noise, spec.size, plan_for(spec), spec.fractal, region)
+
+
+def bake(spec: Noise3DSpec, region=None):
+    """Bake a validated spec into a volume Texture.
+
+    Parameters
+    ----------
+    spec : Noise3DSpec
+        Validated options.
+    region : tuple, optional
+        ``((x0, y0, z0), (w, h, d))`` block of the tile (raw material: equal to the
+        same block of the full bake).
+
+    Returns
+    -------
+    texture : Texture
+        ``volume`` texture in storage representation.
+    facts : dict
+        min/max/mean/std of the raw field, bound, normalisation.
+    """
+    from ..kernels import materials, mips
+
+    fmt = output_format(spec)
+    count = region[1] if region else spec.size
+    voxels = int(np.prod(count))
+    channels = 1 if fmt in ("r8", "r16", "r16f", "r32f") else 4
+    check_memory(voxels * (8 * 3 + 4 * channels * (8 / 7 if spec.mips else 1)), parse_memory(spec.max_memory),
+                 f"a {count[0]}x{count[1]}x{count[2]} volume")
+    raw = field_values(spec, region)
+    bound = noise_bound(spec)
+    facts = {"noise": spec.noise, "fractal": spec.fractal, "octaves": spec.octaves, "material": spec.material,
+             "min": float(raw.min()), "max": float(raw.max()), "mean": float(raw.mean()), "std": float(raw.std()),
+             "bound": bound}
+    if spec.material == "raw":
+        unorm = fmt in ("r8", "r16", "rgba8", "rgba8-srgb")
+        if unorm:
+            if spec.fractal in ("none", "fbm"):
+                values = 0.5 + 0.5 * raw / bound
+                facts["normalisation"] = "0.5 + 0.5 * v / bound"
+            else:
+                values = raw / bound
+                facts["normalisation"] = "v / bound"
+        else:
+            values = raw
+            facts["normalisation"] = "none (raw)"
+        block = values[..., None]
+        if channels == 4:
+            block = np.concatenate([np.repeat(block, 3, axis=-1), np.ones_like(block)], axis=-1)
+        colorspace = "linear"
+        semantic = "data"
+    else:
+        start = region[0] if region else (0, 0, 0)
+        coords = materials.tile_coordinates(spec.size, start, count)
+        normalised = raw / noise_bound(spec)
+        distortion = spec.distortion or materials.DEFAULT_DISTORTION[spec.material]
+        if spec.material == "wood":
+            profile = materials.wood_field(normalised, coords, spec.rings, distortion)
+        else:
+            profile = materials.marble_field(normalised, coords, spec.stripes, distortion)
+        profile = materials.stretch(profile)
+        ramp = spec.ramp or materials.DEFAULT_RAMPS[spec.material]
+        rgb = materials.apply_ramp(profile, ramp)
+        if channels == 1:
+            block = profile[..., None]
+        else:
+            block = np.concatenate([rgb, np.ones(rgb.shape[:-1] + (1,))], axis=-1)
+        facts["normalisation"] = "material field stretched to the ramp"
+        colorspace = "srgb"
+        semantic = "color"
+    levels = mips.volume_mip_chain(block, wrap=True) if spec.mips else [block]
+    metadata = {
+        "noise": spec.noise, "fractal": spec.fractal, "octaves": str(spec.octaves),
+        "lacunarity": str(spec.lacunarity), "gain": repr(float(spec.gain)), "seed": str(spec.seed),
+        "period": ",".join(map(str, spec.period)), "offset": ",".join(map(str, spec.offset)),
+        "material": spec.material, "bound": repr(bound), "normalisation": facts["normalisation"],
+        "sampling": "voxel centres (n + 0.5) P / N, wrap S T R",
+    }
+    return Texture("volume", levels, semantic=semantic, colorspace=colorspace, metadata=metadata), facts

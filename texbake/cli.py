@@ -72,7 +72,7 @@ def main(debug: bool) -> None:
 
 def _options_to_spec(spec_name: str, options: dict):
     from .bakers.common import spec_from_mapping
-    from .pipeline import spec_class
+    from .bakers import spec_class
 
     return spec_from_mapping(spec_class(spec_name), options)
 
@@ -185,6 +185,56 @@ def inspect(file, as_json):
     else:
         for key, value in summary.items():
             click.echo(f"{key:>14}: {value}")
+
+
+@main.command()
+@click.argument("scene", type=click.Path(dir_okay=True))
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, help="Bake assets in N parallel processes.")
+@click.option("--dry-run", is_flag=True, help="Print the plan; write nothing.")
+@click.option("--force", is_flag=True, help="Re-bake even up-to-date assets.")
+@click.option("--all", "all_assets", is_flag=True, help="Bake every asset, not only those effects use.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress output.")
+@click.option("-v", "--verbose", is_flag=True, help="Say why each asset is baked or skipped.")
+@click.option("--json", "as_json", is_flag=True, help="Print the manifest (or plan) as JSON on stdout.")
+@_guarded
+def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, as_json):
+    """Bake what the effects of SCENE.yaml need; skip what is up to date."""
+    from .pipeline import bake_scene
+    from .scene import load_scene
+
+    loaded = load_scene(scene)
+    tty = sys.stderr.isatty()
+    counter = {"done": 0}
+    total = len(loaded.assets)
+
+    def progress(name, status, detail):
+        counter["done"] += 1
+        if quiet or dry_run:
+            return
+        line = f"[{counter['done']}/{total}] {status:<10} {name}"
+        if verbose or status in ("failed", "baked"):
+            line += f": {detail}"
+        if tty:
+            click.echo("\r\033[K" + line, err=True, nl=status == "failed" or counter["done"] == total or verbose)
+        else:
+            click.echo(line, err=True)
+
+    manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
+                                progress=progress)
+    if dry_run:
+        if as_json:
+            click.echo(json.dumps(manifest, indent=2, sort_keys=True))
+        else:
+            for name, record in manifest["assets"].items():
+                where = f" -> {', '.join(record['files'])}" if record["files"] else ""
+                click.echo(f"{record['status']:<11} {name} ({record['type']}){where}: {record['reason']}")
+    elif as_json:
+        click.echo(json.dumps(manifest, indent=2, sort_keys=True))
+    if code:
+        failed = [n for n, r in manifest["assets"].items() if r["status"] == "failed"]
+        for name in failed:
+            click.echo(f"texbake: error: asset {name}: {manifest['assets'][name]['error']}", err=True)
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,37 +14,8 @@ import time
 from pathlib import Path
 
 from . import __version__
+from .bakers import ASSET_TYPES, spec_class
 from .errors import ConfigError, TexbakeError
-
-ASSET_TYPES = ("cube", "noise3d", "normalmap")
-
-
-def spec_class(asset_type: str):
-    """The Spec dataclass of an asset type.
-
-    Parameters
-    ----------
-    asset_type : {'cube', 'noise3d', 'normalmap'}
-        Asset type.
-
-    Returns
-    -------
-    type
-    """
-    if asset_type == "cube":
-        from .bakers.cube import CubeSpec
-
-        return CubeSpec
-    if asset_type == "noise3d":
-        from .bakers.noise3d import Noise3DSpec
-
-        return Noise3DSpec
-    if asset_type == "normalmap":
-        from .bakers.normalmap import NormalMapSpec
-
-        return NormalMapSpec
-    raise ConfigError(f"type: expected one of {', '.join(ASSET_TYPES)}, got {asset_type!r}")
-
 
 def _stats_dict(stats) -> dict:
     return {"clamped": stats.clamped, "negative_clamped": stats.negative}
@@ -191,17 +162,19 @@ def file_digest(path) -> str:
     return digest.hexdigest()
 
 
-def action_key(asset_type: str, spec, inputs) -> str:
-    """Cache key: spec after defaults, input file contents, texbake version.
+def action_key(asset_type: str, spec, inputs, outputs) -> str:
+    """Cache key: spec after defaults and planning, input contents, outputs, version.
 
     Parameters
     ----------
     asset_type : str
         Asset type.
     spec : dataclass
-        The Spec.
+        The planned Spec.
     inputs : iterable of path-like
         Input files whose bytes the result depends on.
+    outputs : iterable of path-like
+        Output files (their names and containers change what is written).
 
     Returns
     -------
@@ -211,16 +184,152 @@ def action_key(asset_type: str, spec, inputs) -> str:
     from .bakers.common import spec_to_dict
 
     fields = spec_to_dict(spec)
-    for name in ("input",):
-        fields.pop(name, None)
+    fields.pop("input", None)
     payload = {
         "type": asset_type,
         "spec": fields,
         "inputs": [file_digest(p) for p in inputs],
+        "outputs": [Path(p).name for p in outputs],
         "texbake": __version__,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
-__all__ = ["ASSET_TYPES", "run_asset", "action_key", "spec_class", "file_digest", "TexbakeError",
-           "dataclasses", "os"]
+def _bake_job(asset_type, spec, outputs):
+    """Worker entry point: bake one asset, never raise (the error goes in the result)."""
+    try:
+        extra = {"displacement_output": str(outputs[1])} if len(outputs) > 1 else {}
+        report = run_asset(asset_type, spec, str(outputs[0]), **extra)
+        return {"ok": True, "report": report}
+    except TexbakeError as exc:
+        return {"ok": False, "error": exc.message}
+    except Exception as exc:  # one asset's crash must not stop the others
+        return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
+
+
+def _worker_init(threads: int) -> None:
+    os.environ["NUMBA_NUM_THREADS"] = str(threads)
+
+
+def load_manifest(path) -> dict:
+    """The previous manifest, or an empty one if missing or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _relative(path, root) -> str:
+    return os.path.relpath(path, root)
+
+
+def _up_to_date(previous: dict, key: str, outputs, root) -> bool:
+    if not previous or previous.get("action_key") != key:
+        return False
+    recorded = previous.get("sha256", {})
+    for out in outputs:
+        p = Path(out)
+        if not p.is_file() or recorded.get(_relative(p, root)) != file_digest(p):
+            return False
+    return True
+
+
+def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
+               progress=None) -> tuple:
+    """Bake what a scene's effects need; skip what is up to date; write the manifest.
+
+    Parameters
+    ----------
+    scene : Scene
+        From :func:`texbake.scene.load_scene`.
+    jobs : int
+        Parallel processes (spawned); numba threads are split between them.
+    dry_run : bool
+        Plan only: write nothing.
+    force : bool
+        Re-bake even up-to-date assets.
+    all_assets : bool
+        Bake every asset, not just the ones effects use.
+    progress : callable, optional
+        Called with ``(name, status, detail)`` as assets finish.
+
+    Returns
+    -------
+    manifest : dict
+        Per asset: name, type, files, status, reason, action key, seconds (and
+        error); the effects with the assets they use.
+    exit_code : int
+        0, or 1 if any asset failed.
+    """
+    from .scene import plan_scene
+
+    progress = progress or (lambda *args: None)
+    manifest_path = scene.output / "manifest.json"
+    previous = load_manifest(manifest_path).get("assets", {})
+    entries = {}
+    todo = []
+    for planned in plan_scene(scene, all_assets=all_assets):
+        entry = planned.entry
+        record = {"name": entry.name, "type": entry.type, "reason": planned.reason,
+                  "files": [_relative(p, scene.output) for p in (planned.outputs or [entry.file])]}
+        if planned.action == "skip":
+            record.update(status="skipped", files=[])
+            entries[entry.name] = record
+            progress(entry.name, "skipped", planned.reason)
+            continue
+        key = action_key(entry.type, planned.spec, entry.inputs, planned.outputs)
+        record["action_key"] = key
+        if not force and _up_to_date(previous.get(entry.name), key, planned.outputs, scene.output):
+            record.update(status="up-to-date", seconds=0.0, sha256=previous[entry.name].get("sha256", {}))
+            entries[entry.name] = record
+            progress(entry.name, "up-to-date", record["files"][0])
+            continue
+        record["status"] = "would bake" if dry_run else "pending"
+        entries[entry.name] = record
+        todo.append((entry, planned))
+
+    failed = False
+    if not dry_run and todo:
+        scene.output.mkdir(parents=True, exist_ok=True)
+        start_times = {}
+        if jobs > 1 and len(todo) > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            threads = max(1, (os.cpu_count() or 1) // jobs)
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_worker_init, initargs=(threads,)) as pool:
+                futures = {}
+                for entry, planned in todo:
+                    start_times[entry.name] = time.perf_counter()
+                    futures[entry.name] = pool.submit(_bake_job, entry.type, planned.spec, planned.outputs)
+                results = {name: future.result() for name, future in futures.items()}
+        else:
+            results = {}
+            for entry, planned in todo:
+                start_times[entry.name] = time.perf_counter()
+                results[entry.name] = _bake_job(entry.type, planned.spec, planned.outputs)
+        for entry, planned in todo:
+            result = results[entry.name]
+            record = entries[entry.name]
+            if result["ok"]:
+                record.update(status="baked", seconds=round(result["report"]["timings"]["total"], 4),
+                              sha256={_relative(p, scene.output): file_digest(p) for p in planned.outputs})
+                progress(entry.name, "baked", f"{record['files'][0]} ({record['seconds']:.2f} s)")
+            else:
+                failed = True
+                record.update(status="failed", error=result["error"])
+                record.pop("action_key", None)
+                progress(entry.name, "failed", result["error"])
+    manifest = {
+        "texbake": __version__,
+        "scene": str(scene.path),
+        "output": str(scene.output),
+        "assets": entries,
+        "effects": [dict({"type": e.type, "assets": [e.asset] if e.asset else []}, **e.params) for e in scene.effects],
+    }
+    if not dry_run:
+        from .formats.atomic import write_bytes_atomic
+
+        write_bytes_atomic(manifest_path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    return manifest, (1 if failed else 0)

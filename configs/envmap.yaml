@@ -1,0 +1,6 @@
+# Environment mapping only: bakes the cube map (with mips, since roughness > 0).
+output: ../build/envmap
+assets:
+  sky: {type: cube, input: ../data/demo_sky.exr, size: 128}
+effects:
+  - {type: envmap, cube: sky, roughness: 0.4}

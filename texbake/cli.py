@@ -237,5 +237,78 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, as_json):
     sys.exit(code)
 
 
+def _pair(text: str, kind, option: str):
+    try:
+        first, second = text.lower().split("x")
+        return kind(first), kind(second)
+    except ValueError:
+        raise click.BadParameter(f"expected AxB, got {text!r}", param_hint=option) from None
+
+
+@main.command()
+@click.argument("scene", required=False, type=click.Path(dir_okay=True))
+@click.option("-o", "--output", "output_dir", type=click.Path(), default=None,
+              help="Result folder (default <scene output>/preview).")
+@click.option("--size", default=None, help="Render size WxH (default from the scene, else 256x256).")
+@click.option("--check/--no-check", default=True, help="Exit 1 when a check fails (default on).")
+@click.option("--cube", type=click.Path(), help="Ad hoc: envmap effect on this cube map.")
+@click.option("--volume", type=click.Path(), help="Ad hoc: solid effect on this 3D texture.")
+@click.option("--normal", type=click.Path(), help="Ad hoc: bump effect on this normal map.")
+@click.option("--displacement", type=click.Path(), help="Ad hoc: displacement effect (needs --normal).")
+@click.option("--lattice", help="Ad hoc: lattice effect, REPEATxREPEAT:BARxBAR (e.g. 8x8:0.5x0.5).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@_guarded
+def preview(scene, output_dir, size, check, cube, volume, normal, displacement, lattice, as_json):
+    """Render the effects of SCENE.yaml (or ad hoc files) with OpenGL and check each render."""
+    from .errors import ConfigError
+    from .preview.run import EffectJob, jobs_from_scene, run_preview
+
+    adhoc = any((cube, volume, normal, displacement, lattice))
+    render_size = (256, 256)
+    if scene and adhoc:
+        raise ConfigError("preview: give a scene file or ad hoc asset flags, not both")
+    if scene:
+        from .scene import load_scene
+
+        loaded = load_scene(scene)
+        jobs = jobs_from_scene(loaded)
+        render_size = loaded.preview_size
+        output_dir = output_dir or str(loaded.output / "preview")
+    elif adhoc:
+        if not output_dir:
+            raise ConfigError("preview: -o DIR is required with ad hoc asset flags")
+        jobs = []
+        if cube:
+            jobs.append(EffectJob("envmap", {"roughness": 0.0}, {"asset": cube}))
+        if lattice:
+            repeat_text, _, bar_text = lattice.partition(":")
+            jobs.append(EffectJob("lattice", {"repeat": list(_pair(repeat_text, int, "--lattice")),
+                                              "bar": list(_pair(bar_text or "0.5x0.5", float, "--lattice"))}))
+        if volume:
+            jobs.append(EffectJob("solid", {"scale": 1.0}, {"asset": volume}))
+        if normal:
+            jobs.append(EffectJob("bump", {}, {"asset": normal}))
+        if displacement:
+            if not normal:
+                raise ConfigError("preview: --displacement needs --normal (the map that shades it)")
+            jobs.append(EffectJob("displacement", {}, {"asset": normal, "displacement": displacement}))
+    else:
+        raise ConfigError("preview: give a scene file or at least one of --cube, --volume, --normal, --displacement, --lattice")
+    if size:
+        render_size = _pair(size, int, "--size")
+        if not all(16 <= v <= 4096 for v in render_size):
+            raise ConfigError(f"size: expected WxH from 16 to 4096, got {size!r}")
+    report, code = run_preview(jobs, output_dir, render_size, check)
+    for entry in report["effects"]:
+        verdict = "pass" if entry["passed"] else "FAIL"
+        click.echo(f"texbake: {entry['effect']:<12} {verdict}  mean error {entry.get('mean_error', float('nan')):.4g} "
+                   f"(tolerance {entry.get('tolerance', float('nan')):.3g}) over {entry.get('pixels', 0)} pixels, "
+                   f"{entry['render_seconds']:.2f} s", err=True)
+    click.echo(f"texbake: preview -> {output_dir} ({report['renderer']})", err=True)
+    if as_json:
+        click.echo(json.dumps(report, indent=2, sort_keys=True))
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import direction_panorama
+from helpers import direction_panorama
 from texbake import conventions
 from texbake.bakers import cube
 from texbake.formats import ktx2

@@ -18,6 +18,7 @@ Materials (wood, marble) store linear RGB through a colour ramp (default
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -194,6 +195,65 @@ def field_values(spec: Noise3DSpec, region=None) -> np.ndarray:
     return noise_grid(spec.noise, spec.size, plan_for(spec), spec.fractal, region)
 
 
+def material_profile(spec: Noise3DSpec, raw: np.ndarray, coords) -> np.ndarray:
+    """Wood or marble profile (before stretching) from raw noise at tile coordinates."""
+    from ..kernels import materials
+
+    normalised = raw / noise_bound(spec)
+    distortion = spec.distortion or materials.DEFAULT_DISTORTION[spec.material]
+    if spec.material == "wood":
+        return materials.wood_field(normalised, coords, spec.rings, distortion)
+    return materials.marble_field(normalised, coords, spec.stripes, distortion)
+
+
+def _colour(spec, profile, channels):
+    from ..kernels import materials
+
+    if channels == 1:
+        return profile[..., None]
+    rgb = materials.apply_ramp(profile, spec.ramp or materials.DEFAULT_RAMPS[spec.material])
+    return np.concatenate([rgb, np.ones(rgb.shape[:-1] + (1,))], axis=-1)
+
+
+def evaluate(spec: Noise3DSpec, coords: np.ndarray) -> np.ndarray:
+    """The baked texel values as an analytic function of tile coordinates.
+
+    The preview's CPU reference: the noise is evaluated exactly at each point (not
+    read from a volume); materials use the stretch range of the full tile bake.
+
+    Parameters
+    ----------
+    spec : Noise3DSpec
+        Validated spec.
+    coords : numpy.ndarray
+        ``(M, 3)`` tile fractions (x, y, z); any real value (the tile repeats).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(M, C)`` values in the baked texture's representation.
+    """
+    from ..kernels.noise import noise_at
+
+    coords = np.mod(np.asarray(coords, float), 1.0)
+    raw = noise_at(spec.noise, coords * np.array(spec.period, float), plan_for(spec), spec.lacunarity, spec.fractal)
+    channels = 1 if output_format(spec) in ("r8", "r16", "r16f", "r32f") else 4
+    if spec.material == "raw":
+        if output_format(spec) in ("r8", "r16", "rgba8", "rgba8-srgb"):
+            bound = noise_bound(spec)
+            value = 0.5 + 0.5 * raw / bound if spec.fractal in ("none", "fbm") else raw / bound
+        else:
+            value = raw
+        value = value[:, None]
+        return np.concatenate([np.repeat(value, 3, 1), np.ones_like(value)], 1) if channels == 4 else value
+    from ..kernels import materials
+
+    tile = field_values(spec)
+    full = material_profile(spec, tile, materials.grid_coordinates(materials.tile_coordinates(spec.size)))
+    profile = material_profile(spec, raw, (coords[:, 0], coords[:, 1], coords[:, 2]))
+    return _colour(spec, materials.stretch(profile, float(full.min()), float(full.max())), channels)
+
+
 def bake(spec: Noise3DSpec, region=None):
     """Bake a validated spec into a volume Texture.
 
@@ -244,20 +304,10 @@ def bake(spec: Noise3DSpec, region=None):
         semantic = "data"
     else:
         start = region[0] if region else (0, 0, 0)
-        coords = materials.tile_coordinates(spec.size, start, count)
-        normalised = raw / noise_bound(spec)
-        distortion = spec.distortion or materials.DEFAULT_DISTORTION[spec.material]
-        if spec.material == "wood":
-            profile = materials.wood_field(normalised, coords, spec.rings, distortion)
-        else:
-            profile = materials.marble_field(normalised, coords, spec.stripes, distortion)
+        coords = materials.grid_coordinates(materials.tile_coordinates(spec.size, start, count))
+        profile = material_profile(spec, raw, coords)
         profile = materials.stretch(profile)
-        ramp = spec.ramp or materials.DEFAULT_RAMPS[spec.material]
-        rgb = materials.apply_ramp(profile, ramp)
-        if channels == 1:
-            block = profile[..., None]
-        else:
-            block = np.concatenate([rgb, np.ones(rgb.shape[:-1] + (1,))], axis=-1)
+        block = _colour(spec, profile, channels)
         facts["normalisation"] = "material field stretched to the ramp"
         colorspace = "srgb"
         semantic = "color"

@@ -33,10 +33,16 @@ def tile_coordinates(size, start=(0, 0, 0), count=None):
     return [(np.arange(s0, s0 + c) + 0.5) / n for n, s0, c in zip(size, start, count)]
 
 
+def grid_coordinates(coords):
+    """Broadcastable (tx, ty, tz) for a ``(D, H, W)`` block from per-axis arrays."""
+    tx, ty, tz = coords
+    return tx[None, None, :], ty[None, :, None], tz[:, None, None]
+
+
 def wood_field(noise: np.ndarray, coords, rings: float, distortion: float) -> np.ndarray:
-    """Ring profile in [0, 1] for a ``(D, H, W)`` noise block."""
+    """Ring profile in [0, 1]; ``coords`` = (tx, ty, tz) broadcastable against ``noise``."""
     _, ty, tz = coords
-    rho = np.sqrt(np.sin(np.pi * ty)[None, :, None] ** 2 + np.sin(np.pi * tz)[:, None, None] ** 2) / np.pi
+    rho = np.sqrt(np.sin(np.pi * ty) ** 2 + np.sin(np.pi * tz) ** 2) / np.pi
     phase = rings * np.pi * rho + distortion * noise
     frac = phase - np.floor(phase)
     return 1.0 - np.abs(2.0 * frac - 1.0)
@@ -45,13 +51,14 @@ def wood_field(noise: np.ndarray, coords, rings: float, distortion: float) -> np
 def marble_field(noise: np.ndarray, coords, wave, distortion: float) -> np.ndarray:
     """Stripe profile in [0, 1] with integer wave vector ``wave`` (cycles per tile)."""
     tx, ty, tz = coords
-    linear = wave[0] * tx[None, None, :] + wave[1] * ty[None, :, None] + wave[2] * tz[:, None, None]
+    linear = wave[0] * tx + wave[1] * ty + wave[2] * tz
     return 0.5 + 0.5 * np.sin(2.0 * np.pi * linear + distortion * noise)
 
 
-def stretch(field: np.ndarray) -> np.ndarray:
-    """Map the field's min..max onto 0..1 (a constant field maps to 0)."""
-    lo, hi = float(field.min()), float(field.max())
+def stretch(field: np.ndarray, lo=None, hi=None) -> np.ndarray:
+    """Map ``lo..hi`` (default the field's min..max) onto 0..1 (a constant field maps to 0)."""
+    lo = float(field.min()) if lo is None else lo
+    hi = float(field.max()) if hi is None else hi
     if hi <= lo:
         return np.zeros_like(field)
     return (field - lo) / (hi - lo)

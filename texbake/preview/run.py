@@ -1,0 +1,182 @@
+"""Run the preview: read baked files back, render each effect, check it, write results.
+
+Outputs in the preview directory: ``<effect>.png`` (sRGB 8-bit), ``sheet.png``
+(all renders, labelled with effect, asset and verdict) and ``report.json`` (per
+effect: asset files, GL renderer, render time, pixels compared, mean/p95/max
+error, tolerances, pass/fail).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+
+@dataclass
+class EffectJob:
+    """One effect to render: its type, parameters, asset files and source references."""
+
+    type: str
+    params: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
+    source: dict = field(default_factory=dict)
+
+
+def jobs_from_scene(scene) -> list:
+    """Effect jobs for a loaded scene, with the sources the CPU references need."""
+    from ..scene import plan_scene
+
+    planned = {p.entry.name: p for p in plan_scene(scene)}
+    jobs = []
+    for effect in scene.effects:
+        job = EffectJob(effect.type, dict(effect.params))
+        if effect.asset:
+            entry = scene.assets[effect.asset]
+            spec = planned[effect.asset].spec or entry.spec
+            job.files["asset"] = entry.file
+            job.source = {"name": effect.asset, "spec": spec}
+            if effect.type == "displacement":
+                job.files["displacement"] = entry.displacement_file
+        jobs.append(job)
+    return jobs
+
+
+def _require(path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: baked file is missing; run 'texbake bake' on the scene first")
+    return path
+
+
+def _render_job(job: EffectJob, size):
+    from ..bakers import normalmap as normalmap_baker
+    from ..formats import read_texture
+    from ..formats.image import read_image
+    from . import bump, displacement, envmap, lattice, solid
+
+    if job.type == "lattice":
+        return lattice.render(size, tuple(job.params.get("repeat", (8, 8))), tuple(job.params.get("bar", (0.5, 0.5))))
+    spec = job.source.get("spec")
+    path = _require(job.files["asset"])
+    texture = read_texture(path)
+    if job.type == "envmap":
+        levels = texture.levels
+        if texture.metadata.get("cube_convention") == "openexr":
+            levels = [exr_cube_to_ktx(texture.levels[0])]
+        source = None
+        if spec is not None:
+            pano, _ = read_image(spec.input, role="color")
+            source = {"pano": pano[..., :3] if pano.shape[2] >= 3 else np.repeat(pano[..., :1], 3, 2),
+                      "latlong": spec.latlong, "yaw": float(spec.yaw)}
+        result = envmap.render(size, levels, float(job.params.get("roughness", 0.0)), source)
+    elif job.type == "solid":
+        reference = None
+        if spec is not None:
+            from ..bakers.noise3d import evaluate
+
+            reference = lambda coords: evaluate(spec, coords)  # noqa: E731
+        result = solid.render(size, texture.levels, float(job.params.get("scale", 1.0)), reference)
+    else:
+        settings = bump.decode_settings(texture.metadata, texture.channels, getattr(spec, "convention", None))
+        height = normals = None
+        if spec is not None:
+            from ..kernels import gradient
+
+            pixels, _ = read_image(spec.input, role="data")
+            height = normalmap_baker.prepare_height(pixels, spec, spec.input)
+            normals = gradient.height_to_normals(height, spec.kernel, spec.texel_strength(height.shape[1]),
+                                                 "opengl", spec.wrap).astype(np.float64)
+        if job.type == "bump":
+            result = bump.render(size, texture.levels, settings, normals)
+        else:
+            disp_path = _require(job.files["displacement"])
+            disp = read_texture(disp_path)
+            result = displacement.render(size, disp, texture.levels, settings, height,
+                                         getattr(spec, "midlevel", None), getattr(spec, "scale", None))
+            result.assets.append(str(disp_path))
+    result.assets.insert(0, str(path))
+    return result
+
+
+def exr_cube_to_ktx(strip: np.ndarray) -> np.ndarray:
+    """Resample an OpenEXR cube (its orientation, border sampling) into KTX faces.
+
+    For each KTX texel-centre direction, OpenEXR's own ``faceAndPixelPosition``
+    gives the face and the position in it (``(d / |major| + 1) / 2 * (N - 1)``),
+    ``pixelPosition`` places that in the strip; the strip face is read bilinearly.
+    """
+    from .. import conventions
+
+    faces, size = strip.shape[0], strip.shape[1]
+    d = conventions.face_directions(size).reshape(-1, 3)
+    last = max(size - 1, 0)
+    face, _, _ = conventions.direction_to_face(d)
+    axis = face // 2
+    major = np.abs(np.take_along_axis(d, axis[:, None], 1)[:, 0])
+    first = np.where(axis == 0, d[:, 1], d[:, 0]) / major
+    second = np.where(axis == 2, d[:, 1], d[:, 2]) / major
+    pif_x, pif_y = (first + 1) / 2 * last, (second + 1) / 2 * last
+    # CubeMap::pixelPosition, per face: (column, row) inside the face
+    col = np.select([face == 0, face == 1, face == 4], [pif_y, last - pif_y, last - pif_x], pif_x)
+    row = np.select([face == 0, face == 1, face == 2, face == 3], [last - pif_x, last - pif_x, last - pif_y, pif_y],
+                    last - pif_y)
+    x0 = np.clip(np.floor(col), 0, max(last - 1, 0)).astype(int)
+    y0 = np.clip(np.floor(row), 0, max(last - 1, 0)).astype(int)
+    x1, y1 = np.minimum(x0 + 1, last), np.minimum(y0 + 1, last)
+    fx, fy = (col - x0)[:, None], (row - y0)[:, None]
+    out = ((1 - fy) * ((1 - fx) * strip[face, y0, x0] + fx * strip[face, y0, x1])
+           + fy * ((1 - fx) * strip[face, y1, x0] + fx * strip[face, y1, x1]))
+    return out.reshape(faces, size, size, -1).astype(np.float32)
+
+
+def run_preview(jobs, output_dir, size=(256, 256), check: bool = True) -> tuple:
+    """Render every job, write PNGs, the contact sheet and the report.
+
+    Parameters
+    ----------
+    jobs : list of EffectJob
+        What to render.
+    output_dir : path-like
+        Where results go (created).
+    size : tuple
+        Render size (width, height).
+    check : bool
+        Fail (exit 1) when a check fails.
+
+    Returns
+    -------
+    report : dict
+    exit_code : int
+    """
+    from ..formats.atomic import write_bytes_atomic
+    from ..formats.image import write_image
+    from ..formats.pixels import srgb_encode
+    from . import gl
+    from .sheet import contact_sheet
+
+    out = Path(output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    renderer = gl.renderer_string()
+    results, entries = [], []
+    for job in jobs:
+        start = time.perf_counter()
+        result = _render_job(job, size)
+        result.seconds = time.perf_counter() - start
+        image = np.rint(srgb_encode(np.clip(result.image, 0, 1)) * 255).astype(np.uint8)
+        png = out / f"{job.type}.png"
+        write_image(png, image)
+        results.append((result, image))
+        entries.append({"effect": job.type, "assets": result.assets, "settings": result.settings, "image": png.name,
+                        "renderer": renderer, "render_seconds": round(result.seconds, 4), **result.check})
+    sheet = contact_sheet([(r, img) for r, img in results])
+    write_image(out / "sheet.png", sheet)
+    failed = [e["effect"] for e in entries if not e["passed"]]
+    report = {"renderer": renderer, "size": list(size), "effects": entries, "passed": not failed, "failed": failed}
+    write_bytes_atomic(out / "report.json", (json.dumps(report, indent=2, sort_keys=True) + "\n").encode())
+    return report, (1 if failed and check else 0)

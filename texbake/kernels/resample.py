@@ -244,6 +244,104 @@ def _resample(pano, prefix, size, preset, rotation, major, axis_u, axis_v, scale
                 out[face, j, i, c] = acc[c]
 
 
+@numba.njit(parallel=True, cache=True)
+def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out):
+    for task in numba.prange(6 * size):
+        face = task // size
+        j = task - face * size
+        b = j * scale + offset
+        for i in range(size):
+            a = i * scale + offset
+            dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
+            dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
+            dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
+            u, v = latlong_uv(preset, dx, dy, dz)
+            u_out[face, j, i] = u
+            v_out[face, j, i] = v
+
+
+# fastmath: inputs are validated finite before resampling, and the result still does not
+# depend on the thread count; it lets LLVM vectorise the tap arithmetic (about 10% faster).
+@numba.njit(parallel=True, cache=True, fastmath=True)
+def _gather(pano, u_table, v_table, u_shift, mode, out):
+    size = u_table.shape[1]
+    height, width, channels = pano.shape
+    for task in numba.prange(6 * size):
+        face = task // size
+        j = task - face * size
+        value = np.empty(channels)
+        for i in range(size):
+            u = u_table[face, j, i] + u_shift
+            u -= math.floor(u)
+            v = v_table[face, j, i]
+            if mode == 0:
+                _nearest(pano, u, v, value)
+                for c in range(channels):
+                    out[face, j, i, c] = value[c]
+                continue
+            x = u * width - 0.5
+            y = v * height - 0.5
+            xf = math.floor(x)
+            yf = math.floor(y)
+            fx = x - xf
+            fy = y - yf
+            y0 = int(yf)
+            if y0 < 0 or y0 + 1 >= height:
+                # the taps cross a pole: the general path reflects the row
+                _bilinear(pano, u, v, value)
+                for c in range(channels):
+                    out[face, j, i, c] = value[c]
+                continue
+            x0 = int(xf)
+            x1 = x0 + 1
+            if x0 < 0:
+                x0 += width
+            if x1 >= width:
+                x1 -= width
+            w00 = (1.0 - fx) * (1.0 - fy)
+            w01 = fx * (1.0 - fy)
+            w10 = (1.0 - fx) * fy
+            w11 = fx * fy
+            for c in range(channels):
+                out[face, j, i, c] = (w00 * pano[y0, x0, c] + w01 * pano[y0, x1, c]
+                                      + w10 * pano[y0 + 1, x0, c] + w11 * pano[y0 + 1, x1, c])
+
+
+_TABLES = {}
+MAX_CACHED_TABLES = 4
+
+
+def uv_tables(size: int, preset_id: int, layout_key, major, axis_u, axis_v, scale, offset):
+    """(u, v) of every texel centre for yaw 0, cached per (size, preset, layout).
+
+    A batch converting many panoramas to the same face size reuses the tables, so
+    the per-panorama cost is the gather alone.  Yaw about +Y only shifts u, so it
+    is applied at gather time and is not part of the key.
+    """
+    key = (int(size), int(preset_id), layout_key)
+    if key not in _TABLES:
+        if len(_TABLES) >= MAX_CACHED_TABLES:
+            _TABLES.pop(next(iter(_TABLES)))
+        # float32 resolves u to 2.4e-4 pixel at W = 4096 and halves the gather's reads
+        u = np.empty((6, size, size), np.float32)
+        v = np.empty((6, size, size), np.float32)
+        _uv_tables(int(size), int(preset_id), np.ascontiguousarray(major, np.float64),
+                   np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
+                   float(scale), float(offset), u, v)
+        _TABLES[key] = (u, v)
+    return _TABLES[key]
+
+
+def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
+    """The u shift equivalent to ``rotation`` if it is a pure rotation about +Y, else None."""
+    if not (np.allclose(rotation[1], [0, 1, 0], atol=0) and np.allclose(rotation[:, 1], [0, 1, 0], atol=0)):
+        return None
+    probe = np.array([0.3, 0.0, 0.8])
+    u_rotated, _ = latlong_uv(preset_id, *(rotation @ probe))
+    u_plain, _ = latlong_uv(preset_id, *probe)
+    return float(u_rotated - u_plain)
+
+
 def row_prefix_sums(pano: np.ndarray) -> np.ndarray:
     """Per-row prefix sums ``P[r, c] = sum(pano[r, :c])`` in float64, ``(H, W+1, C)``."""
     height, width, channels = pano.shape
@@ -288,12 +386,18 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     """
     mode = FILTER_IDS[filter_name]
     pano64 = np.ascontiguousarray(pano, dtype=np.float32)
+    if out is None:
+        out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
+    shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id) if mode < 2 else None
+    if shift is not None:
+        layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
+        u_table, v_table = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
+        _gather(pano64, u_table, v_table, shift, mode, out)
+        return out
     if mode == 2 and prefix is None:
         prefix = row_prefix_sums(pano64)
     if prefix is None:
         prefix = np.zeros((1, 2, 1))
-    if out is None:
-        out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
     _resample(pano64, prefix, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
               np.ascontiguousarray(major, dtype=np.float64), np.ascontiguousarray(axis_u, dtype=np.float64),
               np.ascontiguousarray(axis_v, dtype=np.float64), float(scale), float(offset), float(half), mode, float(density),

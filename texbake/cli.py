@@ -310,5 +310,26 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
     sys.exit(code)
 
 
+@main.command()
+@click.option("--quick", is_flag=True, help="Small sizes, no whole-process peer runs (about a minute).")
+@click.option("-o", "--output", "output_dir", type=click.Path(), default=None, help="Output folder (default docs/).")
+@_guarded
+def bench(quick, output_dir):
+    """Measure error and time of every quality setting, peers side by side."""
+    import importlib.util
+    from pathlib import Path
+
+    from .errors import ConfigError
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "accuracy_vs_time.py"
+    if not script.is_file():
+        raise ConfigError(f"{script}: texbake bench runs from a source checkout (benchmarks/ not found)")
+    spec = importlib.util.spec_from_file_location("texbake_accuracy_vs_time", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.run(quick, output_dir)
+    click.echo(f"texbake: bench -> {output_dir or script.parents[1] / 'docs'}", err=True)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -48,6 +48,8 @@ MAX_SUBSAMPLES = 16
 MAX_REFINED = 64
 #: Sub-sample contrast (max - min) / (|max| + |min|) above which a texel is refined.
 CONTRAST = 0.25
+#: Texels smaller than this many panorama rows are not refined (see _resample).
+REFINE_MIN_ROWS = 0.75
 
 
 @numba.njit(cache=True, inline="always")
@@ -125,6 +127,31 @@ def _footprint(pano, prefix, u, v, width_px, out):
 
 
 @numba.njit(cache=True)
+def _footprint_box(pano, prefix, row_weight, u, v, width_px, height_rows, out):
+    """Exact mean of the stored pixels over a u-box x v-box, rows weighted by solid angle."""
+    height, width, channels = pano.shape
+    x = u * width
+    y0 = v * height - 0.5 * height_rows
+    y1 = v * height + 0.5 * height_rows
+    half = 0.5 * width_px
+    for c in range(channels):
+        out[c] = 0.0
+    total = 0.0
+    for r in range(int(math.floor(y0)), int(math.floor(y1)) + 1):
+        cover = min(y1, r + 1.0) - max(y0, float(r))
+        if cover <= 0.0:
+            continue
+        row, shift = _reflect_row(r, 0.0, height, width)
+        weight = cover * row_weight[row]
+        for c in range(channels):
+            out[c] += weight * (_prefix_at(prefix, row, x + shift + half, width, c)
+                                - _prefix_at(prefix, row, x + shift - half, width, c)) / width_px
+        total += weight
+    for c in range(channels):
+        out[c] /= total
+
+
+@numba.njit(cache=True)
 def _region_mean(pano, prefix, u, v, width_px, height_rows):
     """Unweighted mean of the panorama over a u-box x v-box around (u, v) (detector only)."""
     height, width, channels = pano.shape
@@ -147,7 +174,8 @@ def _region_mean(pano, prefix, u, v, width_px, height_rows):
 
 
 @numba.njit(cache=True)
-def _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode, value, acc):
+def _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode, value,
+           acc):
     """Weighted mean over k x k sub-texels; returns (min, max) of the sub-sample sums."""
     height, width, channels = pano.shape
     step = 2.0 * half / k
@@ -157,9 +185,9 @@ def _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u,
     lo = np.inf
     hi = -np.inf
     for sj in range(k):
-        b = b0 - half + (sj + 0.5) * step if mode == 2 else b0
+        b = b0 - half + (sj + 0.5) * step if mode >= 2 else b0
         for si in range(k):
-            a = a0 - half + (si + 0.5) * step if mode == 2 else a0
+            a = a0 - half + (si + 0.5) * step if mode >= 2 else a0
             dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
             dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
             dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
@@ -181,8 +209,15 @@ def _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u,
                 # A footprint wider than the whole row (at a pole) averages the row.
                 ring = 2.0 * math.pi * sin_theta
                 width_px = angular * width / ring if angular < ring else float(width)
-                width_px = min(max(width_px, 1.0), float(width))
-                _footprint(pano, prefix, u, v, width_px, value)
+                if mode == 2:
+                    width_px = min(max(width_px, 1.0), float(width))
+                    _footprint(pano, prefix, u, v, width_px, value)
+                else:
+                    # refinement: the sub-texel's own extent, no one-pixel minimum, so the
+                    # boxes tile the footprint and the stored pixels are integrated exactly
+                    width_px = min(max(width_px, 1e-6), float(width))
+                    _footprint_box(pano, prefix, row_weight, u, v, width_px, max(angular * height / math.pi, 1e-6),
+                                   value)
             total = 0.0
             for c in range(channels):
                 acc[c] += weight * value[c]
@@ -196,8 +231,8 @@ def _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u,
 
 
 @numba.njit(parallel=True, cache=True)
-def _resample(pano, prefix, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode, density,
-              refine, out):
+def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode,
+              density, refine, out):
     height, width, channels = pano.shape
     row_angle = math.pi / height
     for task in numba.prange(6 * size):
@@ -209,14 +244,19 @@ def _resample(pano, prefix, size, preset, rotation, major, axis_u, axis_v, scale
         for i in range(size):
             a0 = i * scale + offset
             k = 1
+            jac0 = 1.0
             if mode == 2:
                 jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
                 k = int(math.ceil(density * 2.0 * half * jac0 / row_angle - 1e-9))
                 k = max(2, min(k, MAX_SUBSAMPLES))
-            lo, hi = _texel(pano, prefix, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode,
+            lo, hi = _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode,
                             value, acc)
-            contrast = hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
-            if mode == 2 and refine > 1 and not contrast:
+            # Refine only texels larger than a panorama row: smaller ones already sample the
+            # (energy-preserving) bilinear reconstruction densely, and mixing the two
+            # reconstructions between neighbours would move energy.
+            coarse = mode == 2 and refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
+            contrast = coarse and hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
+            if coarse and not contrast:
                 # Sub-samples can all miss a small bright feature at the footprint's rim: compare
                 # with the mean over the whole footprint plus one pixel of margin.
                 dx = major[face, 0] + a0 * axis_u[face, 0] + b0 * axis_v[face, 0]
@@ -236,10 +276,10 @@ def _resample(pano, prefix, size, preset, rotation, major, axis_u, axis_v, scale
                 for c in range(channels):
                     estimate += acc[c]
                 contrast = abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
-            if mode == 2 and refine > 1 and contrast:
+            if contrast:
                 # High contrast inside the footprint (a sun, a sharp edge): resolve it finer.
-                _texel(pano, prefix, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation, major,
-                       axis_u, axis_v, mode, value, acc)
+                _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
+                       major, axis_u, axis_v, 3, value, acc)
             for c in range(channels):
                 out[face, j, i, c] = acc[c]
 
@@ -398,7 +438,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         prefix = row_prefix_sums(pano64)
     if prefix is None:
         prefix = np.zeros((1, 2, 1))
-    _resample(pano64, prefix, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
+    theta = np.linspace(0.0, np.pi, pano.shape[0] + 1)
+    row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
+    _resample(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
               np.ascontiguousarray(major, dtype=np.float64), np.ascontiguousarray(axis_u, dtype=np.float64),
               np.ascontiguousarray(axis_v, dtype=np.float64), float(scale), float(offset), float(half), mode, float(density),
               int(refine), out)

@@ -1,0 +1,568 @@
+"""What accuracy costs in time: every quality setting's measured error and time, peers side by side.
+
+Run on its own (``python benchmarks/accuracy_vs_time.py [--quick] [-o DIR]``) or as
+``texbake bench [--quick]``.  Writes ``accuracy-vs-time.md`` (tables),
+``accuracy-vs-time.png`` (error vs time, log scales) and ``accuracy-vs-time.json``
+into DIR (default ``docs/``).  Times are medians of several runs after a warm-up
+(numba compilation is excluded and reported separately where it matters).
+
+References
+----------
+cube      the texel means of the panorama (piecewise constant, as stored) over
+          each texel's footprint, converged by nearest-sampling an S-times finer
+          cube and averaging it down by solid angle; errors are solid-angle
+          weighted relative RMS and max relative to the largest reference value.
+noise3d   float32 vs float64 accumulation of the same octaves.
+normalmap the analytic normal of the noise-free height field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def weighted_relative_rms(values, reference, weights) -> float:
+    """sqrt(sum w (x - r)^2) / sqrt(sum w r^2), weights broadcast over channels."""
+    values, reference = np.asarray(values, float), np.asarray(reference, float)
+    w = np.broadcast_to(np.asarray(weights, float), values.shape)
+    return float(np.sqrt((w * (values - reference) ** 2).sum()) / np.sqrt((w * reference**2).sum()))
+
+
+def relative_max(values, reference) -> float:
+    """max |x - r| / max |r|."""
+    return float(np.abs(np.asarray(values, float) - reference).max() / np.abs(reference).max())
+
+
+def angle_errors_degrees(normals, truth) -> np.ndarray:
+    """Per-pixel angle between unit vector fields, degrees."""
+    a = np.asarray(normals, float)
+    b = np.asarray(truth, float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def median_time(function, repeats: int = 3, warmup: int = 1) -> float:
+    """Median wall time of ``function()`` over ``repeats`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _peer(name):
+    try:
+        return importlib.import_module(name), None
+    except Exception as exc:  # a peer that fails to import is reported, not dropped
+        return None, f"missing ({type(exc).__name__}: {str(exc).splitlines()[0][:80] if str(exc) else ''})"
+
+
+def _machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+            "platform": platform.platform()}
+
+
+def _direction_grid(height, width):
+    from texbake import conventions
+
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    uu, vv = np.meshgrid(u, v)
+    return np.stack(conventions.openexr_uv_to_dir(uu, vv), -1)
+
+
+def smooth_panorama(height, width):
+    d = _direction_grid(height, width)
+    f = 2.0 + d[..., 0] + 0.5 * d[..., 1] ** 2 - 0.7 * d[..., 2] + 0.3 * np.sin(3 * d[..., 0] + 2 * d[..., 2])
+    return np.stack([f, 0.8 * f, 1.2 * f], -1).astype(np.float32)
+
+
+def sharp_panorama(height, width):
+    """A sky with a sun of 2000 and landmarks, plus a lat-long checker."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+    from make_demo_data import sky
+
+    pano = sky(height, width).astype(np.float64)
+    rows, cols = np.meshgrid(np.arange(height) * 8 // height, np.arange(width) * 16 // width, indexing="ij")
+    pano *= np.where((rows + cols) % 2 == 0, 1.0, 0.35)[..., None]
+    return pano.astype(np.float32)
+
+
+def _bake_faces(pano, size, filter_name, preset="openexr"):
+    from texbake import conventions
+    from texbake.kernels import resample, sphere
+
+    return resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], np.eye(3), conventions.FACE_MAJOR,
+                                   conventions.FACE_U, conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size,
+                                   filter_name)
+
+
+def cube_reference(pano, size, supersample, preset="openexr"):
+    """Converged texel means: nearest at size*S, then solid-angle box down S times."""
+    from texbake.kernels import mips
+
+    fine = _bake_faces(pano, size * supersample, "nearest", preset)
+    levels = mips.cube_mip_chain(fine, int(supersample).bit_length())
+    return levels[-1].astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def bench_cube(quick: bool) -> dict:
+    from texbake.formats.ktx2 import encode_ktx2
+    from texbake.formats.pixels import FORMATS, decode, encode
+    from texbake.kernels import sphere
+    from texbake.texture import Texture
+
+    width = 256 if quick else 1024
+    height = width // 2
+    supersample = 4 if quick else 8
+    sizes = {"W/8": width // 8, "W/4": width // 4, "W/pi": int(round(width / np.pi))}
+    rows = []
+    py360, py360_missing = _peer("py360convert")
+    for pano_name, pano in (("smooth", smooth_panorama(height, width)), ("sharp", sharp_panorama(height, width))):
+        for label, size in sizes.items():
+            reference = cube_reference(pano, size, supersample)
+            omega = sphere.texel_solid_angles(size)[None, :, :, None]
+            for filter_name in ("nearest", "bilinear", "area"):
+                faces = _bake_faces(pano, size, filter_name)
+                seconds = median_time(lambda: _bake_faces(pano, size, filter_name), 3 if quick else 5)
+                rows.append({"panorama": pano_name, "size": f"{size} ({label})", "method": f"texbake {filter_name}",
+                             "seconds": seconds, "rel_rms": weighted_relative_rms(faces, reference, omega),
+                             "rel_max": relative_max(faces, reference)})
+            if py360 is not None:
+                # py360convert's faces map to KTX order directly under the cmft preset (R L U D F B);
+                # the cmft copy of the panorama is the same environment, so the reference is shared.
+                ref_cmft = reference
+
+                def e2c():
+                    return py360.e2c(_to_cmft(pano), face_w=size, mode="bilinear", cube_format="dict")
+
+                peer = e2c()
+                faces = np.stack([peer[k] for k in ("R", "L", "U", "D", "F", "B")])
+                rows.append({"panorama": pano_name, "size": f"{size} ({label})", "method": "py360convert e2c bilinear",
+                             "seconds": median_time(e2c, 3 if quick else 5),
+                             "rel_rms": weighted_relative_rms(faces, ref_cmft, omega),
+                             "rel_max": relative_max(faces, ref_cmft)})
+    # storage formats: quantisation error of the area-filtered cube, and bytes
+    pano = sharp_panorama(height, width)
+    faces = _bake_faces(pano, sizes["W/4"], "area")
+    format_rows = []
+    omega = sphere.texel_solid_angles(sizes["W/4"])[None, :, :, None]
+    for name in ("rgba32f", "rgba16f", "b10g11r11", "rgb9e5"):
+        fmt = FORMATS[name]
+        data, _ = encode(faces, fmt)
+        back = decode(data, fmt)[..., :3]
+        payload, _ = encode_ktx2(Texture("cube", [faces]), name)
+        format_rows.append({"format": name, "rel_rms": weighted_relative_rms(back, faces, omega),
+                            "rel_max": relative_max(back, faces), "bytes": len(payload)})
+    speed = [] if quick else bench_cube_speed()
+    return {"accuracy": rows, "formats": format_rows, "speed": speed,
+            "peers": {"py360convert": py360_missing or "installed"}}
+
+
+def _to_cmft(pano):
+    """The same environment as an openexr-preset panorama, stored under the cmft preset."""
+    # openexr: u = 1/2 - lon/2pi; cmft: u = 1/2 + lon/2pi (lon = atan2(x, z)): mirror columns.
+    return np.ascontiguousarray(pano[:, ::-1])
+
+
+def bench_cube_speed() -> list:
+    """4096 x 2048 RGB float -> 6 x 1024^2, texbake vs py360convert, plus the whole CLI."""
+    from texbake.kernels import resample
+
+    rng = np.random.default_rng(1)
+    pano = sharp_panorama(2048, 4096)
+    noise = rng.random((2048, 4096, 3), dtype=np.float32)
+    rows = []
+    resample._TABLES.clear()
+    start = time.perf_counter()
+    _bake_faces(pano, 1024, "bilinear")
+    rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
+    bilinear = median_time(lambda: _bake_faces(pano, 1024, "bilinear"), 5)
+    rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
+    area = median_time(lambda: _bake_faces(pano, 1024, "area"), 3)
+    rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
+    area_noise = median_time(lambda: _bake_faces(noise, 1024, "area"), 1)
+    rows.append({"case": "texbake area, white noise (refines everywhere)", "seconds": area_noise,
+                 "vs_bilinear": area_noise / bilinear})
+    py360, missing = _peer("py360convert")
+    if py360 is None:
+        rows.append({"case": "py360convert e2c bilinear", "seconds": None, "note": missing})
+    else:
+        peer = median_time(lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list"), 3)
+        rows.append({"case": "py360convert e2c bilinear", "seconds": peer, "texbake_bilinear_speedup": peer / bilinear,
+                     "texbake_area_speedup": peer / area})
+    rows.extend(_cli_cube_process(pano))
+    return rows
+
+
+def _cli_cube_process(pano) -> list:
+    import resource
+
+    import OpenEXR
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        src = folder / "pano.exr"
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        rows = []
+        for filter_name in ("bilinear", "area"):
+            command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "c.ktx2"),
+                       "--size", "1024", "--filter", filter_name, "--json"]
+            subprocess.run(command, check=True, capture_output=True)  # warm the numba cache
+            times, reports = [], []
+            for _ in range(3):
+                start = time.perf_counter()
+                result = subprocess.run(command, check=True, capture_output=True, text=True)
+                times.append(time.perf_counter() - start)
+                reports.append(json.loads(result.stdout)["timings"])
+            peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+            stages = {k: float(np.median([r[k] for r in reports])) for k in reports[0]}
+            rows.append({"case": f"CLI: read 4096x2048 EXR, {filter_name}, write KTX2 with mips",
+                         "seconds": float(np.median(times)), "stages": stages, "peak_memory_mib": peak})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def bench_noise(quick: bool) -> dict:
+    from texbake.bakers.noise3d import Noise3DSpec, field_values
+
+    size = 32 if quick else 64
+    octave_list = (1, 2, 4) if quick else (1, 2, 4, 6, 8)
+    rows = []
+    for kind in ("perlin", "simplex"):
+        for octaves in octave_list:
+            spec = Noise3DSpec(noise=kind, size=size, period=4, octaves=octaves,
+                               fractal="fbm" if octaves > 1 else "none").validate()
+            seconds = median_time(lambda: field_values(spec), 3)
+            acc64 = field_values(spec)
+            acc32 = np.zeros(acc64.shape, np.float32)
+            previous = np.zeros_like(acc64)
+            for o in range(1, octaves + 1):
+                partial = field_values(Noise3DSpec(noise=kind, size=size, period=4, octaves=o,
+                                                   fractal="fbm" if octaves > 1 else "none").validate())
+                acc32 += (partial - previous).astype(np.float32)
+                previous = partial
+            rows.append({"noise": kind, "octaves": octaves, "ns_per_sample": seconds / size**3 / octaves * 1e9,
+                         "seconds": seconds, "float32_vs_float64_max": float(np.abs(acc32 - acc64).max())})
+    big = 64 if quick else 256
+    throughput = []
+    import numba
+
+    for kind in ("perlin", "simplex"):
+        spec = Noise3DSpec(noise=kind, size=big, period=8, fractal="none").validate()
+        for threads in (1, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(threads)
+            seconds = median_time(lambda: field_values(spec), 3)
+            throughput.append({"case": f"texbake {kind} tileable, {big}^3, {threads} thread(s)",
+                               "msamples_per_s": big**3 / seconds / 1e6})
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    fbm = Noise3DSpec(size=128, period=4, octaves=4, fractal="fbm").validate()
+    throughput.append({"case": "texbake perlin fBm 4 octaves 128^3 (ms)", "ms": median_time(lambda: field_values(fbm), 3) * 1e3})
+    volume = field_values(Noise3DSpec(size=size, period=4).validate())
+    start = time.perf_counter()
+    for axis in range(3):
+        v = np.moveaxis(volume, axis, 0)
+        np.abs(np.diff(v, axis=0)).mean(axis=(1, 2))
+        np.abs(v[0] - v[-1]).mean()
+    tiling_check = time.perf_counter() - start
+    peers = {}
+    fnl, missing = _peer("pyfastnoiselite.pyfastnoiselite")
+    axis = np.arange(big, dtype=np.float32) * 8 / big
+    if fnl is None:
+        peers["pyfastnoiselite"] = missing
+    else:
+        noise = fnl.FastNoiseLite(1)
+        noise.noise_type = fnl.NoiseType.NoiseType_Perlin
+        noise.frequency = 1.0
+        coords = np.stack([g.ravel() for g in np.meshgrid(axis, axis, axis, indexing="ij")]).astype(np.float32)
+        seconds = median_time(lambda: noise.gen_from_coords(coords), 3)
+        throughput.append({"case": f"pyfastnoiselite perlin (not tileable), {big}^3, 1 thread",
+                           "msamples_per_s": big**3 / seconds / 1e6})
+        peers["pyfastnoiselite"] = "installed"
+    opensimplex, missing = _peer("opensimplex")
+    if opensimplex is None:
+        peers["opensimplex"] = missing
+    else:
+        opensimplex.seed(1)
+        small = axis[: big // 2].astype(np.float64)
+        seconds = median_time(lambda: opensimplex.noise3array(small, small, small), 2)
+        throughput.append({"case": f"opensimplex noise3array (not tileable), {big // 2}^3",
+                           "msamples_per_s": (big // 2) ** 3 / seconds / 1e6})
+        peers["opensimplex"] = "installed"
+    simd, missing = _peer("pyfastnoisesimd")
+    peers["pyfastnoisesimd"] = missing or "installed"
+    return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers}
+
+
+def bench_normalmap(quick: bool) -> dict:
+    from texbake.kernels import gradient, mips
+
+    size = 256 if quick else 1024
+    y, x = np.mgrid[0:size, 0:size].astype(np.float64)
+    w = 2 * np.pi / size
+    amplitude = 0.02
+    h = amplitude * np.sin(w * 4 * x) * np.cos(w * 3 * y)
+    dh_dx = amplitude * w * 4 * np.cos(w * 4 * x) * np.cos(w * 3 * y)
+    dh_drow = -amplitude * w * 3 * np.sin(w * 4 * x) * np.sin(w * 3 * y)
+    strength = 60.0
+    truth = np.stack([-strength * dh_dx, strength * dh_drow, np.ones_like(h)], -1)  # OpenGL frame
+    rng = np.random.default_rng(3)
+    noisy = h + rng.normal(0, amplitude * 0.002, h.shape)
+    lo, hi = noisy.min(), noisy.max()
+    inputs = {"float": noisy, "16-bit": np.rint((noisy - lo) / (hi - lo) * 65535) / 65535 * (hi - lo) + lo,
+              "8-bit": np.rint((noisy - lo) / (hi - lo) * 255) / 255 * (hi - lo) + lo}
+    rows = []
+    for name, height in inputs.items():
+        for kernel in gradient.KERNELS:
+            n = gradient.height_to_normals(height, kernel, strength, "opengl", True)
+            seconds = median_time(lambda: gradient.height_to_normals(height, kernel, strength, "opengl", True), 3)
+            errors = angle_errors_degrees(n, truth)
+            rows.append({"input": name, "kernel": kernel, "mean_deg": float(errors.mean()),
+                         "p99_deg": float(np.quantile(errors, 0.99)), "seconds": seconds})
+    n = gradient.height_to_normals(inputs["float"], "sobel", strength, "opengl", True)
+    mip_seconds = median_time(lambda: mips.normal_mip_chain(n), 3)
+    big = 1024 if quick else 4096
+    field = rng.random((big, big))
+    kernel_4k = median_time(lambda: gradient.height_to_normals(field, "sobel", 1.0, "opengl", True), 3)
+    return {"accuracy": rows, "mip_chain_seconds": mip_seconds, "size": size,
+            "kernel_seconds": {f"{big}^2 sobel": kernel_4k}, "process": [] if quick else _normal_process()}
+
+
+def _normal_process() -> list:
+    from texbake.formats.image import write_image
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        rng = np.random.default_rng(5)
+        height = (rng.random((2048, 2048)) * 65535).astype(np.uint16)
+        src = folder / "h.png"
+        write_image(src, height[..., None])
+        rows = []
+        ours = [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.png")]
+        subprocess.run(ours, check=True, capture_output=True)
+        texbake_seconds = median_time(lambda: subprocess.run(ours, check=True, capture_output=True), 3, 0)
+        rows.append({"case": "texbake normalmap 2048^2 16-bit PNG -> rgba8 PNG (whole process)",
+                     "seconds": texbake_seconds})
+        nvcompress = shutil.which("nvcompress")
+        if nvcompress is None:
+            rows.append({"case": "nvcompress -tonormal", "seconds": None,
+                         "note": "missing (Debian package libnvtt-bin)"})
+        else:
+            theirs = [nvcompress, "-tonormal", "-rgb", "-nomips", "-nocuda", str(src), str(folder / "n.dds")]
+            seconds = median_time(lambda: subprocess.run(theirs, check=True, capture_output=True), 3, 0)
+            rows.append({"case": "nvcompress -tonormal -rgb -nomips -nocuda (whole process)", "seconds": seconds,
+                         "texbake_speedup": seconds / texbake_seconds})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def bench_preview(quick: bool) -> dict:
+    from texbake.errors import PreviewUnavailableError
+    from texbake.pipeline import bake_scene
+    from texbake.preview.run import _render_job, jobs_from_scene
+    from texbake.scene import load_scene
+
+    repo = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        text = (repo / "configs" / "demo.yaml").read_text().replace("output: ../build/demo", f"output: {folder}")
+        text = text.replace("../data/", f"{repo / 'data'}/")
+        scene_path = folder / "demo.yaml"
+        scene_path.write_text(text)
+        scene = load_scene(scene_path)
+        bake_scene(scene)
+        size = (64, 64) if quick else scene.preview_size
+        rows = []
+        try:
+            for job in jobs_from_scene(scene):
+                _render_job(job, size)
+                seconds = median_time(lambda: _render_job(job, size), 3, 0)
+                rows.append({"effect": job.type, "size": f"{size[0]}x{size[1]}", "seconds": seconds})
+        except PreviewUnavailableError as exc:
+            return {"renders": [], "note": str(exc)}
+        from texbake.preview import gl
+
+        return {"renders": rows, "renderer": gl.renderer_string()}
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _fmt(value, digits=3):
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def _table(rows, columns):
+    lines = ["| " + " | ".join(title for title, _ in columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(row.get(key)) for _, key in columns) + " |")
+    return "\n".join(lines)
+
+
+def write_report(results: dict, folder: Path) -> None:
+    """Markdown tables, the JSON, and the error-vs-time plot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "accuracy-vs-time.json").write_text(json.dumps(results, indent=2, sort_keys=True, default=str) + "\n")
+    m = results["machine"]
+    parts = [
+        "# What accuracy costs in time",
+        "",
+        f"Generated by `benchmarks/accuracy_vs_time.py{' --quick' if results['quick'] else ''}` "
+        f"(`texbake bench`) on {m['cpu']} ({m['cores']} cores, numba threads {m['numba_threads']}), "
+        f"Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}. Times are medians after warm-up.",
+        "",
+        "## Cube maps: error against a converged reference",
+        "",
+        "Reference: texel means of the panorama over each footprint (nearest-sampled at "
+        f"{results['cube_supersample']}x the face size, averaged down by solid angle). "
+        "rel RMS is solid-angle weighted; rel max is relative to the largest reference value.",
+        "",
+        _table(results["cube"]["accuracy"], [("panorama", "panorama"), ("face size", "size"), ("method", "method"),
+                                             ("seconds", "seconds"), ("rel RMS", "rel_rms"), ("rel max", "rel_max")]),
+        "",
+        "### Storage formats (area-filtered sharp panorama, face W/4)",
+        "",
+        _table(results["cube"]["formats"], [("format", "format"), ("rel RMS", "rel_rms"), ("rel max", "rel_max"),
+                                            ("KTX2 bytes", "bytes")]),
+    ]
+    if results["cube"]["speed"]:
+        parts += ["", "### Speed: 4096x2048 RGB float -> 6 x 1024^2", "",
+                  _table(results["cube"]["speed"], [("case", "case"), ("seconds", "seconds"),
+                                                    ("area / bilinear", "vs_bilinear"),
+                                                    ("py360convert / texbake bilinear", "texbake_bilinear_speedup"),
+                                                    ("peak MiB", "peak_memory_mib")])]
+        for row in results["cube"]["speed"]:
+            if "stages" in row:
+                parts.append(f"- {row['case']}: " + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items()))
+    parts += ["", f"Peers: {results['cube']['peers']}", "",
+              "## noise3d", "",
+              _table(results["noise"]["octaves"], [("noise", "noise"), ("octaves", "octaves"),
+                                                   ("ns / sample / octave", "ns_per_sample"), ("seconds", "seconds"),
+                                                   ("max |f32 - f64| accumulation", "float32_vs_float64_max")]),
+              "",
+              _table(results["noise"]["throughput"], [("case", "case"), ("M samples/s", "msamples_per_s"),
+                                                      ("ms", "ms")]),
+              "",
+              f"Tiling check (mean |step| of every slice, 3 axes): {results['noise']['tiling_check_seconds'] * 1e3:.2f} ms. "
+              f"Peers: {results['noise']['peers']}",
+              "",
+              "## normalmap: angular error against the analytic normal", "",
+              f"Height {results['normalmap']['size']}^2, sin x cos field plus noise of 0.2% of its amplitude, "
+              "strength 60 (slopes up to ~30 deg).",
+              "",
+              _table(results["normalmap"]["accuracy"], [("input", "input"), ("kernel", "kernel"),
+                                                        ("mean deg", "mean_deg"), ("p99 deg", "p99_deg"),
+                                                        ("seconds", "seconds")]),
+              "",
+              f"Renormalised mip chain: {results['normalmap']['mip_chain_seconds'] * 1e3:.1f} ms. Kernel: "
+              + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in results["normalmap"]["kernel_seconds"].items())]
+    if results["normalmap"]["process"]:
+        parts += ["", _table(results["normalmap"]["process"], [("case", "case"), ("seconds", "seconds"),
+                                                               ("nvcompress / texbake", "texbake_speedup"),
+                                                               ("note", "note")])]
+    parts += ["", "## preview (llvmpipe)", "",
+              _table(results["preview"].get("renders", []), [("effect", "effect"), ("size", "size"),
+                                                             ("seconds", "seconds")]),
+              "", f"Renderer: {results['preview'].get('renderer', results['preview'].get('note'))}", "",
+              "![error vs time](accuracy-vs-time.png)", ""]
+    (folder / "accuracy-vs-time.md").write_text("\n".join(parts))
+    _plot(results, folder / "accuracy-vs-time.png")
+
+
+def _plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    markers = {"texbake nearest": "s", "texbake bilinear": "o", "texbake area": "^", "py360convert e2c bilinear": "x"}
+    for row in results["cube"]["accuracy"]:
+        colour = "tab:blue" if row["panorama"] == "smooth" else "tab:red"
+        axes[0].scatter(row["seconds"], row["rel_rms"], marker=markers.get(row["method"], "."), color=colour)
+    for method, marker in markers.items():
+        axes[0].scatter([], [], marker=marker, color="grey", label=method)
+    axes[0].set(xscale="log", yscale="log", xlabel="seconds", ylabel="relative RMS error",
+                title="cube (blue smooth, red sharp panorama)")
+    axes[0].legend(fontsize=7)
+    kernel_markers = {"central": "o", "sobel": "s", "scharr": "^", "prewitt": "D"}
+    colours = {"float": "tab:green", "16-bit": "tab:blue", "8-bit": "tab:red"}
+    for row in results["normalmap"]["accuracy"]:
+        axes[1].scatter(row["seconds"], row["mean_deg"], marker=kernel_markers[row["kernel"]], color=colours[row["input"]])
+    for kernel, marker in kernel_markers.items():
+        axes[1].scatter([], [], marker=marker, color="grey", label=kernel)
+    axes[1].set(xscale="log", yscale="log", xlabel="seconds", ylabel="mean angular error (deg)",
+                title="normalmap (green float, blue 16-bit, red 8-bit input)")
+    axes[1].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def run(quick: bool = False, output=None) -> dict:
+    """Run every section and write the report; returns the results."""
+    results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
+    for name, section in (("cube", bench_cube), ("noise", bench_noise), ("normalmap", bench_normalmap),
+                          ("preview", bench_preview)):
+        start = time.perf_counter()
+        results[name] = section(quick)
+        print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    write_report(results, Path(output) if output else Path(__file__).resolve().parents[1] / "docs")
+    return results
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes, no whole-process peers (CI)")
+    parser.add_argument("-o", "--output", help="output folder (default docs/)")
+    args = parser.parse_args(argv)
+    run(args.quick, args.output)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -105,6 +105,19 @@ def _prefix_at(prefix, row, x, width, c):
     return turns * prefix[row, width, c] + lo + frac * (prefix[row, i + 1, c] - lo)
 
 
+@numba.njit(cache=True, inline="always")
+def _position(x, width):
+    """(whole turns, index, fraction) of a row position x in pixels, for prefix lookups."""
+    turns = 0.0
+    if x < 0.0 or x >= width:
+        turns = math.floor(x / width)
+        x -= turns * width
+    i = int(x)
+    if i >= width:
+        i = width - 1
+    return turns, i, x - i
+
+
 @numba.njit(cache=True)
 def _footprint(pano, prefix, u, v, width_px, out):
     height, width, channels = pano.shape
@@ -120,10 +133,15 @@ def _footprint(pano, prefix, u, v, width_px, out):
         if wy == 0.0:
             continue
         row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
-        x0 = x + shift - half
-        x1 = x + shift + half
+        t0, i0, f0 = _position(x + shift - half, width)
+        t1, i1, f1 = _position(x + shift + half, width)
+        scale = wy / width_px
         for c in range(channels):
-            out[c] += wy * (_prefix_at(prefix, row, x1, width, c) - _prefix_at(prefix, row, x0, width, c)) / width_px
+            lo = prefix[row, i0, c]
+            hi = prefix[row, i1, c]
+            low = t0 * prefix[row, width, c] + lo + f0 * (prefix[row, i0 + 1, c] - lo)
+            high = t1 * prefix[row, width, c] + hi + f1 * (prefix[row, i1 + 1, c] - hi)
+            out[c] += scale * (high - low)
 
 
 @numba.njit(cache=True)
@@ -347,6 +365,88 @@ def _gather(pano, u_table, v_table, u_shift, mode, out):
                                       + w10 * pano[y0 + 1, x0, c] + w11 * pano[y0 + 1, x1, c])
 
 
+@numba.njit(cache=True)
+def _tabulated_subsample(pano, prefix, u_table, v_table, face, jj, ii, a, b, step, u_shift, value):
+    """Footprint sample at a tabulated sub-texel centre; returns its solid-angle weight."""
+    height, width, channels = pano.shape
+    u = u_table[face, jj, ii] + u_shift
+    u -= math.floor(u)
+    v = v_table[face, jj, ii]
+    r2 = 1.0 + a * a + b * b
+    weight = 1.0 / (r2 * math.sqrt(r2))
+    angular = math.sqrt(weight) * step
+    # rotation about +Y keeps latitude, so sin(theta) comes from the latitude row v
+    sin_theta = math.sin(math.pi * v)
+    ring = 2.0 * math.pi * sin_theta
+    width_px = angular * width / ring if angular < ring else float(width)
+    width_px = min(max(width_px, 1.0), float(width))
+    _footprint(pano, prefix, u, v, width_px, value)
+    return weight
+
+
+@numba.njit(parallel=True, cache=True)
+def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half,
+                    u1, v1, u2, v2, u_shift, refine, out):
+    height, width, channels = pano.shape
+    row_angle = math.pi / height
+    for task in numba.prange(6 * size):
+        face = task // size
+        j = task - face * size
+        b0 = j * scale + offset
+        value = np.empty(channels)
+        acc = np.empty(channels)
+        for i in range(size):
+            a0 = i * scale + offset
+            jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
+            k = int(math.ceil(2.0 * half * jac0 / row_angle - 1e-9))
+            k = max(2, min(k, MAX_SUBSAMPLES))
+            if k > 2:
+                lo, hi = _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u,
+                                axis_v, 2, value, acc)
+            else:
+                # k = 2: the four sub-texel centres are the texel centres of the 2N cube
+                step = half
+                for c in range(channels):
+                    acc[c] = 0.0
+                weight_sum = 0.0
+                lo = np.inf
+                hi = -np.inf
+                for sj in range(2):
+                    for si in range(2):
+                        weight = _tabulated_subsample(pano, prefix, u2, v2, face, 2 * j + sj, 2 * i + si,
+                                                      a0 - half + (si + 0.5) * step, b0 - half + (sj + 0.5) * step,
+                                                      step, u_shift, value)
+                        total = 0.0
+                        for c in range(channels):
+                            acc[c] += weight * value[c]
+                            total += value[c]
+                        lo = min(lo, total)
+                        hi = max(hi, total)
+                        weight_sum += weight
+                for c in range(channels):
+                    acc[c] /= weight_sum
+            coarse = refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
+            contrast = coarse and hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
+            if coarse and not contrast:
+                u = u1[face, j, i] + u_shift
+                u -= math.floor(u)
+                v = v1[face, j, i]
+                angular = 2.0 * half * jac0 * 1.5
+                ring = 2.0 * math.pi * math.sin(math.pi * v)
+                width_px = angular * width / ring if angular < ring else float(width)
+                width_px = min(width_px + 2.0, float(width))
+                around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
+                estimate = 0.0
+                for c in range(channels):
+                    estimate += acc[c]
+                contrast = abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
+            if contrast:
+                _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
+                       major, axis_u, axis_v, 3, value, acc)
+            for c in range(channels):
+                out[face, j, i, c] = acc[c]
+
+
 _TABLES = {}
 MAX_CACHED_TABLES = 4
 
@@ -428,9 +528,23 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     pano64 = np.ascontiguousarray(pano, dtype=np.float32)
     if out is None:
         out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
-    shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id) if mode < 2 else None
-    if shift is not None:
-        layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
+    shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id)
+    layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
+    if shift is not None and mode == 2 and density == 1.0 and size > 1:
+        if prefix is None:
+            prefix = row_prefix_sums(pano64)
+        theta = np.linspace(0.0, np.pi, pano.shape[0] + 1)
+        row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
+        u1, v1 = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
+        # the 2N grid's texel centres are the sub-texel centres at k = 2
+        u2, v2 = uv_tables(2 * size, preset_id, layout_key + ("half",), major, axis_u, axis_v, scale / 2,
+                           offset - scale / 4, )
+        _area_tabulated(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, np.float64),
+                        np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
+                        np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half),
+                        u1, v1, u2, v2, shift, int(refine), out)
+        return out
+    if shift is not None and mode < 2:
         u_table, v_table = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
         _gather(pano64, u_table, v_table, shift, mode, out)
         return out

@@ -165,7 +165,7 @@ def test_one_failing_asset_does_not_stop_the_others(inputs):
         ("output: out\nassets:\n  a: {type: cube, input: sky.exr, sise: 8}\neffects: []\n",
          r"scene\.yaml:3: assets\.a\.sise: unknown key for a cube asset"),
         ("output: out\nassets:\n  a: {type: cube, input: sky.exr, size: big}\neffects: []\n",
-         r"scene\.yaml:3: assets\.a\.size: expected an integer, got 'big'"),
+         r"scene\.yaml:3: assets\.a\.size: expected a positive integer face size or auto, got 'big'"),
         ("output: out\nassets:\n  a: {type: cube, input: sky.exr, mips: 3}\neffects: []\n",
          r"scene\.yaml:3: assets\.a\.mips: expected true or false"),
         ("output: out\nassets:\n  a: {type: cube, input: sky.exr,\n      filter: sharp}\neffects: []\n",

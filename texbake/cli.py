@@ -78,7 +78,7 @@ def _options_to_spec(spec_name: str, options: dict):
 
 
 @main.command()
-@click.argument("input", type=click.Path(dir_okay=True))
+@click.argument("input", type=click.Path(dir_okay=True, readable=False))
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (cube, mips) or .exr (envmap=cube).")
 @click.option("--size", type=str, default=None, help="Face size N (default: power of two nearest W/pi).")
 @click.option("--filter", "filter_", type=str, default=None, help="nearest | bilinear | area (default area).")
@@ -135,7 +135,7 @@ def noise3d(output, noise, size, period, fractal, octaves, lacunarity, gain, see
 
 
 @main.command()
-@click.argument("height", type=click.Path(dir_okay=True))
+@click.argument("height", type=click.Path(dir_okay=True, readable=False))
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output .png (8/16-bit), .exr or .ktx2.")
 @click.option("--kernel", type=str, default=None, help="central | sobel (default) | scharr | prewitt.")
 @click.option("--strength", type=str, default=None, help="Height units per texel (default 1).")
@@ -172,7 +172,7 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
 
 
 @main.command()
-@click.argument("file", type=click.Path(dir_okay=True))
+@click.argument("file", type=click.Path(dir_okay=True, readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @_guarded
 def inspect(file, as_json):
@@ -188,7 +188,7 @@ def inspect(file, as_json):
 
 
 @main.command()
-@click.argument("scene", type=click.Path(dir_okay=True))
+@click.argument("scene", type=click.Path(dir_okay=True, readable=False))
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, help="Bake assets in N parallel processes.")
 @click.option("--dry-run", is_flag=True, help="Print the plan; write nothing.")
 @click.option("--force", is_flag=True, help="Re-bake even up-to-date assets.")
@@ -246,7 +246,7 @@ def _pair(text: str, kind, option: str):
 
 
 @main.command()
-@click.argument("scene", required=False, type=click.Path(dir_okay=True))
+@click.argument("scene", required=False, type=click.Path(dir_okay=True, readable=False))
 @click.option("-o", "--output", "output_dir", type=click.Path(), default=None,
               help="Result folder (default <scene output>/preview).")
 @click.option("--size", default=None, help="Render size WxH (default from the scene, else 256x256).")

@@ -34,8 +34,8 @@ class CubeSpec:
     ----------
     input : str
         Panorama file (any format OpenImageIO reads).
-    size : int
-        Face size N; 0 picks the matched size for the input.
+    size : int or 'auto'
+        Face size N; ``auto`` (default) picks the matched size for the input.
     filter : str
         ``nearest``, ``bilinear`` or ``area`` (default).
     latlong : str
@@ -59,7 +59,7 @@ class CubeSpec:
     """
 
     input: str = ""
-    size: int = 0
+    size: object = "auto"
     filter: str = "area"
     latlong: str = "openexr"
     yaw: float = 0.0
@@ -80,10 +80,18 @@ class CubeSpec:
                 setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
-        if not isinstance(self.size, int) or isinstance(self.size, bool) or self.size < 0:
-            raise ConfigError(f"size: expected a positive integer face size (or 0 for the matched size), got {self.size!r}")
-        if self.size > MAX_FACE_SIZE:
-            raise ConfigError(f"size: face size {self.size} exceeds the GL limit {MAX_FACE_SIZE}")
+        if self.size != "auto":
+            if isinstance(self.size, bool) or not isinstance(self.size, (int, float, str)):
+                raise ConfigError(f"size: expected a positive integer face size or auto, got {self.size!r}")
+            try:
+                number = float(self.size)
+            except ValueError:
+                raise ConfigError(f"size: expected a positive integer face size or auto, got {self.size!r}") from None
+            if not number.is_integer() or number < 1:
+                raise ConfigError(f"size: expected a positive integer face size or auto, got {self.size!r}")
+            self.size = int(number)
+            if self.size > MAX_FACE_SIZE:
+                raise ConfigError(f"size: face size {self.size} exceeds the GL limit {MAX_FACE_SIZE}")
         if not math.isfinite(float(self.yaw)):
             raise ConfigError(f"yaw: expected a finite angle in degrees, got {self.yaw!r}")
         parse_memory(self.max_memory)
@@ -156,11 +164,13 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
 
 
 def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str) -> int:
-    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering) and prefix sums."""
+    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering), the
+    cached (u, v) tables (N, and 2N for area) and the area filter's prefix sums."""
     faces = 6 * size * size * 3
     total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
+    total += 6 * size * size * 8
     if filter_name == "area":
-        total += height * (width + 1) * 3 * 8
+        total += height * (width + 1) * 3 * 8 + 6 * 4 * size * size * 8
     return int(total + width * height * 3 * 4)
 
 
@@ -190,7 +200,7 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx", prefix: np.ndarr
     if layout not in CUBE_LAYOUTS:
         raise ConfigError(f"layout: expected one of {CUBE_LAYOUTS}, got {layout!r}")
     height, width = pano.shape[:2]
-    size = spec.size or matched_size(width)
+    size = matched_size(width) if spec.size == "auto" else spec.size
     want_mips = spec.mips and layout == "ktx"
     check_memory(estimate_memory(width, height, size, want_mips, spec.filter), parse_memory(spec.max_memory),
                  f"a {size}x{size} cube from a {width}x{height} panorama")

@@ -33,6 +33,45 @@ def temporary_path(target: Path) -> Path:
     return target.with_name(f".{target.stem}{TMP_MARKER}{os.getpid()}{target.suffix}")
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(target: Path) -> list:
+    """Delete temporaries of ``target`` left by killed runs (their writer PID is gone).
+
+    A SIGKILL cannot be cleaned up by the process that received it, so the next run
+    that writes the same target does it.
+
+    Parameters
+    ----------
+    target : pathlib.Path
+        The output path.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files removed.
+    """
+    removed = []
+    prefix = f".{target.stem}{TMP_MARKER}"
+    if not target.parent.is_dir():
+        return removed
+    for candidate in target.parent.glob(f"{prefix}*{target.suffix}"):
+        pid_text = candidate.name[len(prefix):len(candidate.name) - len(target.suffix)]
+        if pid_text.isdigit() and (int(pid_text) == os.getpid() or not _pid_alive(int(pid_text))):
+            with contextlib.suppress(OSError):
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
+
+
 def prepare_output(target, inputs=()) -> Path:
     """Validate an output path and create its directory.
 
@@ -67,8 +106,11 @@ def prepare_output(target, inputs=()) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{path.parent}: cannot create output directory ({exc.strerror or exc})") from None
+    if not path.parent.is_dir():
+        raise OutputError(f"{path.parent}: output directory is not a directory")
     if not os.access(path.parent, os.W_OK):
         raise OutputError(f"{path.parent}: output directory is not writable")
+    remove_stale_temporaries(path)
     return path
 
 

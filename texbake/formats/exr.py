@@ -38,11 +38,18 @@ _CHANNEL_NAMES = {1: ("Y",), 2: ("R", "G"), 3: ("R", "G", "B"), 4: ("R", "G", "B
 COMPRESSIONS = ("zip", "piz", "none")
 
 
+#: Largest EXR the reader accepts (pixels per side): damaged headers claiming huge
+#: data windows are refused by OpenEXR before it allocates.
+MAX_EXR_SIDE = 65536
+
+
 def _openexr():
     try:
         import OpenEXR
     except ImportError:  # pragma: no cover - declared dependency
         raise OutputError("EXR support needs OpenEXR: pip install OpenEXR") from None
+    OpenEXR.setMaxImageSize(MAX_EXR_SIDE, MAX_EXR_SIDE)
+    OpenEXR.setMaxTileSize(MAX_EXR_SIDE, MAX_EXR_SIDE)
     return OpenEXR
 
 
@@ -128,6 +135,9 @@ def write_exr(texture: Texture, path, *, pixel_type: str = "half", compression: 
 def read_exr(path) -> Texture:
     """Read an EXR written by texbake (or any scanline EXR) into a Texture.
 
+    Decoding goes through OpenImageIO, which reports damaged pixel data as an error
+    (the OpenEXR Python binding only prints a warning and returns what it got).
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -145,30 +155,43 @@ def read_exr(path) -> Texture:
     FormatError
         If the file is not a readable EXR or its layout attributes are inconsistent.
     """
-    OpenEXR = _openexr()
+    import OpenImageIO as oiio
+
+    from .image import oiio_error
+
     p = check_readable(path)
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        raise FormatError(f"{p}: not a readable EXR file ({oiio_error() or 'unknown format'})")
     try:
-        handle = OpenEXR.File(str(p), separate_channels=True)
-        header = handle.header()
-        planes = {name: channel.pixels for name, channel in handle.channels().items()}
-    except Exception as exc:
-        raise FormatError(f"{p}: not a readable EXR file ({str(exc).splitlines()[0] if str(exc) else 'corrupt'})") from None
-    names = set(planes)
+        spec = inp.spec()
+        if inp.format_name() != "openexr":
+            raise FormatError(f"{p}: not an EXR file (OpenImageIO sees {inp.format_name()})")
+        if not (0 < spec.width <= MAX_EXR_SIDE and 0 < spec.height <= MAX_EXR_SIDE):
+            raise FormatError(f"{p}: EXR data window {spec.width}x{spec.height} is out of range")
+        names = list(spec.channelnames)
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        error = oiio_error(inp)
+        if pixels is None or error:
+            raise FormatError(f"{p}: damaged EXR pixel data ({error or 'decode failed'})")
+        attributes = {a.name: a.value for a in spec.extra_attribs}
+    finally:
+        inp.close()
+    image = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     for candidate in (_CHANNEL_NAMES[4], _CHANNEL_NAMES[3], _CHANNEL_NAMES[2], _CHANNEL_NAMES[1]):
-        if set(candidate) <= names:
-            order = candidate
+        if set(candidate) <= set(names):
+            image = np.stack([image[..., names.index(n)] for n in candidate], axis=-1)
             break
     else:
         raise FormatError(f"{p}: EXR channels {sorted(names)} are not Y, RG, RGB or RGBA")
-    image = np.stack([np.asarray(planes[n], dtype=np.float32) for n in order], axis=-1)
     if not np.isfinite(image).all():
         raise FormatError(f"{p}: EXR holds {int((~np.isfinite(image)).sum())} NaN/Inf values")
-    metadata = {k[len("texbake:"):]: str(v) for k, v in header.items() if str(k).startswith("texbake:")}
+    metadata = {k[len("texbake:"):]: str(v) for k, v in attributes.items() if str(k).startswith("texbake:")}
     semantic = metadata.pop("semantic", "color")
     colorspace = metadata.pop("colorspace", "linear")
-    envmap = header.get("envmap")
+    texture_format = str(attributes.get("textureformat", ""))
     height, width = image.shape[:2]
-    if envmap is not None and int(envmap) == int(OpenEXR.ENVMAP_CUBE):
+    if texture_format == "CubeFace Environment":
         if height != 6 * width:
             raise FormatError(f"{p}: envmap=cube image is {width}x{height}, expected N x 6N")
         metadata["cube_convention"] = "openexr"
@@ -184,7 +207,7 @@ def read_exr(path) -> Texture:
         levels = [image.reshape(depth, height // depth, width, image.shape[-1])]
         kind = "volume"
     else:
-        if envmap is not None and int(envmap) == int(OpenEXR.ENVMAP_LATLONG):
+        if texture_format == "LatLong Environment":
             metadata["envmap"] = "latlong"
         levels = [image]
         kind = "2d"

@@ -60,6 +60,17 @@ def read_file_bytes(path) -> bytes:
         raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
 
 
+def oiio_error(source=None) -> str:
+    """OpenImageIO's pending error text, first line, never raising (garbage bytes in a
+    damaged header can make the message undecodable)."""
+    try:
+        text = (source.geterror() if source is not None else _oiio().geterror()) or ""
+    except Exception:  # UnicodeDecodeError from a corrupt header, or a dead handle
+        return "undecodable error message (corrupt header)"
+    lines = text.strip().splitlines()
+    return lines[0] if lines else ""
+
+
 def _oiio():
     try:
         import OpenImageIO as oiio
@@ -99,17 +110,15 @@ def read_image(path, role: str = "color"):
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(p))
     if inp is None:
-        message = oiio.geterror().strip().splitlines()
-        raise InputError(f"{p}: cannot read image ({message[0] if message else 'unknown format'})")
+        raise InputError(f"{p}: cannot read image ({oiio_error() or 'unknown format'})")
     try:
         spec = inp.spec()
         if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
             raise InputError(f"{p}: image has no pixels ({spec.width}x{spec.height}x{spec.nchannels})")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-        error = inp.geterror() if hasattr(inp, "geterror") else ""
+        error = oiio_error(inp)
         if pixels is None or error:
-            detail = (error or oiio.geterror() or "truncated or corrupt").strip().splitlines()
-            raise InputError(f"{p}: cannot decode image ({detail[0] if detail else 'truncated or corrupt'})")
+            raise InputError(f"{p}: cannot decode image ({error or oiio_error() or 'truncated or corrupt'})")
         fmt = str(spec.format)
         source_space = str(spec.getattribute("oiio:ColorSpace") or "")
         names = list(spec.channelnames)
@@ -153,7 +162,7 @@ def read_image_metadata(path) -> dict:
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(p))
     if inp is None:
-        raise InputError(f"{p}: cannot read image ({oiio.geterror().strip()})")
+        raise InputError(f"{p}: cannot read image ({oiio_error()})")
     try:
         spec = inp.spec()
         out = {}
@@ -196,11 +205,11 @@ def write_image(path, data: np.ndarray, metadata: dict | None = None) -> None:
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
-            raise OutputError(f"{path}: no image writer for this extension ({oiio.geterror().strip()})")
+            raise OutputError(f"{path}: no image writer for this extension ({oiio_error()})")
         try:
             if not out.open(str(tmp), spec):
-                raise OutputError(f"{path}: cannot open for writing ({out.geterror().strip()})")
+                raise OutputError(f"{path}: cannot open for writing ({oiio_error(out)})")
             if not out.write_image(np.ascontiguousarray(data)):
-                raise OutputError(f"{path}: cannot write pixels ({out.geterror().strip()})")
+                raise OutputError(f"{path}: cannot write pixels ({oiio_error(out)})")
         finally:
             out.close()

@@ -421,7 +421,17 @@ def read_ktx2(path) -> Texture:
     """
     from .image import read_file_bytes
 
-    payload = read_file_bytes(path)
+    return decode_ktx2(read_file_bytes(path), path)
+
+
+def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:
+    """Validate and decode KTX2 bytes into a Texture (see :func:`read_ktx2`).
+
+    Raises
+    ------
+    FormatError
+        If the bytes break a structural rule or cannot be decoded.
+    """
     info = parse_ktx2(payload, path)
     fmt = get_format(info.format_name)
     decompressor = None

@@ -370,15 +370,18 @@ def _normal_process() -> list:
 
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
-        rng = np.random.default_rng(5)
-        height = (rng.random((2048, 2048)) * 65535).astype(np.uint16)
+        # a realistic height field: the demo rock (16-bit, tileable) repeated to 2048^2
+        from texbake.formats.image import read_image
+
+        rock, _ = read_image(Path(__file__).resolve().parents[1] / "data" / "rock_height.png", role="data")
+        height = np.rint(np.tile(rock[..., 0], (8, 8)) * 65535).astype(np.uint16)
         src = folder / "h.png"
         write_image(src, height[..., None])
         rows = []
         ours = [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.png")]
         subprocess.run(ours, check=True, capture_output=True)
         texbake_seconds = median_time(lambda: subprocess.run(ours, check=True, capture_output=True), 3, 0)
-        rows.append({"case": "texbake normalmap 2048^2 16-bit PNG -> rgba8 PNG (whole process)",
+        rows.append({"case": "texbake normalmap 2048^2 16-bit PNG (tiled demo rock) -> rgba8 PNG (whole process)",
                      "seconds": texbake_seconds})
         nvcompress = shutil.which("nvcompress")
         if nvcompress is None:
@@ -543,6 +546,43 @@ def _plot(results, path):
     plt.close(figure)
 
 
+def summary_table(results: dict) -> str:
+    """The README's summary: one line per headline measurement, with the machine."""
+    m = results["machine"]
+    lines = [f"Measured by `texbake bench` on {m['cpu']}, {m['cores']} cores, numba {m['numba']} "
+             f"({'quick' if results['quick'] else 'full'} run).", "",
+             "| what | error | time |", "|---|---|---|"]
+    for row in results["cube"]["accuracy"]:
+        if "W/4" in row["size"] and row["panorama"] == "sharp":
+            lines.append(f"| cube {row['method']}, sharp panorama, face {row['size']} | rel RMS {row['rel_rms']:.3g} "
+                         f"| {row['seconds'] * 1e3:.3g} ms |")
+    for row in results["cube"]["speed"]:
+        if row.get("seconds") is not None and "CLI" not in row["case"]:
+            lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {row['seconds']:.3g} s |")
+    for row in results["noise"]["throughput"]:
+        value = f"{row['msamples_per_s']:.3g} M samples/s" if "msamples_per_s" in row else f"{row['ms']:.3g} ms"
+        lines.append(f"| noise3d: {row['case']} | | {value} |")
+    for row in results["normalmap"]["accuracy"]:
+        if row["kernel"] in ("central", "sobel"):
+            lines.append(f"| normalmap {row['kernel']}, {row['input']} input | mean {row['mean_deg']:.3g} deg, "
+                         f"p99 {row['p99_deg']:.3g} deg | {row['seconds'] * 1e3:.3g} ms |")
+    for row in results["normalmap"]["process"]:
+        if row.get("seconds") is not None:
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
+    return "\n".join(lines)
+
+
+def update_readme(results: dict, readme: Path) -> None:
+    """Replace the block after ``<!-- bench-summary -->`` (up to the plot) with the summary."""
+    text = readme.read_text()
+    marker = "<!-- bench-summary -->"
+    if marker not in text:
+        return
+    head, tail = text.split(marker, 1)
+    rest = tail[tail.index("![error vs time]"):] if "![error vs time]" in tail else tail
+    readme.write_text(head + marker + "\n\n" + summary_table(results) + "\n\n" + rest)
+
+
 def run(quick: bool = False, output=None) -> dict:
     """Run every section and write the report; returns the results."""
     results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
@@ -551,7 +591,10 @@ def run(quick: bool = False, output=None) -> dict:
         start = time.perf_counter()
         results[name] = section(quick)
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
-    write_report(results, Path(output) if output else Path(__file__).resolve().parents[1] / "docs")
+    repo = Path(__file__).resolve().parents[1]
+    write_report(results, Path(output) if output else repo / "docs")
+    if output is None:
+        update_readme(results, repo / "README.md")
     return results
 
 

@@ -176,13 +176,13 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     biased = spec.format in ("rgba8", "rgba16", "rg8")
     stored = []
     for level in levels:
-        xyz = level[..., :3].astype(np.float64)
-        alpha = level[..., 3:4] if level.shape[-1] == 4 else np.ones(level.shape[:2] + (1,))
-        value = xyz * 0.5 + 0.5 if biased else xyz
+        xyz = level[..., :3]
+        value = xyz * np.float32(0.5) + np.float32(0.5) if biased else xyz
         if channels == 2:
-            stored.append(value[..., :2].astype(np.float32))
+            stored.append(np.ascontiguousarray(value[..., :2]))
         else:
-            stored.append(np.concatenate([value, alpha], axis=-1).astype(np.float32))
+            alpha = level[..., 3:4] if level.shape[-1] == 4 else np.ones(level.shape[:2] + (1,), np.float32)
+            stored.append(np.concatenate([value, alpha], axis=-1))
     metadata = {
         "convention": spec.convention,
         "kernel": spec.kernel,
@@ -193,9 +193,8 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     }
     if channels == 2:
         metadata["z"] = "sqrt(max(0, 1 - x^2 - y^2))"
-    slope = np.degrees(np.arccos(np.clip(normals[..., 2].astype(np.float64), -1.0, 1.0)))
     facts = {"strength": strength, "kernel": spec.kernel, "convention": spec.convention,
-             "max_slope_degrees": float(slope.max()), "mean_slope_degrees": float(slope.mean())}
+             "max_slope_degrees": float(np.degrees(np.arccos(np.clip(float(normals[..., 2].min()), -1.0, 1.0))))}
     return Texture("2d", stored, semantic="normal", colorspace="linear", metadata=metadata), facts
 
 

@@ -225,18 +225,21 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
     ConfigError
         If ``overflow='error'`` and a value is out of range.
     """
-    x = fit_channels(np.asarray(values, dtype=np.float64), fmt.channels, fmt.name)
     stats = EncodeStats()
     if fmt.encoding in ("unorm", "srgb"):
-        stats.clamped = int(((x < 0.0) | (x > 1.0)).sum())
-        stats.negative = int((x < 0.0).sum())
-        x = np.clip(x, 0.0, 1.0)
+        # float64 so values exactly halfway between codes round the same way everywhere
+        x = fit_channels(np.array(values, dtype=np.float64), fmt.channels, fmt.name)
+        negative = x < 0.0
+        stats.negative = int(np.count_nonzero(negative))
+        stats.clamped = stats.negative + int(np.count_nonzero(x > 1.0))
+        np.clip(x, 0.0, 1.0, out=x)
         if fmt.encoding == "srgb":
-            x = x.copy()
             x[..., :3] = srgb_encode(x[..., :3])
-        top = 255.0 if fmt.type_size == 1 else 65535.0
-        data = np.rint(x * top).astype(fmt.component_dtype)
-    elif fmt.encoding == "sfloat":
+        x *= 255.0 if fmt.type_size == 1 else 65535.0
+        data = np.rint(x, out=x).astype(fmt.component_dtype)
+        return data, stats
+    x = fit_channels(np.asarray(values, dtype=np.float64), fmt.channels, fmt.name)
+    if fmt.encoding == "sfloat":
         if fmt.type_size == 2:
             over = np.abs(x) > HALF_MAX
             stats.clamped = int(over.sum())

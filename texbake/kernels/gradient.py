@@ -46,7 +46,9 @@ def _index(i, n, wrap):
     return min(max(i, 0), n - 1)
 
 
-@numba.njit(parallel=True, cache=True)
+# fastmath: the height is validated finite and the kernel has no reductions, so the
+# result does not depend on the thread count; it lets LLVM vectorise the row loop.
+@numba.njit(parallel=True, cache=True, fastmath=True)
 def _normals(height, smooth, gain, strength, green_sign, wrap, out):
     rows, cols = height.shape
     s0, s1, s2 = smooth[0], smooth[1], smooth[2]
@@ -65,12 +67,13 @@ def _normals(height, smooth, gain, strength, green_sign, wrap, out):
             nx = -strength * (gx / gain)
             ny = green_sign * strength * (grow / gain)
             nz = 1.0
-            # Scale by the largest component first so 1e20 slopes neither overflow nor
-            # flush the z term to zero.
-            m = max(abs(nx), abs(ny), 1.0)
-            nx /= m
-            ny /= m
-            nz /= m
+            m = max(abs(nx), abs(ny))
+            if m > 1e100:
+                # Scale by the largest component first so huge slopes neither overflow
+                # nor flush the z term to zero.
+                nx /= m
+                ny /= m
+                nz /= m
             inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
             out[r, c, 0] = nx * inv
             out[r, c, 1] = ny * inv

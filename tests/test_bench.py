@@ -1,0 +1,73 @@
+"""The benchmark's error metrics on known answers, and `texbake bench --quick` end to end."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "accuracy_vs_time.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("accuracy_vs_time", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_relative_rms_of_a_known_offset(bench):
+    reference = np.full((6, 4, 4, 3), 2.0)
+    weights = np.linspace(0.5, 1.5, 16).reshape(1, 4, 4, 1)
+    assert bench.weighted_relative_rms(reference + 0.1, reference, weights) == pytest.approx(0.05)
+    assert bench.weighted_relative_rms(reference, reference, weights) == 0.0
+    # two texels of 2.0 with weights 1 and 3, an error of 1 on the heavy one:
+    # sqrt(3 * 1) / sqrt(1 * 4 + 3 * 4) = sqrt(3) / 4
+    two = np.array([2.0, 2.0])
+    assert bench.weighted_relative_rms(two + [0.0, 1.0], two, np.array([1.0, 3.0])) == pytest.approx(np.sqrt(3) / 4)
+
+
+def test_relative_max_and_angles(bench):
+    assert bench.relative_max(np.array([1.0, 2.5]), np.array([1.0, 2.0])) == pytest.approx(0.25)
+    a = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    b = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 2.0]])
+    np.testing.assert_allclose(bench.angle_errors_degrees(a, b), [90.0, 0.0], atol=1e-12)
+
+
+def test_cube_reference_of_a_constant_is_the_constant(bench):
+    pano = np.full((16, 32, 3), 0.75, np.float32)
+    np.testing.assert_allclose(bench.cube_reference(pano, 4, 4), 0.75, rtol=1e-6)
+
+
+def test_cmft_copy_is_the_same_environment(bench):
+    from texbake import conventions
+
+    pano = bench.smooth_panorama(32, 64)
+    copy = bench._to_cmft(pano)
+    u, v = 0.3, 0.6
+    x, y, z = conventions.openexr_uv_to_dir(u, v)
+    u2, v2 = conventions.cmft_dir_to_uv(x, y, z)
+    col, row = int(u * 64), int(v * 32)
+    assert np.array_equal(pano[row, col], copy[int(v2 * 32), int(np.mod(u2, 1) * 64)])
+
+
+@pytest.mark.slow
+def test_bench_quick_writes_parseable_outputs(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "texbake.cli", "bench", "--quick", "-o", str(tmp_path)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((tmp_path / "accuracy-vs-time.json").read_text())
+    methods = {row["method"] for row in data["cube"]["accuracy"]}
+    assert {"texbake nearest", "texbake bilinear", "texbake area"} <= methods
+    assert all(row["rel_rms"] >= 0 and row["seconds"] > 0 for row in data["cube"]["accuracy"])
+    assert {row["format"] for row in data["cube"]["formats"]} == {"rgba32f", "rgba16f", "b10g11r11", "rgb9e5"}
+    assert {row["kernel"] for row in data["normalmap"]["accuracy"]} == {"central", "sobel", "scharr", "prewitt"}
+    assert {row["noise"] for row in data["noise"]["octaves"]} == {"perlin", "simplex"}
+    assert "pyfastnoisesimd" in data["noise"]["peers"]  # reported, even when missing
+    text = (tmp_path / "accuracy-vs-time.md").read_text()
+    assert text.startswith("# What accuracy costs in time") and "| texbake area |" in text
+    assert (tmp_path / "accuracy-vs-time.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

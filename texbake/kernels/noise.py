@@ -90,6 +90,9 @@ def fade(t):
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
 
+_fade = numba.njit(cache=True, inline="always")(fade)
+
+
 class OctavePlan:
     """Per-octave lattice parameters derived exactly from a spec.
 
@@ -181,8 +184,8 @@ def _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx
                 z1 = z0 + 1 if z0 + 1 < pz else 0
                 ty = fy[o, y]
                 tz = fz[o, z]
-                sy = ty * ty * ty * (ty * (ty * 6.0 - 15.0) + 10.0)
-                sz = tz * tz * tz * (tz * (tz * 6.0 - 15.0) + 10.0)
+                sy = _fade(ty)
+                sz = _fade(tz)
                 w00 = (1.0 - sy) * (1.0 - sz)
                 w10 = sy * (1.0 - sz)
                 w01 = (1.0 - sy) * sz
@@ -210,7 +213,7 @@ def _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx
                             a1 += wk * gx_t[g]
                             b1 += wk * (gy_t[g] * dy + gz_t[g] * dz)
                     t = fx[o, x]
-                    sx = t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+                    sx = _fade(t)
                     value = (1.0 - sx) * (a0 * t + b0) + sx * (a1 * (t - 1.0) + b1)
                     row[x] += amp * _shape(value, fractal)
             for x in range(width):
@@ -307,9 +310,9 @@ def _perlin_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     x1 = (x0 + 1) % px
     y1 = (y0 + 1) % py
     z1 = (z0 + 1) % pz
-    sx = tx * tx * tx * (tx * (tx * 6.0 - 15.0) + 10.0)
-    sy = ty * ty * ty * (ty * (ty * 6.0 - 15.0) + 10.0)
-    sz = tz * tz * tz * (tz * (tz * 6.0 - 15.0) + 10.0)
+    sx = _fade(tx)
+    sy = _fade(ty)
+    sz = _fade(tz)
     total = 0.0
     for k in range(8):
         cxk = k & 1

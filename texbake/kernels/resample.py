@@ -248,6 +248,27 @@ def _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, ma
     return lo, hi
 
 
+@numba.njit(cache=True)
+def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc):
+    """Whether a texel's footprint holds detail its coarse sub-samples could have missed.
+
+    True when the sub-samples disagree, or when the mean over the whole footprint plus
+    one pixel of margin differs from the estimate (a small bright feature at the rim).
+    """
+    height, width, channels = pano.shape
+    if hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30:
+        return True
+    angular = 2.0 * half * jac0 * 1.5
+    ring = 2.0 * math.pi * math.sin(math.pi * v)
+    width_px = angular * width / ring if angular < ring else float(width)
+    width_px = min(width_px + 2.0, float(width))
+    around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
+    estimate = 0.0
+    for c in range(channels):
+        estimate += acc[c]
+    return abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
+
+
 @numba.njit(parallel=True, cache=True)
 def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode,
               density, refine, out):
@@ -273,10 +294,8 @@ def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, a
             # (energy-preserving) bilinear reconstruction densely, and mixing the two
             # reconstructions between neighbours would move energy.
             coarse = mode == 2 and refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
-            contrast = coarse and hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
-            if coarse and not contrast:
-                # Sub-samples can all miss a small bright feature at the footprint's rim: compare
-                # with the mean over the whole footprint plus one pixel of margin.
+            contrast = False
+            if coarse:
                 dx = major[face, 0] + a0 * axis_u[face, 0] + b0 * axis_v[face, 0]
                 dy = major[face, 1] + a0 * axis_u[face, 1] + b0 * axis_v[face, 1]
                 dz = major[face, 2] + a0 * axis_u[face, 2] + b0 * axis_v[face, 2]
@@ -284,16 +303,7 @@ def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, a
                 py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
                 pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
                 u, v = latlong_uv(preset, px, py, pz)
-                r2 = 1.0 + a0 * a0 + b0 * b0
-                angular = 2.0 * half * r2 ** -0.75 * 1.5
-                ring = 2.0 * math.pi * math.sqrt((px * px + pz * pz) / r2)
-                width_px = angular * width / ring if angular < ring else float(width)
-                width_px = min(width_px + 2.0, float(width))
-                around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
-                estimate = 0.0
-                for c in range(channels):
-                    estimate += acc[c]
-                contrast = abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
+                contrast = _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc)
             if contrast:
                 # High contrast inside the footprint (a sun, a sharp edge): resolve it finer.
                 _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
@@ -426,20 +436,11 @@ def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axi
                 for c in range(channels):
                     acc[c] /= weight_sum
             coarse = refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
-            contrast = coarse and hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30
-            if coarse and not contrast:
+            contrast = False
+            if coarse:
                 u = u1[face, j, i] + u_shift
-                u -= math.floor(u)
-                v = v1[face, j, i]
-                angular = 2.0 * half * jac0 * 1.5
-                ring = 2.0 * math.pi * math.sin(math.pi * v)
-                width_px = angular * width / ring if angular < ring else float(width)
-                width_px = min(width_px + 2.0, float(width))
-                around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
-                estimate = 0.0
-                for c in range(channels):
-                    estimate += acc[c]
-                contrast = abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
+                contrast = _needs_refinement(pano, prefix, u - math.floor(u), v1[face, j, i], half, jac0, row_angle,
+                                             lo, hi, acc)
             if contrast:
                 _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
                        major, axis_u, axis_v, 3, value, acc)

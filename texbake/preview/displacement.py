@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .bump import LIGHT, SHADE_GLSL, decode_settings
+from .bump import _FS, LIGHT, decode_settings
 from .common import VERSION, EffectResult, mat, sample_2d_wrap
 
 PLANE_SIZE = 2.0
@@ -37,17 +37,6 @@ void main() {
     position = in_position + in_normal * d;
     normal = in_normal; tangent = in_tangent; bitangent = in_bitangent; uv = in_uv;
     gl_Position = mvp * vec4(position, 1.0);
-}
-"""
-_FS = VERSION + """
-uniform sampler2D normal_map; uniform vec3 light; uniform vec3 eye;
-uniform int biased; uniform int channels; uniform float green_sign;
-in vec3 position; in vec3 normal; in vec3 tangent; in vec3 bitangent; in vec2 uv; out vec4 colour;
-""" + SHADE_GLSL + """
-void main() {
-    vec3 n = decode(texture(normal_map, uv));
-    vec3 world = normalize(normalize(tangent) * n.x + normalize(bitangent) * n.y + normalize(normal) * n.z);
-    colour = vec4(shade(world, normalize(eye - position)), 1.0);
 }
 """
 

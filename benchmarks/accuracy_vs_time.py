@@ -517,7 +517,12 @@ def write_report(results: dict, folder: Path) -> None:
 
 
 def _plot(results, path):
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        from texbake.errors import ConfigError
+
+        raise ConfigError("the accuracy-vs-time plot needs matplotlib: pip install -e '.[bench]'") from None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

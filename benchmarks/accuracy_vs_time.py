@@ -328,6 +328,17 @@ def bench_noise(quick: bool) -> dict:
         peers["opensimplex"] = "installed"
     simd, missing = _peer("pyfastnoisesimd")
     peers["pyfastnoisesimd"] = missing or "installed"
+    if not quick:
+        folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+        try:
+            command = [sys.executable, "-m", "texbake.cli", "noise3d", "-o", str(folder / "n.ktx2"), "--size", "256",
+                       "--period", "8", "--octaves", "4", "--format", "r8"]
+            subprocess.run(command, check=True, capture_output=True)
+            seconds = median_time(lambda: subprocess.run(command, check=True, capture_output=True), 3, 0)
+            throughput.append({"case": "CLI: texbake noise3d 256^3 fBm 4 octaves -> r8 KTX2 (whole process, s)",
+                               "ms": seconds * 1e3})
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
     return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers}
 
 

@@ -192,3 +192,33 @@ def test_no_gl_is_one_clear_line_exit_4(tmp_path):
     assert result.returncode == 4, result.stderr
     assert "headless OpenGL (EGL) unavailable" in result.stderr and "libegl1" in result.stderr
     assert result.stderr.count("\n") == 1
+
+
+def test_cli_ad_hoc_flags_render_each_effect(ctx, tmp_path):
+    import OpenEXR
+
+    from texbake.formats.image import write_image
+
+    pano = direction_panorama(32, 64)
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": pano}).write(str(tmp_path / "p.exr"))
+    y, x = np.mgrid[0:32, 0:32] / 32.0
+    write_image(tmp_path / "h.png", np.rint((0.5 + 0.3 * np.sin(2 * np.pi * x) * np.cos(2 * np.pi * y)) * 65535)
+                .astype(np.uint16)[..., None])
+    cli = [sys.executable, "-m", "texbake.cli"]
+    for args in (["cube", str(tmp_path / "p.exr"), "-o", str(tmp_path / "c.exr"), "--size", "16"],
+                 ["noise3d", "-o", str(tmp_path / "v.ktx2"), "--size", "16", "--material", "wood"],
+                 ["normalmap", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"), "--strength", "3",
+                  "--displacement", str(tmp_path / "d.exr"), "--scale", "0.2"]):
+        assert subprocess.run(cli + args, capture_output=True).returncode == 0
+    result = subprocess.run(cli + ["preview", "--cube", str(tmp_path / "c.exr"), "--volume", str(tmp_path / "v.ktx2"),
+                                   "--normal", str(tmp_path / "n.png"), "--displacement", str(tmp_path / "d.exr"),
+                                   "--lattice", "6x6:0.5x0.4", "--size", "128x96", "-o", str(tmp_path / "out"),
+                                   "--json"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert [e["effect"] for e in report["effects"]] == ["envmap", "lattice", "solid", "bump", "displacement"]
+    assert all(e["passed"] for e in report["effects"])
+    # without sources the references come from the baked files, and say so
+    assert "no source panorama" in report["effects"][0]["reference"]
+    assert report["effects"][0]["assets"] == [str(tmp_path / "c.exr")]

@@ -335,7 +335,7 @@ def bench_noise(quick: bool) -> dict:
                        "--period", "8", "--octaves", "4", "--format", "r8"]
             subprocess.run(command, check=True, capture_output=True)
             seconds = median_time(lambda: subprocess.run(command, check=True, capture_output=True), 3, 0)
-            throughput.append({"case": "CLI: texbake noise3d 256^3 fBm 4 octaves -> r8 KTX2 (whole process, s)",
+            throughput.append({"case": "CLI: texbake noise3d 256^3 fBm 4 octaves -> r8 KTX2 (whole process, ms)",
                                "ms": seconds * 1e3})
         finally:
             shutil.rmtree(folder, ignore_errors=True)

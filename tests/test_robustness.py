@@ -105,9 +105,9 @@ for name in ("pano", "height", "tex"):
         ext = {"pano": "exr", "height": "png", "tex": "ktx2"}[name]
         command = {"pano": "cube", "height": "normalmap", "tex": "inspect"}[name]
         regex = rf"{stem}_{name}\.{ext}: "
-        if command == "inspect":
+        if command == "inspect":  # inspect reports a file failing validation with exit 1
             CASES.append((f"{stem} {name}", lambda r, o, s=stem, n=name, e=ext: ["inspect", str(r / f"{s}_{n}.{e}")],
-                          EXIT_IO, regex))
+                          1, regex))
         else:
             out = ".ktx2" if command == "cube" else ".png"
             CASES.append((f"{stem} {name}", lambda r, o, s=stem, n=name, e=ext, c=command, x=out:

@@ -177,9 +177,14 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
 @_guarded
 def inspect(file, as_json):
     """Summarise a KTX2/EXR/PNG file texbake wrote; exit 1 if it fails validation."""
+    from .errors import CheckError, FormatError
     from .formats import describe_file
 
-    summary = describe_file(file)
+    try:
+        summary = describe_file(file)
+    except FormatError as exc:
+        # for inspect, a file that fails validation is the answer, not an I/O failure
+        raise CheckError(exc.message) from None
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:

@@ -1,7 +1,6 @@
 """texbake bake: plans from effects, incremental skips, -j, dry runs, failures, validation."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -14,7 +13,6 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .bakers import ASSET_TYPES, spec_class
 from .errors import ConfigError, TexbakeError
 
 def _stats_dict(stats) -> dict:

@@ -166,7 +166,6 @@ def test_mips_unit_length_or_stored_length(shape, rng):
     n = normals(rng.random(shape), strength=3.0)
     chain = mips.normal_mip_chain(n, keep_length=True)
     assert len(chain) == max(shape).bit_length()
-    mean = n.astype(np.float64)
     for level, data in enumerate(chain):
         assert data.shape[:2] == (max(1, shape[0] >> level), max(1, shape[1] >> level))
         np.testing.assert_allclose(np.linalg.norm(data[..., :3], axis=-1), 1.0, atol=1e-6)

@@ -15,10 +15,6 @@ import numpy as np
 
 from ..errors import ConfigError
 
-#: Default memory budget for one bake (bytes); ``max_memory`` raises it.
-DEFAULT_MAX_MEMORY = 8 << 30
-
-
 def parse_triple(value, field: str, kind=int):
     """Parse ``N`` or ``X,Y,Z`` (string, number or sequence) into three values.
 

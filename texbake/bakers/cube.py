@@ -16,7 +16,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import DEFAULT_MAX_MEMORY, check_memory, first_nonfinite, parse_memory
+from .common import check_memory, first_nonfinite, parse_memory
 
 CUBE_FILTERS = ("nearest", "bilinear", "area")
 CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")

@@ -18,7 +18,6 @@ Materials (wood, marble) store linear RGB through a colour ramp (default
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -103,7 +103,6 @@ def render(size, normal_levels, settings: dict, reference_normals=None) -> Effec
     EffectResult
     """
     start = time.perf_counter()
-    ctx = gl.context()
     camera = geometry.Camera(size, EYE, TARGET, fov=40.0)
     texture = gl.texture_2d(normal_levels)
     program = gl.program(_VS, _FS)

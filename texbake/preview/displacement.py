@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .bump import _FS, LIGHT, decode_settings
+from .bump import _FS, LIGHT
 from .common import VERSION, EffectResult, mat, sample_2d_wrap
 
 PLANE_SIZE = 2.0

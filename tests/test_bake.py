@@ -1,6 +1,7 @@
 """texbake bake: plans from effects, incremental skips, -j, dry runs, failures, validation."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -201,3 +202,28 @@ def test_bundled_demo_and_per_effect_scenes_validate():
     for name in ("envmap", "lattice", "solid", "bump", "displacement"):
         scene = load_scene(REPO / "configs" / f"{name}.yaml")
         assert [e.type for e in scene.effects] == [name]
+
+
+def test_progress_redraws_only_on_a_tty_and_quiet_is_silent(inputs):
+    import pty
+
+    scene = write_scene(inputs, FULL % ALL_EFFECTS)
+    plain = bake(scene, "--force")
+    assert plain.returncode == 0 and "\r" not in plain.stderr and "[4/4]" in plain.stderr
+    assert bake(scene, "--force", "-q").stderr == ""
+    leader, follower = pty.openpty()
+    process = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--force"],
+                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=follower)
+    os.close(follower)
+    chunks = []
+    while True:
+        try:
+            data = os.read(leader, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    assert process.wait() == 0
+    os.close(leader)
+    assert b"\r\x1b[K[" in b"".join(chunks)

@@ -100,3 +100,40 @@ def test_write_texture_dispatch_and_png_flat_normal(tmp_path):
     assert back.semantic == "normal"
     with pytest.raises(ConfigError, match="output extension"):
         write_texture(texture, tmp_path / "n.bmp", "rgba8")
+
+
+def test_latlong_exr_attribute_round_trip(tmp_path, rng):
+    import OpenEXR
+
+    pano = rng.random((8, 16, 3), dtype=np.float32)
+    exr.write_exr(Texture("2d", [pano], metadata={"envmap": "latlong"}), tmp_path / "ll.exr", pixel_type="float")
+    assert int(OpenEXR.File(str(tmp_path / "ll.exr")).header()["envmap"]) == int(OpenEXR.ENVMAP_LATLONG)
+    back = exr.read_exr(tmp_path / "ll.exr")
+    assert back.metadata["envmap"] == "latlong"
+    np.testing.assert_array_equal(back.levels[0], pano)
+
+
+def _write_with_oiio(path, array, type_name):
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    spec = oiio.ImageSpec(array.shape[1], array.shape[0], array.shape[2], type_name)
+    assert out.open(str(path), spec)
+    assert out.write_image(np.ascontiguousarray(array))
+    out.close()
+
+
+def test_reads_tiff_16bit_hdr_and_jpeg(tmp_path):
+    ramp = np.tile(np.arange(0, 65536, 1024, dtype=np.uint16), (3, 1))[..., None]
+    _write_with_oiio(tmp_path / "h.tif", ramp, "uint16")
+    pixels, info = image.read_image(tmp_path / "h.tif", role="data")
+    assert info["bits"] == 16
+    np.testing.assert_array_equal(np.rint(pixels[..., 0] * 65535).astype(np.uint16), ramp[..., 0])
+    hdr = np.array([[[0.5, 1.0, 2.0]] * 4] * 2, np.float32)  # RGBE: one shared exponent per pixel
+    _write_with_oiio(tmp_path / "s.hdr", hdr, "float")
+    pixels, _ = image.read_image(tmp_path / "s.hdr")
+    np.testing.assert_allclose(pixels, hdr, rtol=1e-2)  # RGBE keeps ~8 mantissa bits
+    grey = np.full((8, 8, 3), 188, np.uint8)
+    _write_with_oiio(tmp_path / "c.jpg", grey, "uint8")
+    pixels, _ = image.read_image(tmp_path / "c.jpg", role="color")
+    np.testing.assert_allclose(pixels, ((188 / 255 + 0.055) / 1.055) ** 2.4, atol=0.01)  # sRGB-decoded

@@ -20,18 +20,20 @@ Filters
     the face is coarser than the panorama and near the poles, where the
     panorama is oversampled by 1/sin(theta) in longitude.
 ``area``
-    Integrates the panorama over the texel footprint.  The texel is split into
-    k x k sub-texels, k = ceil(texel angular size / panorama row height)
-    (1..16), each weighted by its solid angle (the cube-map Jacobian
-    ``(1 + a^2 + b^2)^-3/2``).  Each sub-texel's value is the exact mean of the
-    piecewise-constant panorama over the sub-texel's longitude extent (per-row
-    prefix sums, at least one pixel wide), interpolated linearly between rows.
-    With a one-pixel extent this is exactly bilinear; near the poles it averages
-    the thin longitude wedges instead of skipping them.  The remaining error is
-    the axis-aligned approximation of the footprint (rotated footprints on the
-    +-Y faces are under-blurred by up to sqrt 2 in longitude) and the tent in
-    latitude; benchmarks/accuracy_vs_time.py measures it against a converged
-    reference.
+    Integrates the panorama over the texel footprint, solid-angle weighted.
+    Texels taller than a panorama row take round(size / row) x round(size / row)
+    sub-texel samples; smaller ones take 2 x 2.  Each sample's value is the exact
+    mean of the stored pixels over the sample's longitude extent (per-row prefix
+    sums, at least one pixel wide) interpolated between rows, so with a
+    one-pixel extent it is bilinear, and near the poles it averages the thin
+    longitude wedges instead of skipping them.  Texels larger than 0.75 rows whose
+    samples disagree, or whose footprint (plus one pixel) holds detail the samples
+    missed, are re-integrated with 16 x 16 or more exact boxes (the sample's own
+    latitude and longitude extent, rows weighted by solid angle): small bright
+    sources keep their energy to within 1% at the matched size.  Remaining errors:
+    the axis-aligned footprint approximation and, when upsampling far past the
+    matched size, a small bias of the row interpolation at the poles.
+    benchmarks/accuracy_vs_time.py measures the error against a converged reference.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 MAX_SUBSAMPLES = 16
 MAX_REFINED = 64
 #: Sub-sample contrast (max - min) / (|max| + |min|) above which a texel is refined.
-CONTRAST = 0.25
+CONTRAST = 0.1
 #: Texels smaller than this many panorama rows are not refined (see _resample).
 REFINE_MIN_ROWS = 0.75
 
@@ -408,9 +410,18 @@ def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axi
         for i in range(size):
             a0 = i * scale + offset
             jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
-            k = int(math.ceil(2.0 * half * jac0 / row_angle - 1e-9))
-            k = max(2, min(k, MAX_SUBSAMPLES))
-            if k > 2:
+            ratio = 2.0 * half * jac0 / row_angle
+            # Texels larger than a row are refined where they hold detail, so one centre
+            # sample is enough elsewhere; smaller ones are never refined and sample the
+            # bilinear reconstruction at least 2 x 2 to keep its energy.
+            k = int(math.floor(ratio + 0.5)) if ratio >= REFINE_MIN_ROWS else 2
+            k = max(1, min(k, MAX_SUBSAMPLES))
+            if k == 1:
+                for c in range(channels):
+                    acc[c] = 0.0
+                _tabulated_subsample(pano, prefix, u1, v1, face, j, i, a0, b0, 2.0 * half, u_shift, acc)
+                lo = hi = 0.0
+            elif k > 2:
                 lo, hi = _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u,
                                 axis_v, 2, value, acc)
             else:
@@ -442,8 +453,8 @@ def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axi
                 contrast = _needs_refinement(pano, prefix, u - math.floor(u), v1[face, j, i], half, jac0, row_angle,
                                              lo, hi, acc)
             if contrast:
-                _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
-                       major, axis_u, axis_v, 3, value, acc)
+                _texel(pano, prefix, row_weight, face, a0, b0, half, min(max(k, 2) * refine, MAX_REFINED), preset,
+                       rotation, major, axis_u, axis_v, 3, value, acc)
             for c in range(channels):
                 out[face, j, i, c] = acc[c]
 

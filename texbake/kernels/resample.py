@@ -26,9 +26,10 @@ Filters
     mean of the stored pixels over the sample's longitude extent (per-row prefix
     sums, at least one pixel wide) interpolated between rows, so with a
     one-pixel extent it is bilinear, and near the poles it averages the thin
-    longitude wedges instead of skipping them.  Texels larger than 0.75 rows whose
-    samples disagree, or whose footprint (plus one pixel) holds detail the samples
-    missed, are re-integrated with 16 x 16 or more exact boxes (the sample's own
+    longitude wedges instead of skipping them.  Texels larger than 0.75 rows that
+    hold a concentration of energy (values above 4x the panorama's mean) where the
+    samples disagree, or where the footprint plus one pixel differs from the
+    estimate, are re-integrated with 16 x 16 or more exact boxes (the sample's own
     latitude and longitude extent, rows weighted by solid angle): small bright
     sources keep their energy to within 1% at the matched size.  Remaining errors:
     the axis-aligned footprint approximation and, when upsampling far past the
@@ -50,6 +51,8 @@ MAX_SUBSAMPLES = 16
 MAX_REFINED = 64
 #: Sub-sample contrast (max - min) / (|max| + |min|) above which a texel is refined.
 CONTRAST = 0.1
+#: Only values above this multiple of the panorama's mean brightness trigger refinement.
+BRIGHT_FACTOR = 4.0
 #: Texels smaller than this many panorama rows are not refined (see _resample).
 REFINE_MIN_ROWS = 0.75
 
@@ -251,14 +254,14 @@ def _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, ma
 
 
 @numba.njit(cache=True)
-def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc):
-    """Whether a texel's footprint holds detail its coarse sub-samples could have missed.
-
-    True when the sub-samples disagree, or when the mean over the whole footprint plus
-    one pixel of margin differs from the estimate (a small bright feature at the rim).
+def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc, bright):
+    """Whether a texel's footprint holds a concentration of energy its coarse samples
+    may have misplaced: values brighter than ``bright`` (a multiple of the panorama's
+    mean, so ordinary texture detail and noise never qualify) and either disagreeing
+    sub-samples or a footprint-plus-one-pixel mean that differs from the estimate.
     """
     height, width, channels = pano.shape
-    if hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30:
+    if hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30 and max(abs(hi), abs(lo)) > bright:
         return True
     angular = 2.0 * half * jac0 * 1.5
     ring = 2.0 * math.pi * math.sin(math.pi * v)
@@ -268,12 +271,14 @@ def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc):
     estimate = 0.0
     for c in range(channels):
         estimate += acc[c]
+    if max(abs(around), abs(estimate)) <= bright:
+        return False
     return abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
 
 
 @numba.njit(parallel=True, cache=True)
 def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode,
-              density, refine, out):
+              density, refine, bright, out):
     height, width, channels = pano.shape
     row_angle = math.pi / height
     for task in numba.prange(6 * size):
@@ -305,7 +310,7 @@ def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, a
                 py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
                 pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
                 u, v = latlong_uv(preset, px, py, pz)
-                contrast = _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc)
+                contrast = _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc, bright)
             if contrast:
                 # High contrast inside the footprint (a sun, a sharp edge): resolve it finer.
                 _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
@@ -398,7 +403,7 @@ def _tabulated_subsample(pano, prefix, u_table, v_table, face, jj, ii, a, b, ste
 
 @numba.njit(parallel=True, cache=True)
 def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half,
-                    u1, v1, u2, v2, u_shift, refine, out):
+                    u1, v1, u2, v2, u_shift, refine, bright, out):
     height, width, channels = pano.shape
     row_angle = math.pi / height
     for task in numba.prange(6 * size):
@@ -451,7 +456,7 @@ def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axi
             if coarse:
                 u = u1[face, j, i] + u_shift
                 contrast = _needs_refinement(pano, prefix, u - math.floor(u), v1[face, j, i], half, jac0, row_angle,
-                                             lo, hi, acc)
+                                             lo, hi, acc, bright)
             if contrast:
                 _texel(pano, prefix, row_weight, face, a0, b0, half, min(max(k, 2) * refine, MAX_REFINED), preset,
                        rotation, major, axis_u, axis_v, 3, value, acc)
@@ -541,6 +546,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     if out is None:
         out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
     shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id)
+    # the refinement is for concentrations of energy (suns, lamps), not texture detail
+    bright = float(BRIGHT_FACTOR * pano64.sum(axis=-1, dtype=np.float64).mean()) if mode == 2 else 0.0
     layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
     if shift is not None and mode == 2 and density == 1.0 and size > 1:
         if prefix is None:
@@ -554,7 +561,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         _area_tabulated(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, np.float64),
                         np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
                         np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half),
-                        u1, v1, u2, v2, shift, int(refine), out)
+                        u1, v1, u2, v2, shift, int(refine), bright, out)
         return out
     if shift is not None and mode < 2:
         u_table, v_table = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
@@ -569,5 +576,5 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     _resample(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
               np.ascontiguousarray(major, dtype=np.float64), np.ascontiguousarray(axis_u, dtype=np.float64),
               np.ascontiguousarray(axis_v, dtype=np.float64), float(scale), float(offset), float(half), mode, float(density),
-              int(refine), out)
+              int(refine), bright, out)
     return out

@@ -212,7 +212,7 @@ def bench_cube_speed() -> list:
     start = time.perf_counter()
     _bake_faces(pano, 1024, "bilinear")
     rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
-    bilinear = median_time(lambda: _bake_faces(pano, 1024, "bilinear"), 5)
+    bilinear = median_time(lambda: _bake_faces(pano, 1024, "bilinear"), 9)
     rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
     area = median_time(lambda: _bake_faces(pano, 1024, "area"), 3)
     rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})

@@ -227,3 +227,19 @@ def test_progress_redraws_only_on_a_tty_and_quiet_is_silent(inputs):
     assert process.wait() == 0
     os.close(leader)
     assert b"\r\x1b[K[" in b"".join(chunks)
+
+
+def test_file_override_and_yaml_zstd(inputs):
+    scene = write_scene(inputs, """output: out
+assets:
+  vol: {type: noise3d, size: 8, file: custom/volume.ktx2, zstd: 5}
+effects:
+  - {type: solid, volume: vol}
+""")
+    assert bake(scene).returncode == 0
+    target = inputs / "custom" / "volume.ktx2"
+    assert target.is_file() and not (inputs / "out" / "vol.ktx2").exists()
+    import struct
+
+    assert struct.unpack_from("<I", target.read_bytes(), 44)[0] == 2
+    assert manifest(inputs)["assets"]["vol"]["files"] == [os.path.join("..", "custom", "volume.ktx2")]

@@ -80,3 +80,19 @@ def test_json_report_on_stdout_and_inspect(tmp_path):
     bad.write_bytes(out.read_bytes()[:100])
     result = run("inspect", str(bad))
     assert result.returncode == 1 and "not a valid KTX2 file" in result.stderr
+
+
+def test_zstd_option_writes_supercompressed_ktx2_with_identical_pixels(tmp_path):
+    import struct
+
+    from texbake.formats.ktx2 import read_ktx2
+
+    plain, packed = tmp_path / "a.ktx2", tmp_path / "b.ktx2"
+    assert run("noise3d", "-o", str(plain), "--size", "16", "--format", "r16f", "--mips").returncode == 0
+    assert run("noise3d", "-o", str(packed), "--size", "16", "--format", "r16f", "--mips", "--zstd", "9").returncode == 0
+    assert struct.unpack_from("<I", packed.read_bytes(), 44)[0] == 2
+    assert struct.unpack_from("<I", plain.read_bytes(), 44)[0] == 0
+    a, b = read_ktx2(plain), read_ktx2(packed)
+    assert all(np.array_equal(x, y) for x, y in zip(a.levels, b.levels))
+    bad = run("noise3d", "-o", str(tmp_path / "c.ktx2"), "--zstd", "40")
+    assert bad.returncode == EXIT_CONFIG and "zstd: expected a Zstandard level from 1 to 22" in bad.stderr

@@ -91,16 +91,18 @@ def _options_to_spec(spec_name: str, options: dict):
 @click.option("--allow-aspect", is_flag=True, default=None, help="Accept a panorama that is not 2:1.")
 @click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
 @_guarded
 def cube(input, output, size, filter_, latlong, yaw, mips, format_, overflow, nonfinite, allow_aspect, max_memory,
-         ktx_metadata, as_json):
+         ktx_metadata, zstd, as_json):
     """Equirectangular HDR panorama INPUT -> cube map."""
     from .pipeline import run_asset
 
     spec = _options_to_spec("cube", dict(input=input, size=size, filter=filter_, latlong=latlong, yaw=yaw, mips=mips,
                                          format=format_, overflow=overflow, nonfinite=nonfinite,
-                                         allow_aspect=allow_aspect, max_memory=max_memory, ktx_metadata=ktx_metadata))
+                                         allow_aspect=allow_aspect, max_memory=max_memory, ktx_metadata=ktx_metadata,
+                                         zstd=zstd))
     _emit(run_asset("cube", spec, output), as_json)
 
 
@@ -120,17 +122,18 @@ def cube(input, output, size, filter_, latlong, yaw, mips, format_, overflow, no
 @click.option("--mips/--no-mips", default=None, help="Wrap-around 3D mip chain (KTX2 only; default off).")
 @click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2.")
+@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
 @_guarded
 def noise3d(output, noise, size, period, fractal, octaves, lacunarity, gain, seed, offset, material, format_, mips,
-            max_memory, ktx_metadata, as_json):
+            max_memory, ktx_metadata, zstd, as_json):
     """Tileable 3D Perlin/simplex noise volume, or wood/marble built from it."""
     from .pipeline import run_asset
 
     spec = _options_to_spec("noise3d", dict(noise=noise, size=size, period=period, fractal=fractal, octaves=octaves,
                                             lacunarity=lacunarity, gain=gain, seed=seed, offset=offset,
                                             material=material, format=format_, mips=mips, max_memory=max_memory,
-                                            ktx_metadata=ktx_metadata))
+                                            ktx_metadata=ktx_metadata, zstd=zstd))
     _emit(run_asset("noise3d", spec, output), as_json)
 
 
@@ -154,10 +157,11 @@ def noise3d(output, noise, size, period, fractal, octaves, lacunarity, gain, see
 @click.option("--overflow", type=str, default=None, help="clamp (default) | error for displacement beyond half range.")
 @click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2.")
+@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
 @_guarded
 def normalmap(height, output, kernel, strength, height_range, world_size, convention, wrap, invert, format_, mips,
-              mip_length_alpha, displacement_out, midlevel, scale, disp_format, overflow, max_memory, ktx_metadata,
+              mip_length_alpha, displacement_out, midlevel, scale, disp_format, overflow, max_memory, ktx_metadata, zstd,
               as_json):
     """Height field HEIGHT -> tangent-space normal map (and displacement map)."""
     from .pipeline import run_asset
@@ -167,7 +171,7 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
                                               convention=convention, wrap=wrap, invert=invert, format=format_,
                                               mips=mips, mip_length_alpha=mip_length_alpha, midlevel=midlevel,
                                               scale=scale, disp_format=disp_format, overflow=overflow,
-                                              max_memory=max_memory, ktx_metadata=ktx_metadata))
+                                              max_memory=max_memory, ktx_metadata=ktx_metadata, zstd=zstd))
     _emit(run_asset("normalmap", spec, output, displacement_output=displacement_out), as_json)
 
 

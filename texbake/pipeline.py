@@ -36,7 +36,8 @@ def run_cube(spec, output, timer) -> dict:
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
         texture = cube.bake(spec, pano, layout="ktx" if container == "ktx2" else "openexr")
     with timer.stage("write"):
-        stats = write_texture(texture, output, spec.format, overflow=spec.overflow, ktx_metadata=spec.ktx_metadata)
+        stats = write_texture(texture, output, spec.format, overflow=spec.overflow, ktx_metadata=spec.ktx_metadata,
+                              zstd_level=spec.zstd)
     size = texture.levels[0].shape[1]
     return {
         "size": size,
@@ -64,7 +65,8 @@ def run_noise3d(spec, output, timer) -> dict:
     with timer.stage("bake"):
         texture, facts = noise3d.bake(spec)
     with timer.stage("write"):
-        stats = write_texture(texture, output, noise3d.output_format(spec), ktx_metadata=spec.ktx_metadata)
+        stats = write_texture(texture, output, noise3d.output_format(spec), ktx_metadata=spec.ktx_metadata,
+                              zstd_level=spec.zstd)
     width, height, depth = texture.extent
     return dict(
         facts,
@@ -99,11 +101,12 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         texture, facts = normalmap.bake(spec, height)
         disp = normalmap.bake_displacement(spec, height) if displacement_output else None
     with timer.stage("write"):
-        stats = write_texture(texture, output, spec.format, overflow="clamp", ktx_metadata=spec.ktx_metadata)
+        stats = write_texture(texture, output, spec.format, overflow="clamp", ktx_metadata=spec.ktx_metadata,
+                              zstd_level=spec.zstd)
         disp_stats = None
         if disp is not None:
             disp_stats = write_texture(disp, displacement_output, spec.disp_format, overflow=spec.overflow,
-                                       ktx_metadata=spec.ktx_metadata)
+                                       ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
     report = dict(
         facts,
         size=[int(texture.extent[0]), int(texture.extent[1])],

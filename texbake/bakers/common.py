@@ -127,6 +127,12 @@ def spec_from_mapping(spec_cls, values: dict, where: str = ""):
     return spec
 
 
+def check_zstd(level) -> None:
+    """Raise ConfigError unless ``level`` is 0 (off) or a Zstandard level 1-22."""
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 22:
+        raise ConfigError(f"zstd: expected a Zstandard level from 1 to 22, or 0 for none, got {level!r}")
+
+
 def spec_to_dict(spec) -> dict:
     """Plain-data view of a Spec (for reports, manifests and cache keys)."""
     out = {}

@@ -16,7 +16,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_memory, first_nonfinite, parse_memory
+from .common import check_zstd, check_memory, first_nonfinite, parse_memory
 
 CUBE_FILTERS = ("nearest", "bilinear", "area")
 CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
@@ -56,6 +56,8 @@ class CubeSpec:
         Memory budget, e.g. ``8G``.
     ktx_metadata : bool
         Write texbake metadata as KTX2 keys (a ``ktx validate`` warning).
+    zstd : int
+        Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
     input: str = ""
@@ -70,6 +72,7 @@ class CubeSpec:
     allow_aspect: bool = False
     max_memory: str = "8G"
     ktx_metadata: bool = False
+    zstd: int = 0
 
     def validate(self) -> "CubeSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
@@ -95,6 +98,7 @@ class CubeSpec:
         if not math.isfinite(float(self.yaw)):
             raise ConfigError(f"yaw: expected a finite angle in degrees, got {self.yaw!r}")
         parse_memory(self.max_memory)
+        check_zstd(self.zstd)
         return self
 
 

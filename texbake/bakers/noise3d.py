@@ -25,7 +25,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError
 from ..texture import Texture
-from .common import check_memory, parse_memory, parse_triple
+from .common import check_zstd, check_memory, parse_memory, parse_triple
 
 NOISE_KINDS = ("perlin", "simplex")
 NOISE_FRACTALS = ("none", "fbm", "turbulence", "ridged")
@@ -77,6 +77,8 @@ class Noise3DSpec:
         Memory budget.
     ktx_metadata : bool
         Write texbake.* keys into KTX2.
+    zstd : int
+        Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
     noise: str = "perlin"
@@ -97,6 +99,7 @@ class Noise3DSpec:
     distortion: float = 0.0
     max_memory: str = "8G"
     ktx_metadata: bool = False
+    zstd: int = 0
 
     def validate(self) -> "Noise3DSpec":
         """Check and normalise every field; ConfigError ``field: ...`` on the first bad one."""
@@ -137,6 +140,7 @@ class Noise3DSpec:
         if self.ramp is not None:
             self.ramp = _validate_ramp(self.ramp)
         parse_memory(self.max_memory)
+        check_zstd(self.zstd)
         return self
 
 

@@ -32,7 +32,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_memory, first_nonfinite, parse_memory
+from .common import check_zstd, check_memory, first_nonfinite, parse_memory
 
 NORMAL_KERNELS = ("central", "sobel", "scharr", "prewitt")
 NORMAL_FORMATS = ("rgba8", "rgba16", "rgba16f", "rgba32f", "rg8", "rg16f")
@@ -76,6 +76,8 @@ class NormalMapSpec:
         Memory budget.
     ktx_metadata : bool
         Write texbake.* keys into KTX2.
+    zstd : int
+        Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
     input: str = ""
@@ -95,6 +97,7 @@ class NormalMapSpec:
     overflow: str = "clamp"
     max_memory: str = "8G"
     ktx_metadata: bool = False
+    zstd: int = 0
 
     def validate(self) -> "NormalMapSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
@@ -113,6 +116,7 @@ class NormalMapSpec:
         if self.height_range < 0 or self.world_size < 0:
             raise ConfigError("world_size: height_range and world_size must be positive")
         parse_memory(self.max_memory)
+        check_zstd(self.zstd)
         return self
 
     def texel_strength(self, width: int) -> float:

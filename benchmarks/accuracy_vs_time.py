@@ -217,7 +217,7 @@ def bench_cube_speed() -> list:
     area = median_time(lambda: _bake_faces(pano, 1024, "area"), 3)
     rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
     area_noise = median_time(lambda: _bake_faces(noise, 1024, "area"), 1)
-    rows.append({"case": "texbake area, white noise (refines everywhere)", "seconds": area_noise,
+    rows.append({"case": "texbake area, white noise", "seconds": area_noise,
                  "vs_bilinear": area_noise / bilinear})
     py360, missing = _peer("py360convert")
     if py360 is None:

@@ -277,49 +277,6 @@ def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc, br
 
 
 @numba.njit(parallel=True, cache=True)
-def _resample(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half, mode,
-              density, refine, bright, out):
-    height, width, channels = pano.shape
-    row_angle = math.pi / height
-    for task in numba.prange(6 * size):
-        face = task // size
-        j = task - face * size
-        b0 = j * scale + offset
-        value = np.empty(channels)
-        acc = np.empty(channels)
-        for i in range(size):
-            a0 = i * scale + offset
-            k = 1
-            jac0 = 1.0
-            if mode == 2:
-                jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
-                k = int(math.ceil(density * 2.0 * half * jac0 / row_angle - 1e-9))
-                k = max(2, min(k, MAX_SUBSAMPLES))
-            lo, hi = _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode,
-                            value, acc)
-            # Refine only texels larger than a panorama row: smaller ones already sample the
-            # (energy-preserving) bilinear reconstruction densely, and mixing the two
-            # reconstructions between neighbours would move energy.
-            coarse = mode == 2 and refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
-            contrast = False
-            if coarse:
-                dx = major[face, 0] + a0 * axis_u[face, 0] + b0 * axis_v[face, 0]
-                dy = major[face, 1] + a0 * axis_u[face, 1] + b0 * axis_v[face, 1]
-                dz = major[face, 2] + a0 * axis_u[face, 2] + b0 * axis_v[face, 2]
-                px = rotation[0, 0] * dx + rotation[0, 1] * dy + rotation[0, 2] * dz
-                py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
-                pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
-                u, v = latlong_uv(preset, px, py, pz)
-                contrast = _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc, bright)
-            if contrast:
-                # High contrast inside the footprint (a sun, a sharp edge): resolve it finer.
-                _texel(pano, prefix, row_weight, face, a0, b0, half, min(k * refine, MAX_REFINED), preset, rotation,
-                       major, axis_u, axis_v, 3, value, acc)
-            for c in range(channels):
-                out[face, j, i, c] = acc[c]
-
-
-@numba.njit(parallel=True, cache=True)
 def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out):
     for task in numba.prange(6 * size):
         face = task // size
@@ -510,7 +467,7 @@ def row_prefix_sums(pano: np.ndarray) -> np.ndarray:
 def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.ndarray, major: np.ndarray,
                    axis_u: np.ndarray, axis_v: np.ndarray, scale: float, offset: float, half: float,
                    filter_name: str, prefix: np.ndarray | None = None, out: np.ndarray | None = None,
-                   density: float = 1.0, refine: int = 8) -> np.ndarray:
+                   refine: int = 8) -> np.ndarray:
     """Sample a lat-long panorama onto six faces.
 
     Parameters
@@ -522,7 +479,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     preset_id : int
         Lat-long preset id (``sphere.PRESET_IDS``).
     rotation : numpy.ndarray
-        ``(3, 3)`` world -> panorama rotation (yaw).
+        ``(3, 3)`` world -> panorama rotation about +Y (yaw).
     major, axis_u, axis_v : numpy.ndarray
         ``(6, 3)`` face bases (GL/KTX or OpenEXR, from ``conventions``).
     scale, offset : float
@@ -535,46 +492,43 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         Cached :func:`row_prefix_sums` of ``pano`` (area filter only).
     out : numpy.ndarray, optional
         ``(6, N, N, C)`` float32 array to fill (every texel is written).
+    refine : int
+        Area filter: extra subdivision for texels holding a concentration of energy
+        (1 turns the refinement off).
 
     Returns
     -------
     numpy.ndarray
         ``(6, N, N, C)`` float32.
+
+    Raises
+    ------
+    ValueError
+        If ``rotation`` is not a rotation about +Y.
     """
     mode = FILTER_IDS[filter_name]
-    pano64 = np.ascontiguousarray(pano, dtype=np.float32)
+    pano32 = np.ascontiguousarray(pano, dtype=np.float32)
     if out is None:
         out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
     shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id)
-    # the refinement is for concentrations of energy (suns, lamps), not texture detail
-    bright = float(BRIGHT_FACTOR * pano64.sum(axis=-1, dtype=np.float64).mean()) if mode == 2 else 0.0
+    if shift is None:
+        raise ValueError("resample_faces: only rotations about +Y (yaw) are supported")
     layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
-    if shift is not None and mode == 2 and density == 1.0 and size > 1:
-        if prefix is None:
-            prefix = row_prefix_sums(pano64)
-        theta = np.linspace(0.0, np.pi, pano.shape[0] + 1)
-        row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
-        u1, v1 = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
-        # the 2N grid's texel centres are the sub-texel centres at k = 2
-        u2, v2 = uv_tables(2 * size, preset_id, layout_key + ("half",), major, axis_u, axis_v, scale / 2,
-                           offset - scale / 4, )
-        _area_tabulated(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, np.float64),
-                        np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
-                        np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half),
-                        u1, v1, u2, v2, shift, int(refine), bright, out)
+    u1, v1 = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
+    if mode < 2:
+        _gather(pano32, u1, v1, shift, mode, out)
         return out
-    if shift is not None and mode < 2:
-        u_table, v_table = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
-        _gather(pano64, u_table, v_table, shift, mode, out)
-        return out
-    if mode == 2 and prefix is None:
-        prefix = row_prefix_sums(pano64)
     if prefix is None:
-        prefix = np.zeros((1, 2, 1))
+        prefix = row_prefix_sums(pano32)
     theta = np.linspace(0.0, np.pi, pano.shape[0] + 1)
     row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
-    _resample(pano64, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, dtype=np.float64),
-              np.ascontiguousarray(major, dtype=np.float64), np.ascontiguousarray(axis_u, dtype=np.float64),
-              np.ascontiguousarray(axis_v, dtype=np.float64), float(scale), float(offset), float(half), mode, float(density),
-              int(refine), bright, out)
+    # the refinement is for concentrations of energy (suns, lamps), not texture detail
+    bright = float(BRIGHT_FACTOR * pano32.sum(axis=-1, dtype=np.float64).mean())
+    # The 2N grid's centres are the 2 x 2 sub-texel centres: texel i's sub-texel si sits at
+    # i * scale + offset - half / 2 + si * half, and scale = 2 half whenever N > 1.
+    u2, v2 = uv_tables(2 * size, preset_id, layout_key + ("sub",), major, axis_u, axis_v, half, offset - half / 2)
+    _area_tabulated(pano32, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, np.float64),
+                    np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
+                    np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half),
+                    u1, v1, u2, v2, shift, int(refine), bright, out)
     return out

@@ -187,6 +187,45 @@ def sun_panorama(where):
 
 
 @pytest.mark.parametrize("where", ["pole", "corner", "seam"])
+def test_sun_energy_kept_when_upsampling(where):
+    """N = W/2: texels are about half a row; the sun still keeps its energy."""
+    pano = sun_panorama(where)
+    truth = panorama_integral(pano)[0]
+    faces = bake(pano, pano.shape[1] // 2, "area").levels[0]
+    assert abs(cube_integral(faces)[0] / truth - 1.0) <= 0.01
+
+
+def checker_panorama(height, width):
+    """Sharp edges in every direction: a lat-long checker times a direction-dependent tint."""
+    d = direction_panorama(height, width).astype(np.float64)
+    rows, cols = np.meshgrid(np.arange(height) * 12 // height, np.arange(width) * 24 // width, indexing="ij")
+    checker = np.where((rows + cols) % 2 == 0, 1.0, 0.2)
+    base = (2.0 + d[..., 0] - 0.5 * d[..., 2]) * checker
+    return np.stack([base, 0.7 * base, 1.3 * base], -1).astype(np.float32)
+
+
+@pytest.mark.parametrize("size", [32, 64, 128])
+def test_area_is_closer_than_bilinear_to_the_footprint_mean(size):
+    """Against a converged reference (nearest at 8N, then exact solid-angle means down to N),
+    area's error is a fraction of bilinear's from W/16 to the matched size (at the matched
+    size most of what is left comes from the face corners, where texels are smaller than a
+    pixel and area falls back to interpolation)."""
+    from texbake.kernels import mips
+
+    pano = checker_panorama(256, 512)
+    fine = bake(pano, 8 * size, "nearest").levels[0]
+    reference = mips.cube_mip_chain(fine, 4)[-1].astype(np.float64)
+    omega = sphere.texel_solid_angles(size)[None, :, :, None]
+
+    def weighted_rms(faces):
+        return math.sqrt(float((omega * (faces - reference) ** 2).sum() / (omega * reference ** 2).sum()))
+
+    area = weighted_rms(bake(pano, size, "area").levels[0])
+    bilinear = weighted_rms(bake(pano, size, "bilinear").levels[0])
+    assert area <= {32: 0.2, 64: 0.2, 128: 0.6}[size] * bilinear, (area, bilinear)
+
+
+@pytest.mark.parametrize("where", ["pole", "corner", "seam"])
 def test_sun_energy_kept_by_area_filter(where):
     pano = sun_panorama(where)
     truth = panorama_integral(pano)[0]

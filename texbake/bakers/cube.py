@@ -168,17 +168,17 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
 
 
 def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str) -> int:
-    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering), the
-    cached (u, v) tables (N, and 2N for area) and the area filter's prefix sums."""
+    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering),
+    the cached (u, v) tables and, for area, the per-texel box tables."""
     faces = 6 * size * size * 3
     total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
     total += 6 * size * size * 8
     if filter_name == "area":
-        total += height * (width + 1) * 3 * 8 + 6 * 4 * size * size * 8
+        total += 6 * size * size * 16
     return int(total + width * height * 3 * 4)
 
 
-def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx", prefix: np.ndarray | None = None):
+def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
     """Resample a validated panorama into a cube-map Texture.
 
     Parameters
@@ -190,8 +190,6 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx", prefix: np.ndarr
     layout : {'ktx', 'openexr'}
         ``ktx``: GL/KTX faces, texel-centre sampling, optional mips.
         ``openexr``: OpenEXR strip orientation and border sampling, level 0 only.
-    prefix : numpy.ndarray, optional
-        Cached row prefix sums of ``pano`` (area filter), reused across a batch.
 
     Returns
     -------
@@ -216,7 +214,7 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx", prefix: np.ndarr
         axis_u, axis_v = conventions.EXR_FACE_U, conventions.EXR_FACE_V
         scale, offset, half = conventions.exr_face_coordinates(size)
     faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[spec.latlong], rotation, conventions.FACE_MAJOR,
-                                    axis_u, axis_v, scale, offset, half, spec.filter, prefix)
+                                    axis_u, axis_v, scale, offset, half, spec.filter)
     levels = mip_kernels.cube_mip_chain(faces) if want_mips else [faces]
     metadata = {
         "latlong": spec.latlong,

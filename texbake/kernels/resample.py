@@ -1,14 +1,15 @@
 """Equirectangular panorama -> cube faces: nearest, bilinear and area filters.
 
-One kernel evaluates every output texel independently (parallel over face rows,
-so the result does not depend on the thread count).  A face is described by its
-basis (``MAJOR + a U + b V``) and the face-plane coordinate of texel i,
-``a = i * scale + offset``, which covers both GL texel centres and OpenEXR's
-border sampling.
+Every output texel is evaluated independently (parallel over 32 x 32 tiles of
+the faces, so the result does not depend on the thread count).  A face is
+described by its basis (``MAJOR + a U + b V``) and the face-plane coordinate of
+texel i, ``a = i * scale + offset``, which covers both GL texel centres and
+OpenEXR's border sampling.
 
 Panorama addressing: pixel (c, r) covers u in [c/W, (c+1)/W] and v in
-[r/H, (r+1)/H].  Columns wrap (the u = 0/1 meridian is seamless).  A tap above
-the first row (or below the last) crosses the pole: it reads the mirrored row
+[r/H, (r+1)/H]; every preset stores the polar angle as ``v = theta / pi``.
+Columns wrap (the u = 0/1 meridian is seamless).  A bilinear tap above the
+first row (or below the last) crosses the pole: it reads the mirrored row
 shifted by half a turn in u, which is the correct neighbour on the sphere.
 
 Filters
@@ -20,21 +21,32 @@ Filters
     the face is coarser than the panorama and near the poles, where the
     panorama is oversampled by 1/sin(theta) in longitude.
 ``area``
-    Integrates the panorama over the texel footprint, solid-angle weighted.
-    Texels taller than a panorama row take round(size / row) x round(size / row)
-    sub-texel samples; smaller ones take 2 x 2.  Each sample's value is the exact
-    mean of the stored pixels over the sample's longitude extent (per-row prefix
-    sums, at least one pixel wide) interpolated between rows, so with a
-    one-pixel extent it is bilinear, and near the poles it averages the thin
-    longitude wedges instead of skipping them.  Texels larger than 0.75 rows that
-    hold a concentration of energy (values above 4x the panorama's mean) where the
-    samples disagree, or where the footprint plus one pixel differs from the
-    estimate, are re-integrated with 16 x 16 or more exact boxes (the sample's own
-    latitude and longitude extent, rows weighted by solid angle): small bright
-    sources keep their energy to within 1% at the matched size.  Remaining errors:
-    the axis-aligned footprint approximation and, when upsampling far past the
-    matched size, a small bias of the row interpolation at the poles.
-    benchmarks/accuracy_vs_time.py measures the error against a converged reference.
+    The exact, solid-angle-weighted mean of the stored pixels over a
+    longitude x latitude box standing in for the texel's footprint:
+
+    * latitude: the polar-angle extent across the texel,
+      ``2 h |grad theta|`` about the centre (for a texel containing or touching
+      a pole, from the pole to its farthest corner);
+    * longitude: chosen so the box's solid angle equals the texel's exact solid
+      angle, so the boxes of all texels cover the sphere once on average;
+    * at least one pixel and one row: when the face is finer than the
+      panorama the box mean is linear interpolation, not blocks.
+
+    Rows are weighted by their solid angle and partial pixels by their overlap,
+    so a constant panorama gives that constant exactly.  Sub-texels, each with
+    its own box and weighted by its solid angle, replace the single box in three
+    places: texels taller than three rows (sub-texels about two rows tall, so
+    rotated footprints on the pole faces are followed); texels reaching within
+    four rows of a pole (a tenth of a row, since meridians converge there); and
+    texels whose neighbourhood holds a concentration of energy (a value above 4x
+    the panorama's mean next to one under half of it: a sun's or lamp's edge;
+    exact boxes a quarter row tall).  Small bright sources keep their energy
+    within 1% at the matched size, at a pole, a cube corner or the u = 0/1 seam.
+    Remaining error: the box is a rectangle in longitude and latitude while the
+    footprint is a sheared or rotated quadrilateral, so detail at the texel's
+    scale leaks in from its neighbours; benchmarks/accuracy_vs_time.py measures
+    it against a converged reference (at the matched size, about a fifth of
+    bilinear's error on a sharp panorama).
 """
 
 from __future__ import annotations
@@ -47,14 +59,27 @@ import numpy as np
 from .sphere import latlong_uv
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
-MAX_SUBSAMPLES = 16
-MAX_REFINED = 64
-#: Sub-sample contrast (max - min) / (|max| + |min|) above which a texel is refined.
-CONTRAST = 0.1
-#: Only values above this multiple of the panorama's mean brightness trigger refinement.
+#: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
+TILE = 32
+#: Texels taller than this many panorama rows are split into sub-texels.
+SPLIT_ROWS = 3.0
+#: Sub-texel height, in panorama rows, when a tall texel is split.
+SPLIT_TARGET_ROWS = 2.0
+MAX_SUBTEXELS = 64
+#: A texel is refined when its neighbourhood's brightest value exceeds this multiple of the
+#: panorama's mean and its darkest is below CONTRAST times the brightest.
 BRIGHT_FACTOR = 4.0
-#: Texels smaller than this many panorama rows are not refined (see _resample).
-REFINE_MIN_ROWS = 0.75
+CONTRAST = 0.5
+#: Texels smaller than this many panorama rows are not refined: their box is already the
+#: bilinear reconstruction, whose energy is right on average.
+REFINE_MIN_ROWS = 0.5
+#: Texels reaching within this many rows of a pole are always split, into sub-texels at most
+#: POLE_SUB_ROWS rows tall: lines of longitude converge there, and a box follows them only
+#: when it is small (a bright source touching a pole needs about a tenth of a row).
+POLE_ROWS = 4.0
+POLE_SUB_ROWS = 0.1
+#: Side, in pixels, of the blocks whose minimum and maximum drive refinement.
+BLOCK = 8
 
 
 @numba.njit(cache=True, inline="always")
@@ -97,185 +122,6 @@ def _bilinear(pano, u, v, out):
                 out[c] += weight * pano[row, col, c]
 
 
-@numba.njit(cache=True, inline="always")
-def _prefix_at(prefix, row, x, width, c):
-    """Integral of row ``row`` from 0 to x (pixel units, x may be outside [0, W])."""
-    turns = math.floor(x / width)
-    xr = x - turns * width
-    i = int(xr)
-    if i >= width:
-        i = width - 1
-    frac = xr - i
-    lo = prefix[row, i, c]
-    return turns * prefix[row, width, c] + lo + frac * (prefix[row, i + 1, c] - lo)
-
-
-@numba.njit(cache=True, inline="always")
-def _position(x, width):
-    """(whole turns, index, fraction) of a row position x in pixels, for prefix lookups."""
-    turns = 0.0
-    if x < 0.0 or x >= width:
-        turns = math.floor(x / width)
-        x -= turns * width
-    i = int(x)
-    if i >= width:
-        i = width - 1
-    return turns, i, x - i
-
-
-@numba.njit(cache=True)
-def _footprint(pano, prefix, u, v, width_px, out):
-    height, width, channels = pano.shape
-    x = u * width
-    y = v * height - 0.5
-    y0 = math.floor(y)
-    fy = y - y0
-    half = 0.5 * width_px
-    for c in range(channels):
-        out[c] = 0.0
-    for dy in range(2):
-        wy = fy if dy else 1.0 - fy
-        if wy == 0.0:
-            continue
-        row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
-        t0, i0, f0 = _position(x + shift - half, width)
-        t1, i1, f1 = _position(x + shift + half, width)
-        scale = wy / width_px
-        for c in range(channels):
-            lo = prefix[row, i0, c]
-            hi = prefix[row, i1, c]
-            low = t0 * prefix[row, width, c] + lo + f0 * (prefix[row, i0 + 1, c] - lo)
-            high = t1 * prefix[row, width, c] + hi + f1 * (prefix[row, i1 + 1, c] - hi)
-            out[c] += scale * (high - low)
-
-
-@numba.njit(cache=True)
-def _footprint_box(pano, prefix, row_weight, u, v, width_px, height_rows, out):
-    """Exact mean of the stored pixels over a u-box x v-box, rows weighted by solid angle."""
-    height, width, channels = pano.shape
-    x = u * width
-    y0 = v * height - 0.5 * height_rows
-    y1 = v * height + 0.5 * height_rows
-    half = 0.5 * width_px
-    for c in range(channels):
-        out[c] = 0.0
-    total = 0.0
-    for r in range(int(math.floor(y0)), int(math.floor(y1)) + 1):
-        cover = min(y1, r + 1.0) - max(y0, float(r))
-        if cover <= 0.0:
-            continue
-        row, shift = _reflect_row(r, 0.0, height, width)
-        weight = cover * row_weight[row]
-        for c in range(channels):
-            out[c] += weight * (_prefix_at(prefix, row, x + shift + half, width, c)
-                                - _prefix_at(prefix, row, x + shift - half, width, c)) / width_px
-        total += weight
-    for c in range(channels):
-        out[c] /= total
-
-
-@numba.njit(cache=True)
-def _region_mean(pano, prefix, u, v, width_px, height_rows):
-    """Unweighted mean of the panorama over a u-box x v-box around (u, v) (detector only)."""
-    height, width, channels = pano.shape
-    x = u * width
-    y0 = v * height - 0.5 * height_rows
-    y1 = v * height + 0.5 * height_rows
-    total = 0.0
-    count = 0.0
-    half = 0.5 * width_px
-    for r in range(int(math.floor(y0)), int(math.floor(y1)) + 1):
-        cover = min(y1, r + 1.0) - max(y0, float(r))
-        if cover <= 0.0:
-            continue
-        row, shift = _reflect_row(r, 0.0, height, width)
-        for c in range(channels):
-            total += cover * (_prefix_at(prefix, row, x + shift + half, width, c)
-                              - _prefix_at(prefix, row, x + shift - half, width, c)) / width_px
-        count += cover
-    return total / count
-
-
-@numba.njit(cache=True)
-def _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u, axis_v, mode, value,
-           acc):
-    """Weighted mean over k x k sub-texels; returns (min, max) of the sub-sample sums."""
-    height, width, channels = pano.shape
-    step = 2.0 * half / k
-    for c in range(channels):
-        acc[c] = 0.0
-    weight_sum = 0.0
-    lo = np.inf
-    hi = -np.inf
-    for sj in range(k):
-        b = b0 - half + (sj + 0.5) * step if mode >= 2 else b0
-        for si in range(k):
-            a = a0 - half + (si + 0.5) * step if mode >= 2 else a0
-            dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
-            dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
-            dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
-            px = rotation[0, 0] * dx + rotation[0, 1] * dy + rotation[0, 2] * dz
-            py = rotation[1, 0] * dx + rotation[1, 1] * dy + rotation[1, 2] * dz
-            pz = rotation[2, 0] * dx + rotation[2, 1] * dy + rotation[2, 2] * dz
-            u, v = latlong_uv(preset, px, py, pz)
-            if mode == 0:
-                _nearest(pano, u, v, value)
-                weight = 1.0
-            elif mode == 1:
-                _bilinear(pano, u, v, value)
-                weight = 1.0
-            else:
-                r2 = 1.0 + a * a + b * b
-                weight = r2 ** -1.5
-                angular = math.sqrt(weight) * step
-                sin_theta = math.sqrt((px * px + pz * pz) / r2)
-                # A footprint wider than the whole row (at a pole) averages the row.
-                ring = 2.0 * math.pi * sin_theta
-                width_px = angular * width / ring if angular < ring else float(width)
-                if mode == 2:
-                    width_px = min(max(width_px, 1.0), float(width))
-                    _footprint(pano, prefix, u, v, width_px, value)
-                else:
-                    # refinement: the sub-texel's own extent, no one-pixel minimum, so the
-                    # boxes tile the footprint and the stored pixels are integrated exactly
-                    width_px = min(max(width_px, 1e-6), float(width))
-                    _footprint_box(pano, prefix, row_weight, u, v, width_px, max(angular * height / math.pi, 1e-6),
-                                   value)
-            total = 0.0
-            for c in range(channels):
-                acc[c] += weight * value[c]
-                total += value[c]
-            lo = min(lo, total)
-            hi = max(hi, total)
-            weight_sum += weight
-    for c in range(channels):
-        acc[c] /= weight_sum
-    return lo, hi
-
-
-@numba.njit(cache=True)
-def _needs_refinement(pano, prefix, u, v, half, jac0, row_angle, lo, hi, acc, bright):
-    """Whether a texel's footprint holds a concentration of energy its coarse samples
-    may have misplaced: values brighter than ``bright`` (a multiple of the panorama's
-    mean, so ordinary texture detail and noise never qualify) and either disagreeing
-    sub-samples or a footprint-plus-one-pixel mean that differs from the estimate.
-    """
-    height, width, channels = pano.shape
-    if hi - lo > CONTRAST * (abs(hi) + abs(lo)) + 1e-30 and max(abs(hi), abs(lo)) > bright:
-        return True
-    angular = 2.0 * half * jac0 * 1.5
-    ring = 2.0 * math.pi * math.sin(math.pi * v)
-    width_px = angular * width / ring if angular < ring else float(width)
-    width_px = min(width_px + 2.0, float(width))
-    around = _region_mean(pano, prefix, u, v, width_px, angular / row_angle + 2.0)
-    estimate = 0.0
-    for c in range(channels):
-        estimate += acc[c]
-    if max(abs(around), abs(estimate)) <= bright:
-        return False
-    return abs(around - estimate) > CONTRAST * (abs(around) + abs(estimate)) + 1e-30
-
-
 @numba.njit(parallel=True, cache=True)
 def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out):
     for task in numba.prange(6 * size):
@@ -293,136 +139,419 @@ def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out)
 
 
 # fastmath: inputs are validated finite before resampling, and the result still does not
-# depend on the thread count; it lets LLVM vectorise the tap arithmetic (about 10% faster).
+# depend on the thread count; it lets LLVM keep the tap arithmetic in registers.
 @numba.njit(parallel=True, cache=True, fastmath=True)
 def _gather(pano, u_table, v_table, u_shift, mode, out):
     size = u_table.shape[1]
     height, width, channels = pano.shape
-    for task in numba.prange(6 * size):
-        face = task // size
-        j = task - face * size
+    flat = pano.reshape(-1)
+    stride = channels * width
+    tiles = (size + TILE - 1) // TILE
+    fwidth = np.float32(width)
+    fheight = np.float32(height)
+    shift = np.float32(u_shift)
+    for task in numba.prange(6 * tiles * tiles):
+        face = task // (tiles * tiles)
+        tile = task - face * tiles * tiles
+        j_start = (tile // tiles) * TILE
+        i_start = (tile % tiles) * TILE
         value = np.empty(channels)
-        for i in range(size):
-            u = u_table[face, j, i] + u_shift
-            u -= math.floor(u)
-            v = v_table[face, j, i]
-            if mode == 0:
-                _nearest(pano, u, v, value)
-                for c in range(channels):
-                    out[face, j, i, c] = value[c]
-                continue
-            x = u * width - 0.5
-            y = v * height - 0.5
-            xf = math.floor(x)
-            yf = math.floor(y)
-            fx = x - xf
-            fy = y - yf
-            y0 = int(yf)
-            if y0 < 0 or y0 + 1 >= height:
-                # the taps cross a pole: the general path reflects the row
-                _bilinear(pano, u, v, value)
-                for c in range(channels):
-                    out[face, j, i, c] = value[c]
-                continue
-            x0 = int(xf)
-            x1 = x0 + 1
-            if x0 < 0:
-                x0 += width
-            if x1 >= width:
-                x1 -= width
-            w00 = (1.0 - fx) * (1.0 - fy)
-            w01 = fx * (1.0 - fy)
-            w10 = (1.0 - fx) * fy
-            w11 = fx * fy
-            for c in range(channels):
-                out[face, j, i, c] = (w00 * pano[y0, x0, c] + w01 * pano[y0, x1, c]
-                                      + w10 * pano[y0 + 1, x0, c] + w11 * pano[y0 + 1, x1, c])
+        for j in range(j_start, min(size, j_start + TILE)):
+            for i in range(i_start, min(size, i_start + TILE)):
+                u = u_table[face, j, i] + shift
+                if u >= 1.0:
+                    u -= np.float32(1.0)
+                v = v_table[face, j, i]
+                x = u * fwidth - np.float32(0.5)
+                y = v * fheight - np.float32(0.5)
+                # int() truncates towards zero, so negative x / y take the general path
+                x0 = int(x)
+                y0 = int(y)
+                if mode == 0 or channels != 3 or x < 0.0 or y < 0.0 or x0 >= width - 1 or y0 >= height - 1:
+                    # nearest, or taps that wrap the u = 0/1 seam or cross a pole
+                    if mode == 0:
+                        _nearest(pano, u, v, value)
+                    else:
+                        _bilinear(pano, u, v, value)
+                    for c in range(channels):
+                        out[face, j, i, c] = value[c]
+                    continue
+                fx = x - np.float32(x0)
+                fy = y - np.float32(y0)
+                top = y0 * stride + 3 * x0
+                bottom = top + stride
+                for c in range(3):
+                    upper = flat[top + c] + fx * (flat[top + 3 + c] - flat[top + c])
+                    lower = flat[bottom + c] + fx * (flat[bottom + 3 + c] - flat[bottom + c])
+                    out[face, j, i, c] = upper + fy * (lower - upper)
+
+
+@numba.njit(cache=True, inline="always")
+def _cube_area_element(x, y):
+    return math.atan2(x * y, math.sqrt(x * x + y * y + 1.0))
+
+
+@numba.njit(cache=True, inline="always")
+def _rectangle_solid_angle(a, b, h):
+    """Exact solid angle of the face-plane square [a-h, a+h] x [b-h, b+h]."""
+    return abs(_cube_area_element(a + h, b + h) - _cube_area_element(a - h, b + h)
+               - _cube_area_element(a + h, b - h) + _cube_area_element(a - h, b - h))
 
 
 @numba.njit(cache=True)
-def _tabulated_subsample(pano, prefix, u_table, v_table, face, jj, ii, a, b, step, u_shift, value):
-    """Footprint sample at a tabulated sub-texel centre; returns its solid-angle weight."""
-    height, width, channels = pano.shape
-    u = u_table[face, jj, ii] + u_shift
-    u -= math.floor(u)
-    v = v_table[face, jj, ii]
+def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, minimum):
+    """Longitude x latitude box of the face-plane square centred at (a, b), half-size h.
+
+    Returns ``(u, y0, y1, width_px)``: the centre's u at yaw 0, the box's rows
+    ``[y0, y1]`` (0 <= y0 < y1 <= H) and its width in pixels.  ``minimum`` is the
+    smallest extent in pixels and rows (1 for reconstruction, tiny for exact boxes).
+    """
+    dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
+    dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
+    dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
+    u, v = latlong_uv(preset, dx, dy, dz)
+    if major[face, 1] != 0.0 and abs(a) <= h and abs(b) <= h:
+        # the pole lies in (or on the border of) the square: the box runs from the pole
+        # to the farthest corner, around as much of the ring as the solid angle needs
+        reach = 0.0
+        for corner in range(4):
+            ca = a + (h if corner & 1 else -h)
+            cb = b + (h if corner & 2 else -h)
+            radius = math.sqrt(ca * ca + cb * cb)
+            reach = max(reach, math.atan2(radius, 1.0))
+        if major[face, 1] > 0.0:
+            theta0, theta1 = 0.0, reach
+        else:
+            theta0, theta1 = math.pi - reach, math.pi
+    else:
+        r2 = dx * dx + dy * dy + dz * dz
+        rho = math.sqrt(dx * dx + dz * dz)
+        along_u = dx * axis_u[face, 0] + dy * axis_u[face, 1] + dz * axis_u[face, 2]
+        along_v = dx * axis_v[face, 0] + dy * axis_v[face, 1] + dz * axis_v[face, 2]
+        # d theta / da and d theta / db of theta = acos(dy / |d|), without trigonometry
+        theta_a = (dy * along_u - axis_u[face, 1] * r2) / (r2 * rho)
+        theta_b = (dy * along_v - axis_v[face, 1] * r2) / (r2 * rho)
+        half_extent = h * math.sqrt(theta_a * theta_a + theta_b * theta_b)
+        theta = v * math.pi
+        theta0 = max(theta - half_extent, 0.0)
+        theta1 = min(theta + half_extent, math.pi)
+    band = math.cos(theta0) - math.cos(theta1)
+    ring = omega / band if band > 0.0 else 2.0 * math.pi
+    width_px = min(max(ring * width / (2.0 * math.pi), minimum), float(width))
+    y0 = theta0 * height / math.pi
+    y1 = theta1 * height / math.pi
+    if y1 - y0 < minimum:
+        centre = 0.5 * (y0 + y1)
+        y0 = min(max(centre - 0.5 * minimum, 0.0), height - minimum)
+        y1 = y0 + minimum
+    return u, y0, y1, width_px
+
+
+@numba.njit(cache=True, inline="always")
+def _texel_rows(a, b, half, height):
+    """Approximate height of the face-plane texel at (a, b) in panorama rows."""
     r2 = 1.0 + a * a + b * b
-    weight = 1.0 / (r2 * math.sqrt(r2))
-    angular = math.sqrt(weight) * step
-    # rotation about +Y keeps latitude, so sin(theta) comes from the latitude row v
-    sin_theta = math.sin(math.pi * v)
-    ring = 2.0 * math.pi * sin_theta
-    width_px = angular * width / ring if angular < ring else float(width)
-    width_px = min(max(width_px, 1.0), float(width))
-    _footprint(pano, prefix, u, v, width_px, value)
-    return weight
+    return 2.0 * half / (r2 ** 0.75) * height / math.pi
+
+
+@numba.njit(cache=True, inline="always")
+def _near_pole(major, face, a, b, half, height):
+    if major[face, 1] == 0.0:
+        return False
+    reach = POLE_ROWS * math.pi / height
+    # a pole face reaches 54.7 degrees from its pole: past that, every texel is near it
+    return reach >= 1.0 or math.sqrt(a * a + b * b) - 1.5 * half < math.tan(reach)
 
 
 @numba.njit(parallel=True, cache=True)
-def _area_tabulated(pano, prefix, row_weight, size, preset, rotation, major, axis_u, axis_v, scale, offset, half,
-                    u1, v1, u2, v2, u_shift, refine, bright, out):
-    height, width, channels = pano.shape
-    row_angle = math.pi / height
+def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, out):
     for task in numba.prange(6 * size):
         face = task // size
         j = task - face * size
-        b0 = j * scale + offset
-        value = np.empty(channels)
-        acc = np.empty(channels)
+        b = j * scale + offset
         for i in range(size):
-            a0 = i * scale + offset
-            jac0 = (1.0 + a0 * a0 + b0 * b0) ** -0.75
-            ratio = 2.0 * half * jac0 / row_angle
-            # Texels larger than a row are refined where they hold detail, so one centre
-            # sample is enough elsewhere; smaller ones are never refined and sample the
-            # bilinear reconstruction at least 2 x 2 to keep its energy.
-            k = int(math.floor(ratio + 0.5)) if ratio >= REFINE_MIN_ROWS else 2
-            k = max(1, min(k, MAX_SUBSAMPLES))
-            if k == 1:
+            a = i * scale + offset
+            u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half, omega[j, i],
+                                       1.0)
+            out[face, j, i, 0] = u
+            out[face, j, i, 1] = y0
+            out[face, j, i, 2] = y1
+            # a negative width marks the texels the kernel splits into sub-texel boxes
+            split = _near_pole(major, face, a, b, half, height) or _texel_rows(a, b, half, height) > SPLIT_ROWS
+            out[face, j, i, 3] = -width_px if split else width_px
+
+
+@numba.njit(parallel=True, cache=True)
+def _texel_solid_angles(size, scale, offset, half, out):
+    for j in numba.prange(size):
+        b = j * scale + offset
+        for i in range(size):
+            out[j, i] = _rectangle_solid_angle(i * scale + offset, b, half)
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap_column(col, width):
+    if col < 0:
+        return col + width
+    if col >= width:
+        return col - width
+    return col
+
+
+@numba.njit(cache=True, inline="always")
+def _column(k, x0, x1, width):
+    """(wrapped column, overlap with [x0, x1]) of pixel column k."""
+    return _wrap_column(k, width), min(x1, k + 1.0) - max(x0, float(k))
+
+
+@numba.njit(cache=True)
+def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
+    """Add the row-weighted sums of ``pano`` over the box to ``acc``; return the weight.
+
+    The box is ``[x_centre - width_px / 2, x_centre + width_px / 2] x [y0, y1]`` in
+    pixels and rows; columns wrap, and ``width_px >= W`` takes whole rows.
+    """
+    height, width, channels = pano.shape
+    x0 = x_centre - 0.5 * width_px
+    x1 = x0 + width_px
+    # x_centre is in [0, W) and width_px <= W, so columns stay within [-W, 2W)
+    first = int(math.floor(x0))
+    last = int(math.floor(x1))
+    if width_px >= width:
+        first, last = 0, width - 1
+        x0, x1 = 0.0, float(width)
+    narrow = last - first < 3
+    if narrow:
+        # up to three columns, the common case: their weights are the same for every row
+        col0, w0 = _column(first, x0, x1, width)
+        col1, w1 = _column(min(first + 1, last), x0, x1, width)
+        col2, w2 = _column(min(first + 2, last), x0, x1, width)
+        if first + 1 > last:
+            w1 = 0.0
+        if first + 2 > last:
+            w2 = 0.0
+        length = w0 + w1 + w2
+    total = 0.0
+    row = min(int(y0), height - 1)
+    while row < height and row < y1:
+        cover = min(y1, row + 1.0) - max(y0, float(row))
+        row_w = cover * row_weight[row]
+        if row_w > 0.0:
+            if narrow:
                 for c in range(channels):
-                    acc[c] = 0.0
-                _tabulated_subsample(pano, prefix, u1, v1, face, j, i, a0, b0, 2.0 * half, u_shift, acc)
-                lo = hi = 0.0
-            elif k > 2:
-                lo, hi = _texel(pano, prefix, row_weight, face, a0, b0, half, k, preset, rotation, major, axis_u,
-                                axis_v, 2, value, acc)
+                    acc[c] += row_w * (w0 * pano[row, col0, c] + w1 * pano[row, col1, c] + w2 * pano[row, col2, c])
+                total += row_w * length
             else:
-                # k = 2: the four sub-texel centres are the texel centres of the 2N cube
-                step = half
-                for c in range(channels):
-                    acc[c] = 0.0
-                weight_sum = 0.0
-                lo = np.inf
-                hi = -np.inf
-                for sj in range(2):
-                    for si in range(2):
-                        weight = _tabulated_subsample(pano, prefix, u2, v2, face, 2 * j + sj, 2 * i + si,
-                                                      a0 - half + (si + 0.5) * step, b0 - half + (sj + 0.5) * step,
-                                                      step, u_shift, value)
-                        total = 0.0
-                        for c in range(channels):
-                            acc[c] += weight * value[c]
-                            total += value[c]
-                        lo = min(lo, total)
-                        hi = max(hi, total)
-                        weight_sum += weight
-                for c in range(channels):
-                    acc[c] /= weight_sum
-            coarse = refine > 1 and 2.0 * half * jac0 >= REFINE_MIN_ROWS * row_angle
-            contrast = False
-            if coarse:
-                u = u1[face, j, i] + u_shift
-                contrast = _needs_refinement(pano, prefix, u - math.floor(u), v1[face, j, i], half, jac0, row_angle,
-                                             lo, hi, acc, bright)
-            if contrast:
-                _texel(pano, prefix, row_weight, face, a0, b0, half, min(max(k, 2) * refine, MAX_REFINED), preset,
-                       rotation, major, axis_u, axis_v, 3, value, acc)
+                row_length = 0.0
+                for k in range(first, last + 1):
+                    col, overlap = _column(k, x0, x1, width)
+                    weight = row_w * overlap
+                    for c in range(channels):
+                        acc[c] += weight * pano[row, col, c]
+                    row_length += overlap
+                total += row_w * row_length
+        row += 1
+    return total
+
+
+@numba.njit(cache=True)
+def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
+    """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
+    darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
+    block_rows, block_cols = block_max.shape
+    half_width = 0.5 * width_px + 1.0
+    half_height = 0.5 * (y1 - y0) + 1.0
+    y_centre = 0.5 * (y0 + y1)
+    if half_width <= BLOCK and half_height <= BLOCK:
+        # the box lies within the 3 x 3 blocks around its centre's block
+        return block_flag[min(int(y_centre) // BLOCK, block_rows - 1), min(int(x_centre) // BLOCK, block_cols - 1)]
+    r0 = max(int(math.floor((y0 - 1.0) / BLOCK)), 0)
+    r1 = min(int(math.floor((y1 + 1.0) / BLOCK)), block_rows - 1)
+    c0 = int(math.floor((x_centre - half_width) / BLOCK))
+    c1 = int(math.floor((x_centre + half_width) / BLOCK))
+    if c1 - c0 + 1 >= block_cols:
+        c0, c1 = 0, block_cols - 1
+    peak = -np.inf
+    low = np.inf
+    for r in range(r0, r1 + 1):
+        for k in range(c0, c1 + 1):
+            col = k % block_cols
+            peak = max(peak, block_max[r, col])
+            low = min(low, block_min[r, col])
+    return peak > bright and low < CONTRAST * peak
+
+
+@numba.njit(cache=True)
+def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
+                 scratch):
+    """Mean over k x k sub-texels, each its own box, weighted by its solid angle."""
+    height, width, channels = pano.shape
+    step = 2.0 * half / k
+    sub_half = 0.5 * step
+    for c in range(channels):
+        acc[c] = 0.0
+    weight_sum = 0.0
+    for sj in range(k):
+        b = b0 - half + (sj + 0.5) * step
+        for si in range(k):
+            a = a0 - half + (si + 0.5) * step
+            r2 = 1.0 + a * a + b * b
+            # small squares: the solid angle to O(step^4), and the weights cancel in the mean
+            omega = step * step / (r2 * math.sqrt(r2))
+            u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, sub_half, omega,
+                                       minimum)
+            u += u_shift
+            u -= math.floor(u)
             for c in range(channels):
-                out[face, j, i, c] = acc[c]
+                scratch[c] = 0.0
+            total = _box_sum(pano, row_weight, u * width, y0, y1, width_px, scratch)
+            for c in range(channels):
+                acc[c] += omega * scratch[c] / total
+            weight_sum += omega
+    for c in range(channels):
+        acc[c] /= weight_sum
+
+
+@numba.njit(parallel=True, cache=True)
+def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
+          half, boxes, u_shift, refine, bright, out):
+    height, width, channels = pano.shape
+    tiles = (size + TILE - 1) // TILE
+    for task in numba.prange(6 * tiles * tiles):
+        face = task // (tiles * tiles)
+        tile = task - face * tiles * tiles
+        j_start = (tile // tiles) * TILE
+        i_start = (tile % tiles) * TILE
+        acc = np.empty(channels)
+        scratch = np.empty(channels)
+        for j in range(j_start, min(size, j_start + TILE)):
+            b0 = j * scale + offset
+            for i in range(i_start, min(size, i_start + TILE)):
+                a0 = i * scale + offset
+                u = boxes[face, j, i, 0] + u_shift
+                if u >= 1.0:
+                    u -= 1.0
+                x_centre = u * width
+                y0 = boxes[face, j, i, 1]
+                y1 = boxes[face, j, i, 2]
+                width_px = boxes[face, j, i, 3]
+                split = width_px < 0.0
+                width_px = abs(width_px)
+                x0 = x_centre - 0.5 * width_px
+                x1 = x0 + width_px
+                first = int(math.floor(x0))
+                last = int(math.floor(x1))
+                if split:
+                    rows = _texel_rows(a0, b0, half, height)
+                    if _near_pole(major, face, a0, b0, half, height):
+                        k = min(max(int(math.ceil(rows / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
+                        minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
+                    else:
+                        k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
+                        minimum = 1.0
+                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                                 minimum, acc, scratch)
+                elif channels == 3 and first >= 0 and last < width:
+                    # the common case, inline: no wrap, so each row is a partial first pixel,
+                    # whole pixels and a partial last pixel (the same weights in every row)
+                    if last == first:
+                        w_first = x1 - x0
+                        w_last = 0.0
+                    else:
+                        w_first = first + 1.0 - x0
+                        w_last = x1 - last
+                    red = 0.0
+                    green = 0.0
+                    blue = 0.0
+                    total = 0.0
+                    row = min(int(y0), height - 1)
+                    while row < height and row < y1:
+                        row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
+                        row_red = w_first * pano[row, first, 0]
+                        row_green = w_first * pano[row, first, 1]
+                        row_blue = w_first * pano[row, first, 2]
+                        for col in range(first + 1, last):
+                            row_red += pano[row, col, 0]
+                            row_green += pano[row, col, 1]
+                            row_blue += pano[row, col, 2]
+                        if w_last > 0.0:
+                            row_red += w_last * pano[row, last, 0]
+                            row_green += w_last * pano[row, last, 1]
+                            row_blue += w_last * pano[row, last, 2]
+                        red += row_w * row_red
+                        green += row_w * row_green
+                        blue += row_w * row_blue
+                        total += row_w
+                        row += 1
+                    total *= x1 - x0
+                    acc[0] = red / total
+                    acc[1] = green / total
+                    acc[2] = blue / total
+                else:
+                    for c in range(channels):
+                        acc[c] = 0.0
+                    total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
+                    for c in range(channels):
+                        acc[c] /= total
+                if (refine > 0 and not split
+                        and _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright)):
+                    rows = _texel_rows(a0, b0, half, height)
+                    if rows >= REFINE_MIN_ROWS:
+                        k = min(max(int(math.ceil(refine * rows)), 2), MAX_SUBTEXELS)
+                        _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                                     1e-6, acc, scratch)
+                for c in range(channels):
+                    out[face, j, i, c] = acc[c]
+
+
+@numba.njit(parallel=True, cache=True)
+def _block_extremes(pano, block_max, block_min, block_sum):
+    height, width, channels = pano.shape
+    block_rows, block_cols = block_max.shape
+    for br in numba.prange(block_rows):
+        for bc in range(block_cols):
+            peak = -np.inf
+            low = np.inf
+            total = 0.0
+            for row in range(br * BLOCK, min(height, (br + 1) * BLOCK)):
+                for col in range(bc * BLOCK, min(width, (bc + 1) * BLOCK)):
+                    value = 0.0
+                    for c in range(channels):
+                        value += pano[row, col, c]
+                    peak = max(peak, value)
+                    low = min(low, value)
+                    total += value
+            block_max[br, bc] = peak
+            block_min[br, bc] = low
+            block_sum[br, bc] = total
+
+
+@numba.njit(parallel=True, cache=True)
+def _block_flags(block_max, block_min, bright, flags):
+    """flags[r, c]: the 3 x 3 blocks around block (r, c) (columns wrapping) are concentrated."""
+    block_rows, block_cols = block_max.shape
+    for r in numba.prange(block_rows):
+        for c in range(block_cols):
+            peak = -np.inf
+            low = np.inf
+            for dr in range(max(r - 1, 0), min(r + 2, block_rows)):
+                for dc in range(c - 1, c + 2):
+                    col = dc % block_cols
+                    peak = max(peak, block_max[dr, col])
+                    low = min(low, block_min[dr, col])
+            flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
 _TABLES = {}
 MAX_CACHED_TABLES = 4
+
+
+def _cached(key, build):
+    if key not in _TABLES:
+        if len(_TABLES) >= MAX_CACHED_TABLES:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = build()
+    return _TABLES[key]
 
 
 def uv_tables(size: int, preset_id: int, layout_key, major, axis_u, axis_v, scale, offset):
@@ -432,42 +561,51 @@ def uv_tables(size: int, preset_id: int, layout_key, major, axis_u, axis_v, scal
     the per-panorama cost is the gather alone.  Yaw about +Y only shifts u, so it
     is applied at gather time and is not part of the key.
     """
-    key = (int(size), int(preset_id), layout_key)
-    if key not in _TABLES:
-        if len(_TABLES) >= MAX_CACHED_TABLES:
-            _TABLES.pop(next(iter(_TABLES)))
+    def build():
         # float32 resolves u to 2.4e-4 pixel at W = 4096 and halves the gather's reads
         u = np.empty((6, size, size), np.float32)
         v = np.empty((6, size, size), np.float32)
         _uv_tables(int(size), int(preset_id), np.ascontiguousarray(major, np.float64),
                    np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
                    float(scale), float(offset), u, v)
-        _TABLES[key] = (u, v)
-    return _TABLES[key]
+        return u, v
+
+    return _cached(("uv", int(size), int(preset_id), layout_key), build)
+
+
+def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset, half):
+    """The area filter's per-texel boxes, ``(6, N, N, 4)`` float32 records (u at yaw 0,
+    first row, last row, width in pixels, negated for texels split into sub-texels),
+    cached per (size, preset, panorama size, layout); independent of yaw."""
+    height, width = int(pano_shape[0]), int(pano_shape[1])
+
+    def build():
+        omega = np.empty((size, size), np.float64)
+        _texel_solid_angles(int(size), float(scale), float(offset), float(half), omega)
+        # one packed record per texel keeps the kernel's reads in one stream
+        boxes = np.empty((6, size, size, 4), np.float32)
+        _box_tables(int(size), int(preset_id), height, width, np.ascontiguousarray(major, np.float64),
+                    np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
+                    float(scale), float(offset), float(half), omega, boxes)
+        return boxes
+
+    return _cached(("box", int(size), int(preset_id), height, width, layout_key, float(half)), build)
 
 
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
-    """The u shift equivalent to ``rotation`` if it is a pure rotation about +Y, else None."""
+    """The u shift in [0, 1) equivalent to ``rotation`` if it is a rotation about +Y, else None."""
     if not (np.allclose(rotation[1], [0, 1, 0], atol=0) and np.allclose(rotation[:, 1], [0, 1, 0], atol=0)):
         return None
     probe = np.array([0.3, 0.0, 0.8])
     u_rotated, _ = latlong_uv(preset_id, *(rotation @ probe))
     u_plain, _ = latlong_uv(preset_id, *probe)
-    return float(u_rotated - u_plain)
-
-
-def row_prefix_sums(pano: np.ndarray) -> np.ndarray:
-    """Per-row prefix sums ``P[r, c] = sum(pano[r, :c])`` in float64, ``(H, W+1, C)``."""
-    height, width, channels = pano.shape
-    prefix = np.zeros((height, width + 1, channels), dtype=np.float64)
-    np.cumsum(pano, axis=1, dtype=np.float64, out=prefix[:, 1:, :])
-    return prefix
+    shift = float(u_rotated - u_plain)
+    return shift - math.floor(shift)
 
 
 def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.ndarray, major: np.ndarray,
                    axis_u: np.ndarray, axis_v: np.ndarray, scale: float, offset: float, half: float,
-                   filter_name: str, prefix: np.ndarray | None = None, out: np.ndarray | None = None,
-                   refine: int = 8) -> np.ndarray:
+                   filter_name: str, out: np.ndarray | None = None, refine: float = 4.0) -> np.ndarray:
     """Sample a lat-long panorama onto six faces.
 
     Parameters
@@ -488,13 +626,11 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         Half-width of a texel footprint in face-plane units.
     filter_name : {'nearest', 'bilinear', 'area'}
         The filter.
-    prefix : numpy.ndarray, optional
-        Cached :func:`row_prefix_sums` of ``pano`` (area filter only).
     out : numpy.ndarray, optional
         ``(6, N, N, C)`` float32 array to fill (every texel is written).
-    refine : int
-        Area filter: extra subdivision for texels holding a concentration of energy
-        (1 turns the refinement off).
+    refine : float
+        Area filter: sub-texels per panorama row for texels next to a concentration
+        of energy (0 turns the refinement off).
 
     Returns
     -------
@@ -508,27 +644,35 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     """
     mode = FILTER_IDS[filter_name]
     pano32 = np.ascontiguousarray(pano, dtype=np.float32)
+    height, width, channels = pano32.shape
     if out is None:
-        out = np.empty((6, size, size, pano.shape[2]), dtype=np.float32)
+        out = np.empty((6, size, size, channels), dtype=np.float32)
     shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id)
     if shift is None:
         raise ValueError("resample_faces: only rotations about +Y (yaw) are supported")
-    layout_key = (np.asarray(axis_u).tobytes(), np.asarray(axis_v).tobytes(), float(scale), float(offset))
-    u1, v1 = uv_tables(size, preset_id, layout_key, major, axis_u, axis_v, scale, offset)
+    major64, axis_u64, axis_v64 = (np.ascontiguousarray(m, np.float64) for m in (major, axis_u, axis_v))
+    layout_key = (axis_u64.tobytes(), axis_v64.tobytes(), float(scale), float(offset))
     if mode < 2:
-        _gather(pano32, u1, v1, shift, mode, out)
+        u_table, v_table = uv_tables(size, preset_id, layout_key, major64, axis_u64, axis_v64, scale, offset)
+        _gather(pano32, u_table, v_table, shift, mode, out)
         return out
-    if prefix is None:
-        prefix = row_prefix_sums(pano32)
-    theta = np.linspace(0.0, np.pi, pano.shape[0] + 1)
+    boxes = box_tables(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale, offset, half)
+    theta = np.linspace(0.0, np.pi, height + 1)
     row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
+    block_shape = (-(-height // BLOCK), -(-width // BLOCK))
+    block_max = np.empty(block_shape, np.float64)
+    block_min = np.empty(block_shape, np.float64)
+    block_sum = np.empty(block_shape, np.float64)
+    _block_extremes(pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail
-    bright = float(BRIGHT_FACTOR * pano32.sum(axis=-1, dtype=np.float64).mean())
-    # The 2N grid's centres are the 2 x 2 sub-texel centres: texel i's sub-texel si sits at
-    # i * scale + offset - half / 2 + si * half, and scale = 2 half whenever N > 1.
-    u2, v2 = uv_tables(2 * size, preset_id, layout_key + ("sub",), major, axis_u, axis_v, half, offset - half / 2)
-    _area_tabulated(pano32, prefix, row_weight, int(size), int(preset_id), np.ascontiguousarray(rotation, np.float64),
-                    np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
-                    np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half),
-                    u1, v1, u2, v2, shift, int(refine), bright, out)
+    bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
+    block_flag = np.empty(block_shape, np.bool_)
+    _block_flags(block_max, block_min, bright, block_flag)
+    # texels near suns and poles cost far more than the rest: hand tile rows out dynamically
+    previous = numba.set_parallel_chunksize(max(1, -(-size // TILE)))
+    try:
+        _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), major64, axis_u64,
+              axis_v64, float(scale), float(offset), float(half), boxes, shift, float(refine), bright, out)
+    finally:
+        numba.set_parallel_chunksize(previous)
     return out

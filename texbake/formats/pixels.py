@@ -238,37 +238,47 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
         x *= 255.0 if fmt.type_size == 1 else 65535.0
         data = np.rint(x, out=x).astype(fmt.component_dtype)
         return data, stats
-    x = fit_channels(np.asarray(values, dtype=np.float64), fmt.channels, fmt.name)
     if fmt.encoding == "sfloat":
-        if fmt.type_size == 2:
-            over = np.abs(x) > HALF_MAX
-            stats.clamped = int(over.sum())
-            if stats.clamped and overflow == "error":
+        values = np.asarray(values)
+        if not np.issubdtype(values.dtype, np.floating):
+            values = values.astype(np.float64)
+        if fmt.type_size == 2 and values.size and (values.max() > HALF_MAX or values.min() < -HALF_MAX):
+            stats.clamped = int(np.count_nonzero(np.abs(values) > HALF_MAX))
+            if overflow == "error":
                 raise ConfigError(
                     f"{stats.clamped} value(s) exceed the half-float range +-65504 of {fmt.name} "
-                    f"(largest {np.abs(x).max():.6g}); use --overflow clamp or a 32-bit format"
+                    f"(largest {np.abs(values).max():.6g}); use --overflow clamp or a 32-bit format"
                 )
-            x = np.clip(x, -HALF_MAX, HALF_MAX)
-        data = x.astype(fmt.component_dtype)
+            values = np.clip(values, -HALF_MAX, HALF_MAX)
+        # Pad straight into the output: one allocation, and float32 -> float16 rounds once,
+        # exactly as through float64.
+        have = values.shape[-1]
+        if have > fmt.channels:
+            raise ConfigError(f"format {fmt.name} stores {fmt.channels} channel(s), the texture has {have}")
+        data = np.zeros(values.shape[:-1] + (fmt.channels,), dtype=fmt.component_dtype)
+        data[..., :have] = values
+        if have < fmt.channels == 4:
+            data[..., 3] = 1.0
+        return data, stats
+    x = fit_channels(np.asarray(values, dtype=np.float64), fmt.channels, fmt.name)
+    limit = RGB9E5_MAX if fmt.name == "rgb9e5" else np.array([UF11_MAX, UF11_MAX, UF10_MAX])
+    neg = x < 0.0
+    over = x > limit
+    stats.negative = int(neg.sum())
+    stats.clamped = int(over.sum())
+    if stats.clamped and overflow == "error":
+        raise ConfigError(
+            f"{stats.clamped} value(s) exceed the range of {fmt.name} (largest {x.max():.6g}); "
+            "use --overflow clamp or rgba16f/rgba32f"
+        )
+    x = np.clip(x, 0.0, limit)
+    if fmt.name == "rgb9e5":
+        data = _encode_rgb9e5(x)
     else:
-        limit = RGB9E5_MAX if fmt.name == "rgb9e5" else np.array([UF11_MAX, UF11_MAX, UF10_MAX])
-        neg = x < 0.0
-        over = x > limit
-        stats.negative = int(neg.sum())
-        stats.clamped = int(over.sum())
-        if stats.clamped and overflow == "error":
-            raise ConfigError(
-                f"{stats.clamped} value(s) exceed the range of {fmt.name} (largest {x.max():.6g}); "
-                "use --overflow clamp or rgba16f/rgba32f"
-            )
-        x = np.clip(x, 0.0, limit)
-        if fmt.name == "rgb9e5":
-            data = _encode_rgb9e5(x)
-        else:
-            r = _encode_ufloat(x[..., 0], 6)
-            g = _encode_ufloat(x[..., 1], 6)
-            b = _encode_ufloat(x[..., 2], 5)
-            data = (r | (g << 11) | (b << 22)).astype(np.uint32)
+        r = _encode_ufloat(x[..., 0], 6)
+        g = _encode_ufloat(x[..., 1], 6)
+        b = _encode_ufloat(x[..., 2], 5)
+        data = (r | (g << 11) | (b << 22)).astype(np.uint32)
     return data, stats
 
 

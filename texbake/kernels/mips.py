@@ -8,6 +8,7 @@ one above and a constant stays exactly constant.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ..texture import mip_extent
@@ -118,16 +119,48 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
     size = level0.shape[1]
     count = count or int(size).bit_length()
     levels = [np.ascontiguousarray(level0, dtype=np.float32)]
-    current = level0.astype(np.float64)
+    # float64 from level 1 on, so a long chain does not accumulate float32 rounding
+    current = levels[0]
     for level in range(1, count):
         child_size = current.shape[1]
         parent = mip_extent(size, level)
-        omega = texel_solid_angles(child_size)[None, :, :, None]
-        weighted = box_downsample(current * omega, (1, 2), (parent, parent))
-        weight = box_downsample(np.broadcast_to(omega, (1, child_size, child_size, 1)), (1, 2), (parent, parent))
-        current = weighted / weight
-        levels.append(current.astype(np.float32))
+        omega = texel_solid_angles(child_size)
+        if child_size == 2 * parent:
+            mean = np.empty((6, parent, parent, current.shape[3]), np.float64)
+            stored = np.empty(mean.shape, np.float32)
+            _halve_cube(current, omega, mean, stored)
+            current = mean
+        else:
+            omega = omega[None, :, :, None]
+            weighted = box_downsample(current * omega, (1, 2), (parent, parent))
+            weight = box_downsample(np.broadcast_to(omega, (1, child_size, child_size, 1)), (1, 2), (parent, parent))
+            current = weighted / weight
+            stored = current.astype(np.float32)
+        levels.append(stored)
     return levels
+
+
+@numba.njit(parallel=True, cache=True)
+def _halve_cube(child, omega, mean, stored):
+    """Parent texel = solid-angle-weighted mean of its 2 x 2 children (float64)."""
+    faces, size, _, channels = mean.shape
+    for task in numba.prange(faces * size):
+        face = task // size
+        j = task - face * size
+        for i in range(size):
+            w00 = omega[2 * j, 2 * i]
+            w01 = omega[2 * j, 2 * i + 1]
+            w10 = omega[2 * j + 1, 2 * i]
+            w11 = omega[2 * j + 1, 2 * i + 1]
+            total = w00 + w01 + w10 + w11
+            for c in range(channels):
+                top = (w00 * np.float64(child[face, 2 * j, 2 * i, c])
+                       + w01 * np.float64(child[face, 2 * j, 2 * i + 1, c]))
+                bottom = (w10 * np.float64(child[face, 2 * j + 1, 2 * i, c])
+                          + w11 * np.float64(child[face, 2 * j + 1, 2 * i + 1, c]))
+                value = (top + bottom) / total
+                mean[face, j, i, c] = value
+                stored[face, j, i, c] = value
 
 
 def volume_mip_chain(level0: np.ndarray, count: int | None = None, wrap: bool = True) -> list:

@@ -120,13 +120,13 @@ def sharp_panorama(height, width):
     return pano.astype(np.float32)
 
 
-def _bake_faces(pano, size, filter_name, preset="openexr"):
+def _bake_faces(pano, size, filter_name, preset="openexr", out=None):
     from texbake import conventions
     from texbake.kernels import resample, sphere
 
     return resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], np.eye(3), conventions.FACE_MAJOR,
                                    conventions.FACE_U, conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size,
-                                   filter_name)
+                                   filter_name, out=out)
 
 
 def cube_reference(pano, size, supersample, preset="openexr"):
@@ -214,6 +214,11 @@ def bench_cube_speed() -> list:
     rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
     bilinear = median_time(lambda: _bake_faces(pano, 1024, "bilinear"), 9)
     rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
+    # A fresh 75 MB output costs from 0.01 s to far more on a VM whose free pages are not yet
+    # backed by the host; the reused-buffer row shows the kernel alone.
+    buffer = np.empty((6, 1024, 1024, 3), np.float32)
+    bilinear_reused = median_time(lambda: _bake_faces(pano, 1024, "bilinear", out=buffer), 9)
+    rows.append({"case": "texbake bilinear (tables cached, output buffer reused)", "seconds": bilinear_reused})
     area = median_time(lambda: _bake_faces(pano, 1024, "area"), 3)
     rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
     area_noise = median_time(lambda: _bake_faces(noise, 1024, "area"), 1)
@@ -226,6 +231,8 @@ def bench_cube_speed() -> list:
         peer = median_time(lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list"), 3)
         rows.append({"case": "py360convert e2c bilinear", "seconds": peer, "texbake_bilinear_speedup": peer / bilinear,
                      "texbake_area_speedup": peer / area})
+        rows.append({"case": "py360convert e2c bilinear vs texbake bilinear with its output buffer reused",
+                     "seconds": peer, "texbake_bilinear_speedup": peer / bilinear_reused})
     rows.extend(_cli_cube_process(pano))
     return rows
 
@@ -574,7 +581,12 @@ def summary_table(results: dict) -> str:
                          f"| {row['seconds'] * 1e3:.3g} ms |")
     for row in results["cube"]["speed"]:
         if row.get("seconds") is not None and "CLI" not in row["case"]:
-            lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {row['seconds']:.3g} s |")
+            value = f"{row['seconds']:.3g} s"
+            if "texbake_bilinear_speedup" in row:
+                value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
+            elif "vs_bilinear" in row:
+                value += f" ({row['vs_bilinear']:.3g}x bilinear)"
+            lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {value} |")
     for row in results["noise"]["throughput"]:
         value = f"{row['msamples_per_s']:.3g} M samples/s" if "msamples_per_s" in row else f"{row['ms']:.3g} ms"
         lines.append(f"| noise3d: {row['case']} | | {value} |")

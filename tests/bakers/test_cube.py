@@ -42,6 +42,21 @@ def test_contract_direction_coded_bilinear(preset, yaw):
     assert np.isfinite(faces).all()
 
 
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("yaw", [0.0, 37.5])
+@pytest.mark.parametrize("size", [96, 512])
+def test_contract_direction_coded_area(preset, yaw, size):
+    """The area filter's box is centred on the texel: the mean direction over it is the
+    texel-centre direction, downsampling (96) and upsampling (W/2 = 512) alike."""
+    pano = direction_panorama(512, 1024, preset)
+    faces = bake(pano, size, "area", preset, yaw).levels[0]
+    expected = conventions.face_directions(size) @ conventions.yaw_matrix(yaw).T
+    error = angles(faces.astype(np.float64), expected) / (2.0 / size)
+    assert error.max() <= 0.5
+    # Signed data holds no suns: side faces are interpolated, never re-integrated in blocks.
+    assert error[[0, 1, 4, 5]].max() <= 0.05
+
+
 def uv_coded_panorama(height, width):
     u = (np.arange(width) + 0.5) / width
     v = (np.arange(height) + 0.5) / height

@@ -38,9 +38,9 @@ Filters
     places: texels taller than three rows (sub-texels about two rows tall, so
     rotated footprints on the pole faces are followed); texels reaching within
     four rows of a pole (a tenth of a row, since meridians converge there); and
-    texels whose neighbourhood holds a concentration of energy (a value above 4x
-    the panorama's mean next to one under half of it: a sun's or lamp's edge;
-    exact boxes a quarter row tall).  Small bright sources keep their energy
+    texels whose neighbourhood holds a concentration of energy (a pixel whose
+    channel magnitudes sum to over 4x the panorama's mean, next to one under half
+    of it: a sun's or lamp's edge; exact boxes a quarter row tall).  Small bright sources keep their energy
     within 1% at the matched size, at a pole, a cube corner or the u = 0/1 seam.
     Remaining error: the box is a rectangle in longitude and latitude while the
     footprint is a sheared or rotated quadrilateral, so detail at the texel's
@@ -66,8 +66,8 @@ SPLIT_ROWS = 3.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
 SPLIT_TARGET_ROWS = 2.0
 MAX_SUBTEXELS = 64
-#: A texel is refined when its neighbourhood's brightest value exceeds this multiple of the
-#: panorama's mean and its darkest is below CONTRAST times the brightest.
+#: A texel is refined when its neighbourhood's brightest pixel (sum of channel magnitudes)
+#: exceeds this multiple of the panorama's mean and its darkest is below CONTRAST times that.
 BRIGHT_FACTOR = 4.0
 CONTRAST = 0.5
 #: Texels smaller than this many panorama rows are not refined: their box is already the
@@ -515,9 +515,10 @@ def _block_extremes(pano, block_max, block_min, block_sum):
             total = 0.0
             for row in range(br * BLOCK, min(height, (br + 1) * BLOCK)):
                 for col in range(bc * BLOCK, min(width, (bc + 1) * BLOCK)):
+                    # magnitude, so signed data (directions, vectors) never looks like a sun
                     value = 0.0
                     for c in range(channels):
-                        value += pano[row, col, c]
+                        value += abs(pano[row, col, c])
                     peak = max(peak, value)
                     low = min(low, value)
                     total += value

@@ -68,6 +68,20 @@ def median_time(function, repeats: int = 3, warmup: int = 1) -> float:
     return float(np.median(times))
 
 
+def interleaved_medians(functions: dict, repeats: int) -> dict:
+    """Median wall time of each ``functions[name]()``, the cases taking turns in every round
+    (after one warm-up round), so slow drifts of a shared machine hit all of them alike."""
+    for function in functions.values():
+        function()
+    times = {name: [] for name in functions}
+    for _ in range(repeats):
+        for name, function in functions.items():
+            start = time.perf_counter()
+            function()
+            times[name].append(time.perf_counter() - start)
+    return {name: float(np.median(values)) for name, values in times.items()}
+
+
 # ----------------------------------------------------------------------------- helpers
 
 
@@ -212,23 +226,30 @@ def bench_cube_speed() -> list:
     start = time.perf_counter()
     _bake_faces(pano, 1024, "bilinear")
     rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
-    bilinear = median_time(lambda: _bake_faces(pano, 1024, "bilinear"), 9)
-    rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
     # A fresh 75 MB output costs from 0.01 s to far more on a VM whose free pages are not yet
     # backed by the host; the reused-buffer row shows the kernel alone.
     buffer = np.empty((6, 1024, 1024, 3), np.float32)
-    bilinear_reused = median_time(lambda: _bake_faces(pano, 1024, "bilinear", out=buffer), 9)
-    rows.append({"case": "texbake bilinear (tables cached, output buffer reused)", "seconds": bilinear_reused})
-    area = median_time(lambda: _bake_faces(pano, 1024, "area"), 3)
-    rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
-    area_noise = median_time(lambda: _bake_faces(noise, 1024, "area"), 1)
-    rows.append({"case": "texbake area, white noise", "seconds": area_noise,
-                 "vs_bilinear": area_noise / bilinear})
+    cases = {
+        "bilinear": lambda: _bake_faces(pano, 1024, "bilinear"),
+        "bilinear_reused": lambda: _bake_faces(pano, 1024, "bilinear", out=buffer),
+        "area": lambda: _bake_faces(pano, 1024, "area"),
+        "area_noise": lambda: _bake_faces(noise, 1024, "area"),
+    }
     py360, missing = _peer("py360convert")
+    if py360 is not None:
+        cases["py360"] = lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list")
+    # interleaved, so every case sees the same machine state (this VM drifts by 2x over minutes)
+    seconds = interleaved_medians(cases, 7)
+    bilinear, bilinear_reused, area = seconds["bilinear"], seconds["bilinear_reused"], seconds["area"]
+    rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
+    rows.append({"case": "texbake bilinear (tables cached, output buffer reused)", "seconds": bilinear_reused})
+    rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
+    rows.append({"case": "texbake area, white noise", "seconds": seconds["area_noise"],
+                 "vs_bilinear": seconds["area_noise"] / bilinear})
     if py360 is None:
         rows.append({"case": "py360convert e2c bilinear", "seconds": None, "note": missing})
     else:
-        peer = median_time(lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list"), 3)
+        peer = seconds["py360"]
         rows.append({"case": "py360convert e2c bilinear", "seconds": peer, "texbake_bilinear_speedup": peer / bilinear,
                      "texbake_area_speedup": peer / area})
         rows.append({"case": "py360convert e2c bilinear vs texbake bilinear with its output buffer reused",

@@ -122,6 +122,14 @@ def _bilinear(pano, u, v, out):
                 out[c] += weight * pano[row, col, c]
 
 
+@numba.njit(cache=True, inline="always")
+def _face_direction(major, axis_u, axis_v, face, a, b):
+    """``MAJOR + a U + b V`` of ``face`` (not normalised)."""
+    return (major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0],
+            major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1],
+            major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2])
+
+
 @numba.njit(parallel=True, cache=True)
 def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out):
     for task in numba.prange(6 * size):
@@ -130,9 +138,7 @@ def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out)
         b = j * scale + offset
         for i in range(size):
             a = i * scale + offset
-            dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
-            dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
-            dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
+            dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
             u, v = latlong_uv(preset, dx, dy, dz)
             u_out[face, j, i] = u
             v_out[face, j, i] = v
@@ -206,9 +212,7 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
     ``[y0, y1]`` (0 <= y0 < y1 <= H) and its width in pixels.  ``minimum`` is the
     smallest extent in pixels and rows (1 for reconstruction, tiny for exact boxes).
     """
-    dx = major[face, 0] + a * axis_u[face, 0] + b * axis_v[face, 0]
-    dy = major[face, 1] + a * axis_u[face, 1] + b * axis_v[face, 1]
-    dz = major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2]
+    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
     u, v = latlong_uv(preset, dx, dy, dz)
     if major[face, 1] != 0.0 and abs(a) <= h and abs(b) <= h:
         # the pole lies in (or on the border of) the square: the box runs from the pole

@@ -210,11 +210,19 @@ class Timer:
             self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - start
 
 
-def first_nonfinite(array: np.ndarray):
-    """Count of non-finite values and the (x, y) of the first such pixel, or None."""
-    bad = ~np.isfinite(array)
-    count = int(bad.sum())
-    if not count:
-        return 0, None
-    flat = np.argwhere(bad.any(axis=-1) if bad.ndim == 3 else bad)[0]
-    return count, (int(flat[1]), int(flat[0])) if len(flat) >= 2 else (int(flat[0]), 0)
+def first_nonfinite(array: np.ndarray, rows_per_chunk: int = 64):
+    """Count of non-finite values and the (x, y) of the first such pixel, or None.
+
+    Scans ``rows_per_chunk`` rows at a time, so the check of a large image needs no
+    image-sized temporary (fresh memory is slow to touch on some machines).
+    """
+    count = 0
+    first = None
+    for start in range(0, max(len(array), 1), rows_per_chunk):
+        bad = ~np.isfinite(array[start:start + rows_per_chunk])
+        found = int(np.count_nonzero(bad))
+        if found and first is None:
+            flat = np.argwhere(bad.any(axis=-1) if bad.ndim == 3 else bad)[0]
+            first = (int(flat[1]), int(flat[0]) + start) if len(flat) >= 2 else (int(flat[0]) + start, 0)
+        count += found
+    return count, first

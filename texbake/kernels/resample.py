@@ -56,7 +56,7 @@ import math
 import numba
 import numpy as np
 
-from .sphere import latlong_uv
+from .sphere import latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
@@ -192,18 +192,6 @@ def _gather(pano, u_table, v_table, u_shift, mode, out):
                     out[face, j, i, c] = upper + fy * (lower - upper)
 
 
-@numba.njit(cache=True, inline="always")
-def _cube_area_element(x, y):
-    return math.atan2(x * y, math.sqrt(x * x + y * y + 1.0))
-
-
-@numba.njit(cache=True, inline="always")
-def _rectangle_solid_angle(a, b, h):
-    """Exact solid angle of the face-plane square [a-h, a+h] x [b-h, b+h]."""
-    return abs(_cube_area_element(a + h, b + h) - _cube_area_element(a - h, b + h)
-               - _cube_area_element(a + h, b - h) + _cube_area_element(a - h, b - h))
-
-
 @numba.njit(cache=True)
 def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, minimum):
     """Longitude x latitude box of the face-plane square centred at (a, b), half-size h.
@@ -214,19 +202,20 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
     """
     dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
     u, v = latlong_uv(preset, dx, dy, dz)
-    if major[face, 1] != 0.0 and abs(a) <= h and abs(b) <= h:
+    pole = major[face, 1] != 0.0 and abs(a) <= h and abs(b) <= h
+    r2 = rho = half_extent = 0.0
+    if pole:
         # the pole lies in (or on the border of) the square: the box runs from the pole
         # to the farthest corner, around as much of the ring as the solid angle needs
-        reach = 0.0
+        farthest = 0.0
         for corner in range(4):
             ca = a + (h if corner & 1 else -h)
             cb = b + (h if corner & 2 else -h)
-            radius = math.sqrt(ca * ca + cb * cb)
-            reach = max(reach, math.atan2(radius, 1.0))
+            farthest = max(farthest, math.atan2(math.sqrt(ca * ca + cb * cb), 1.0))
         if major[face, 1] > 0.0:
-            theta0, theta1 = 0.0, reach
+            theta0, theta1 = 0.0, farthest
         else:
-            theta0, theta1 = math.pi - reach, math.pi
+            theta0, theta1 = math.pi - farthest, math.pi
     else:
         r2 = dx * dx + dy * dy + dz * dz
         rho = math.sqrt(dx * dx + dz * dz)
@@ -239,7 +228,11 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
         theta = v * math.pi
         theta0 = max(theta - half_extent, 0.0)
         theta1 = min(theta + half_extent, math.pi)
-    band = math.cos(theta0) - math.cos(theta1)
+    if theta0 > 0.0 and theta1 < math.pi and not pole:
+        # cos(t - e) - cos(t + e) = 2 sin(t) sin(e), and sin(t) = rho / |d|
+        band = 2.0 * rho / math.sqrt(r2) * math.sin(half_extent)
+    else:
+        band = math.cos(theta0) - math.cos(theta1)
     ring = omega / band if band > 0.0 else 2.0 * math.pi
     width_px = min(max(ring * width / (2.0 * math.pi), minimum), float(width))
     y0 = theta0 * height / math.pi
@@ -254,21 +247,26 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
 @numba.njit(cache=True, inline="always")
 def _texel_rows(a, b, half, height):
     """Approximate height of the face-plane texel at (a, b) in panorama rows."""
-    r2 = 1.0 + a * a + b * b
-    return 2.0 * half / (r2 ** 0.75) * height / math.pi
+    root = math.sqrt(1.0 + a * a + b * b)
+    return 2.0 * half / (root * math.sqrt(root)) * height / math.pi
 
 
 @numba.njit(cache=True, inline="always")
-def _near_pole(major, face, a, b, half, height):
-    if major[face, 1] == 0.0:
-        return False
+def _pole_reach(height):
+    """Face-plane radius of POLE_ROWS rows around a pole on a pole face (inf: all of it)."""
     reach = POLE_ROWS * math.pi / height
     # a pole face reaches 54.7 degrees from its pole: past that, every texel is near it
-    return reach >= 1.0 or math.sqrt(a * a + b * b) - 1.5 * half < math.tan(reach)
+    return math.tan(reach) if reach < 1.0 else np.inf
+
+
+@numba.njit(cache=True, inline="always")
+def _near_pole(major, face, a, b, half, reach):
+    return major[face, 1] != 0.0 and math.sqrt(a * a + b * b) - 1.5 * half < reach
 
 
 @numba.njit(parallel=True, cache=True)
 def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, out):
+    reach = _pole_reach(height)
     for task in numba.prange(6 * size):
         face = task // size
         j = task - face * size
@@ -281,7 +279,7 @@ def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offse
             out[face, j, i, 1] = y0
             out[face, j, i, 2] = y1
             # a negative width marks the texels the kernel splits into sub-texel boxes
-            split = _near_pole(major, face, a, b, half, height) or _texel_rows(a, b, half, height) > SPLIT_ROWS
+            split = _near_pole(major, face, a, b, half, reach) or _texel_rows(a, b, half, height) > SPLIT_ROWS
             out[face, j, i, 3] = -width_px if split else width_px
 
 
@@ -290,7 +288,7 @@ def _texel_solid_angles(size, scale, offset, half, out):
     for j in numba.prange(size):
         b = j * scale + offset
         for i in range(size):
-            out[j, i] = _rectangle_solid_angle(i * scale + offset, b, half)
+            out[j, i] = rectangle_solid_angle(i * scale + offset, b, half)
 
 
 @numba.njit(cache=True, inline="always")
@@ -420,6 +418,7 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
 def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
           half, boxes, u_shift, refine, bright, out):
     height, width, channels = pano.shape
+    reach = _pole_reach(height)
     tiles = (size + TILE - 1) // TILE
     for task in numba.prange(6 * tiles * tiles):
         face = task // (tiles * tiles)
@@ -447,7 +446,7 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 last = int(math.floor(x1))
                 if split:
                     rows = _texel_rows(a0, b0, half, height)
-                    if _near_pole(major, face, a0, b0, half, height):
+                    if _near_pole(major, face, a0, b0, half, reach):
                         k = min(max(int(math.ceil(rows / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
                         minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
                     else:

@@ -31,9 +31,24 @@ def latlong_uv(preset, x, y, z):
     return u, v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _area_element(x, y):
     return np.arctan2(x * y, np.sqrt(x * x + y * y + 1.0))
+
+
+@numba.njit(cache=True, inline="always")
+def rectangle_solid_angle(a, b, h):
+    """Exact solid angle of the face-plane square ``[a-h, a+h] x [b-h, b+h]`` (unit distance)."""
+    return abs(_area_element(a + h, b + h) - _area_element(a - h, b + h)
+               - _area_element(a + h, b - h) + _area_element(a - h, b - h))
+
+
+@numba.njit(parallel=True, cache=True)
+def _texel_solid_angles(size, out):
+    half = 1.0 / size
+    for j in numba.prange(size):
+        for i in range(size):
+            out[j, i] = rectangle_solid_angle((2 * i + 1) * half - 1.0, (2 * j + 1) * half - 1.0, half)
 
 
 def texel_solid_angles(size: int) -> np.ndarray:
@@ -52,10 +67,9 @@ def texel_solid_angles(size: int) -> np.ndarray:
     numpy.ndarray
         ``(N, N)`` float64 steradians, rows top to bottom.
     """
-    edges = np.linspace(-1.0, 1.0, size + 1)
-    y, x = np.meshgrid(edges, edges, indexing="ij")
-    a = np.arctan2(x * y, np.sqrt(x * x + y * y + 1.0))
-    return a[1:, 1:] - a[:-1, 1:] - a[1:, :-1] + a[:-1, :-1]
+    out = np.empty((size, size), np.float64)
+    _texel_solid_angles(int(size), out)
+    return out
 
 
 def latlong_pixel_solid_angles(height: int, width: int) -> np.ndarray:

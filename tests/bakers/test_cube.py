@@ -136,11 +136,12 @@ def exr_direction_independent(face, col, row, size):
     return np.array(d, float) / np.linalg.norm(d)
 
 
-def test_exr_output_decodes_with_openexr_face_formulas(tmp_path):
+@pytest.mark.parametrize("filter_name", ["bilinear", "area"])
+def test_exr_output_decodes_with_openexr_face_formulas(tmp_path, filter_name):
     from texbake.formats.exr import read_exr, write_exr
 
     size = 17
-    texture = bake(direction_panorama(256, 512), size, "bilinear", layout="openexr")
+    texture = bake(direction_panorama(256, 512), size, filter_name, layout="openexr")
     path = tmp_path / "cube.exr"
     write_exr(texture, path, pixel_type="float")
     back = read_exr(path)

@@ -444,9 +444,10 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 x1 = x0 + width_px
                 first = int(math.floor(x0))
                 last = int(math.floor(x1))
+                pole_split = split and _near_pole(major, face, a0, b0, half, reach)
                 if split:
                     rows = _texel_rows(a0, b0, half, height)
-                    if _near_pole(major, face, a0, b0, half, reach):
+                    if pole_split:
                         k = min(max(int(math.ceil(rows / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
                         minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
                     else:
@@ -496,7 +497,8 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                     total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
                     for c in range(channels):
                         acc[c] /= total
-                if (refine > 0 and not split
+                # (texels around a pole are split finer than any refinement already)
+                if (refine > 0 and not pole_split
                         and _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright)):
                     rows = _texel_rows(a0, b0, half, height)
                     if rows >= REFINE_MIN_ROWS:

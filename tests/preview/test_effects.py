@@ -45,6 +45,19 @@ def test_envmap_roughness_uses_mips_but_checks_lod_zero(ctx, direction_cube):
     assert result.check["passed"] and result.check["checked_lod"] == 0.0
 
 
+def test_cube_upload_keeps_texbakes_own_mips(ctx, direction_cube):
+    """moderngl cannot write cube mip levels; the glTexSubImage2D path must store every
+    level exactly as baked (not GL's own box-filtered mips)."""
+    from texbake.preview import gl
+
+    _, levels = direction_cube
+    texture = gl.texture_cube(levels)
+    for level, expected in enumerate(levels):
+        back = gl.read_cube_level(texture, level, expected.shape[1], expected.shape[3])
+        np.testing.assert_array_equal(back, expected)
+    texture.release()
+
+
 def test_constant_cube_renders_constant_sphere_and_sky(ctx):
     levels = [np.full((6, 8 >> k, 8 >> k, 4), 0.25, np.float32) for k in range(4)]
     result = envmap.render(SIZE, levels, 0.0, None)

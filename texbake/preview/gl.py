@@ -135,37 +135,44 @@ def texture_cube(levels):
     return tex
 
 
-def _cube_levels(tex, levels):
+# GL enums for the cube-map calls moderngl does not offer
+_GL_TEXTURE_CUBE_MAP, _GL_CUBE_POSITIVE_X, _GL_FLOAT = 0x8513, 0x8515, 0x1406
+_GL_UNPACK_ALIGNMENT, _GL_PACK_ALIGNMENT = 0x0CF5, 0x0D05
+_GL_FORMATS = {1: 0x1903, 2: 0x8227, 3: 0x1907, 4: 0x1908}  # GL_RED, GL_RG, GL_RGB, GL_RGBA
+
+
+def _libgl():
     import ctypes
     import ctypes.util
 
-    libgl = ctypes.CDLL(ctypes.util.find_library("OpenGL") or ctypes.util.find_library("GL") or "libGL.so.1")
-    gl_texture_cube_map, gl_positive_x, gl_float, gl_unpack_alignment = 0x8513, 0x8515, 0x1406, 0x0CF5
-    formats = {1: 0x1903, 2: 0x8227, 3: 0x1907, 4: 0x1908}  # GL_RED, GL_RG, GL_RGB, GL_RGBA
-    libgl.glBindTexture(gl_texture_cube_map, tex.glo)
-    libgl.glPixelStorei(gl_unpack_alignment, 1)
+    return ctypes.CDLL(ctypes.util.find_library("OpenGL") or ctypes.util.find_library("GL") or "libGL.so.1")
+
+
+def _cube_levels(tex, levels):
+    import ctypes
+
+    libgl = _libgl()
+    libgl.glBindTexture(_GL_TEXTURE_CUBE_MAP, tex.glo)
+    libgl.glPixelStorei(_GL_UNPACK_ALIGNMENT, 1)
     for level in range(1, len(levels)):
         size = levels[level].shape[1]
         for face in range(6):
             data = np.ascontiguousarray(levels[level][face], np.float32)
-            libgl.glTexSubImage2D(gl_positive_x + face, level, 0, 0, size, size, formats[data.shape[-1]], gl_float,
-                                  data.ctypes.data_as(ctypes.c_void_p))
+            libgl.glTexSubImage2D(_GL_CUBE_POSITIVE_X + face, level, 0, 0, size, size, _GL_FORMATS[data.shape[-1]],
+                                  _GL_FLOAT, data.ctypes.data_as(ctypes.c_void_p))
 
 
 def read_cube_level(tex, level: int, size: int, channels: int) -> np.ndarray:
-    """Read one mip level of a cube texture back (``(6, n, n, C)``), for tests."""
+    """Read one mip level of a cube texture back (``(6, n, n, C)`` float32), for tests."""
     import ctypes
-    import ctypes.util
 
-    libgl = ctypes.CDLL(ctypes.util.find_library("OpenGL") or ctypes.util.find_library("GL") or "libGL.so.1")
-    formats = {1: 0x1903, 2: 0x8227, 3: 0x1907, 4: 0x1908}
-    libgl.glBindTexture(0x8513, tex.glo)
-    libgl.glPixelStorei(0x0D05, 1)  # GL_PACK_ALIGNMENT
+    libgl = _libgl()
+    libgl.glBindTexture(_GL_TEXTURE_CUBE_MAP, tex.glo)
+    libgl.glPixelStorei(_GL_PACK_ALIGNMENT, 1)
     out = np.empty((6, size, size, channels), np.float32)
     for face in range(6):
-        buffer = np.empty((size, size, channels), np.float32)
-        libgl.glGetTexImage(0x8515 + face, level, formats[channels], 0x1406, buffer.ctypes.data_as(ctypes.c_void_p))
-        out[face] = buffer
+        libgl.glGetTexImage(_GL_CUBE_POSITIVE_X + face, level, _GL_FORMATS[channels], _GL_FLOAT,
+                            out[face].ctypes.data_as(ctypes.c_void_p))
     return out
 
 

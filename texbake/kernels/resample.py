@@ -300,58 +300,34 @@ def _wrap_column(col, width):
     return col
 
 
-@numba.njit(cache=True, inline="always")
-def _column(k, x0, x1, width):
-    """(wrapped column, overlap with [x0, x1]) of pixel column k."""
-    return _wrap_column(k, width), min(x1, k + 1.0) - max(x0, float(k))
-
-
 @numba.njit(cache=True)
 def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
     """Add the row-weighted sums of ``pano`` over the box to ``acc``; return the weight.
 
     The box is ``[x_centre - width_px / 2, x_centre + width_px / 2] x [y0, y1]`` in
-    pixels and rows; columns wrap, and ``width_px >= W`` takes whole rows.
+    pixels and rows; columns wrap, and ``width_px >= W`` takes whole rows.  The general
+    path of the area filter (sub-texels, the u = 0/1 seam, other channel counts); the
+    kernel inlines the same sums for its common case.
     """
     height, width, channels = pano.shape
     x0 = x_centre - 0.5 * width_px
     x1 = x0 + width_px
+    if width_px >= width:
+        x0, x1 = 0.0, float(width)
     # x_centre is in [0, W) and width_px <= W, so columns stay within [-W, 2W)
     first = int(math.floor(x0))
-    last = int(math.floor(x1))
-    if width_px >= width:
-        first, last = 0, width - 1
-        x0, x1 = 0.0, float(width)
-    narrow = last - first < 3
-    if narrow:
-        # up to three columns, the common case: their weights are the same for every row
-        col0, w0 = _column(first, x0, x1, width)
-        col1, w1 = _column(min(first + 1, last), x0, x1, width)
-        col2, w2 = _column(min(first + 2, last), x0, x1, width)
-        if first + 1 > last:
-            w1 = 0.0
-        if first + 2 > last:
-            w2 = 0.0
-        length = w0 + w1 + w2
+    last = min(int(math.floor(x1)), first + width - 1)
     total = 0.0
     row = min(int(y0), height - 1)
     while row < height and row < y1:
-        cover = min(y1, row + 1.0) - max(y0, float(row))
-        row_w = cover * row_weight[row]
+        row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
         if row_w > 0.0:
-            if narrow:
+            for k in range(first, last + 1):
+                weight = row_w * (min(x1, k + 1.0) - max(x0, float(k)))
+                col = _wrap_column(k, width)
                 for c in range(channels):
-                    acc[c] += row_w * (w0 * pano[row, col0, c] + w1 * pano[row, col1, c] + w2 * pano[row, col2, c])
-                total += row_w * length
-            else:
-                row_length = 0.0
-                for k in range(first, last + 1):
-                    col, overlap = _column(k, x0, x1, width)
-                    weight = row_w * overlap
-                    for c in range(channels):
-                        acc[c] += weight * pano[row, col, c]
-                    row_length += overlap
-                total += row_w * row_length
+                    acc[c] += weight * pano[row, col, c]
+            total += row_w * (x1 - x0)
         row += 1
     return total
 

@@ -132,7 +132,7 @@ def srgb_decode(encoded: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
 
 
-def fit_channels(values: np.ndarray, channels: int, format_name: str) -> np.ndarray:
+def fit_channels(values: np.ndarray, channels: int, format_name: str, dtype=None) -> np.ndarray:
     """Pad a ``(..., C)`` array to ``channels``: missing colour = 0, missing alpha = 1.
 
     Parameters
@@ -143,6 +143,8 @@ def fit_channels(values: np.ndarray, channels: int, format_name: str) -> np.ndar
         Channels the format stores.
     format_name : str
         For the error message.
+    dtype : numpy.dtype, optional
+        Result type (converted while padding, in one allocation); default ``values``'s.
 
     Returns
     -------
@@ -153,15 +155,17 @@ def fit_channels(values: np.ndarray, channels: int, format_name: str) -> np.ndar
     ConfigError
         If the texture has more channels than the format stores.
     """
+    dtype = values.dtype if dtype is None else np.dtype(dtype)
     have = values.shape[-1]
-    if have == channels:
-        return values
     if have > channels:
         raise ConfigError(f"format {format_name} stores {channels} channel(s), the texture has {have}")
-    pad = np.zeros(values.shape[:-1] + (channels - have,), dtype=values.dtype)
+    if have == channels:
+        return values.astype(dtype, copy=False)
+    out = np.zeros(values.shape[:-1] + (channels,), dtype=dtype)
+    out[..., :have] = values
     if channels == 4:
-        pad[..., -1] = 1.0
-    return np.concatenate([values, pad], axis=-1)
+        out[..., 3] = 1.0
+    return out
 
 
 def _encode_ufloat(values: np.ndarray, mantissa_bits: int) -> np.ndarray:
@@ -252,14 +256,7 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
             values = np.clip(values, -HALF_MAX, HALF_MAX)
         # Pad straight into the output: one allocation, and float32 -> float16 rounds once,
         # exactly as through float64.
-        have = values.shape[-1]
-        if have > fmt.channels:
-            raise ConfigError(f"format {fmt.name} stores {fmt.channels} channel(s), the texture has {have}")
-        data = np.zeros(values.shape[:-1] + (fmt.channels,), dtype=fmt.component_dtype)
-        data[..., :have] = values
-        if have < fmt.channels == 4:
-            data[..., 3] = 1.0
-        return data, stats
+        return fit_channels(values, fmt.channels, fmt.name, fmt.component_dtype), stats
     x = fit_channels(np.asarray(values, dtype=np.float64), fmt.channels, fmt.name)
     limit = RGB9E5_MAX if fmt.name == "rgb9e5" else np.array([UF11_MAX, UF11_MAX, UF10_MAX])
     neg = x < 0.0

@@ -392,3 +392,75 @@ def test_cli_bytes_identical_across_thread_counts(tmp_path, rng):
         info = ktx2.parse_ktx2(outputs[-1])
         assert info.faces == 6 and info.levels == 5
     assert outputs[0] == outputs[1]
+
+
+def _rotation_about_y(degrees):
+    t = math.radians(degrees)
+    return np.array([[math.cos(t), 0.0, math.sin(t)], [0.0, 1.0, 0.0], [-math.sin(t), 0.0, math.cos(t)]])
+
+
+def _float64_bilinear(pano, u, v):
+    """Bilinear lookup written from the addressing rules alone: columns wrap, and a tap
+    past a pole reads the mirrored row half a turn away."""
+    height, width, _ = pano.shape
+    x = u * width - 0.5
+    y = v * height - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[..., None]
+    fy = (y - y0)[..., None]
+    result = 0.0
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        row = y0.astype(np.int64) + dy
+        shift = np.where((row < 0) | (row >= height), width // 2, 0)
+        row = np.where(row < 0, -row - 1, np.where(row >= height, 2 * height - 1 - row, row))
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            col = (x0.astype(np.int64) + dx + shift) % width
+            result = result + wx * wy * pano[row, col].astype(np.float64)
+    return result
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("yaw", [0.0, 37.5])
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_bilinear_equals_an_independent_float64_bilinear(rng, preset, yaw, channels):
+    """The tabulated taps (pixel index, 16-bit weights) against float64 bilinear at every
+    texel, the seam and pole texels included: within the weights' 1.5e-5 pixel."""
+    pano = rng.random((32, 64, channels), dtype=np.float32) * 100.0
+    size = 24
+    rotation = _rotation_about_y(yaw)
+    faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], rotation, conventions.FACE_MAJOR,
+                                    conventions.FACE_U, conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0,
+                                    1.0 / size, "bilinear")
+    d = conventions.face_directions(size) @ rotation.T
+    u, v = conventions.LATLONG_DIR_TO_UV[preset](d[..., 0], d[..., 1], d[..., 2])
+    expected = _float64_bilinear(pano, u - np.floor(u), v)
+    # a weight off by 2^-17 moves a value by at most that share of its neighbours' 100 range
+    np.testing.assert_allclose(faces, expected, rtol=0, atol=100.0 * 2.0 ** -16)
+
+
+def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
+    """The area filter's precomputed 3 x 2 fast path gives what summing each box gives,
+    and covers most texels at the matched size (else the fast path silently vanished)."""
+    pano = (rng.random((128, 256, 3), dtype=np.float32) * 10.0) ** 2
+    pano[60:63, 100:103] = 1e5  # a sun, so the refinement pass runs too
+    size = 64
+    args = (pano, size, 0, _rotation_about_y(20.0), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    resample._TABLES.clear()
+    planned = resample.resample_faces(*args)
+    (pixels, _, _), = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
+    assert (pixels != resample.GENERAL_PIXEL).mean() > 0.85
+
+    original = resample.area_plan
+
+    def nothing_planned(*plan_args):
+        pixels, weights, reach = original(*plan_args)
+        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
+
+    monkeypatch.setattr(resample, "area_plan", nothing_planned)
+    resample._TABLES.clear()
+    summed = resample.resample_faces(*args)
+    resample._TABLES.clear()
+    # float32 weights: a few 1e-8 of the box's brightest pixel (values here reach 100)
+    np.testing.assert_allclose(planned, summed, rtol=2e-6, atol=100.0 * 1e-6)

@@ -19,7 +19,9 @@ Filters
 ``bilinear``
     Bilinear interpolation between the four nearest pixel centres.  Aliases when
     the face is coarser than the panorama and near the poles, where the
-    panorama is oversampled by 1/sin(theta) in longitude.
+    panorama is oversampled by 1/sin(theta) in longitude.  Each texel's taps are
+    tabulated once per (face size, preset, panorama size, yaw): a pixel index and
+    16-bit weights (1.5e-5 pixel), computed in float64.
 ``area``
     The exact, solid-angle-weighted mean of the stored pixels over a
     longitude x latitude box standing in for the texel's footprint:
@@ -42,6 +44,9 @@ Filters
     channel magnitudes sum to over 4x the panorama's mean, next to one under half
     of it: a sun's or lamp's edge; exact boxes a quarter row tall).  Small bright sources keep their energy
     within 1% at the matched size, at a pole, a cube corner or the u = 0/1 seam.
+    Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
+    size up) are read from a per-yaw plan of float32 weights, like bilinear taps
+    (relative error about 1e-6 against the float64 sums); the rest are summed.
     Remaining error: the box is a rectangle in longitude and latitude while the
     footprint is a sheared or rotated quadrilateral, so detail at the texel's
     scale leaks in from its neighbours; benchmarks/accuracy_vs_time.py measures
@@ -80,6 +85,15 @@ POLE_ROWS = 4.0
 POLE_SUB_ROWS = 0.1
 #: Side, in pixels, of the blocks whose minimum and maximum drive refinement.
 BLOCK = 8
+#: Bilinear tap records: the top-left tap's pixel index in the low 32 bits, then the x and y
+#: weights of the right and lower taps in 16-bit fixed point (a 1.5e-5 pixel resolution).
+WEIGHT_ONE = 65536
+PIXEL_MASK = np.uint64(0xFFFFFFFF)
+WEIGHT_MASK = np.uint64(0xFFFF)
+#: The record of a texel whose taps wrap the u = 0/1 seam or cross a pole (sampled apart).
+GENERAL_RECORD = np.uint64(0xFFFFFFFFFFFFFFFF)
+#: The area plan's pixel index of a texel its box table handles (see ``area_plan``).
+GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 
 
 @numba.njit(cache=True, inline="always")
@@ -89,15 +103,6 @@ def _reflect_row(row, shift, height, width):
     if row >= height:
         return 2 * height - 1 - row, shift + width * 0.5
     return row, shift
-
-
-@numba.njit(cache=True)
-def _nearest(pano, u, v, out):
-    height, width, channels = pano.shape
-    col = int(math.floor(u * width)) % width
-    row = min(int(math.floor(v * height)), height - 1)
-    for c in range(channels):
-        out[c] = pano[row, col, c]
 
 
 @numba.njit(cache=True)
@@ -130,66 +135,105 @@ def _face_direction(major, axis_u, axis_v, face, a, b):
             major[face, 2] + a * axis_u[face, 2] + b * axis_v[face, 2])
 
 
+@numba.njit(cache=True, inline="always")
+def _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i):
+    """(u, v) of texel (j, i)'s centre on ``face``, with the yaw's u shift applied."""
+    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, i * scale + offset, j * scale + offset)
+    u, v = latlong_uv(preset, dx, dy, dz)
+    u = u + u_shift
+    return u - math.floor(u), v
+
+
+@numba.njit(cache=True, inline="always")
+def _weight_bits(fraction):
+    return np.uint64(min(int(fraction * WEIGHT_ONE + 0.5), WEIGHT_ONE - 1))
+
+
+@numba.njit(cache=True, inline="always")
+def _tap_record(u, v, height, width, mode):
+    """The packed tap record of a sample at (u, v) (see ``tap_records``)."""
+    if mode == 0:
+        col = int(math.floor(u * width)) % width
+        row = min(int(math.floor(v * height)), height - 1)
+        return np.uint64(row * width + col)
+    x = u * width - 0.5
+    y = v * height - 0.5
+    x0 = math.floor(x)
+    y0 = math.floor(y)
+    if x0 < 0 or y0 < 0 or x0 >= width - 1 or y0 >= height - 1:
+        # the taps wrap the u = 0/1 seam or cross a pole
+        return GENERAL_RECORD
+    pixel = np.uint64(int(y0) * width + int(x0))
+    return pixel | (_weight_bits(x - x0) << np.uint64(32)) | (_weight_bits(y - y0) << np.uint64(48))
+
+
 @numba.njit(parallel=True, cache=True)
-def _uv_tables(size, preset, major, axis_u, axis_v, scale, offset, u_out, v_out):
+def _tap_records(size, preset, major, axis_u, axis_v, scale, offset, u_shift, height, width, mode, out):
     for task in numba.prange(6 * size):
         face = task // size
         j = task - face * size
-        b = j * scale + offset
         for i in range(size):
-            a = i * scale + offset
-            dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
-            u, v = latlong_uv(preset, dx, dy, dz)
-            u_out[face, j, i] = u
-            v_out[face, j, i] = v
+            u, v = _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i)
+            out[face, j, i] = _tap_record(u, v, height, width, mode)
+
+
+@numba.njit(parallel=True, cache=True)
+def _general_uv(texels, size, preset, major, axis_u, axis_v, scale, offset, u_shift, u_out, v_out):
+    for k in numba.prange(texels.shape[0]):
+        texel = texels[k]
+        face = texel // (size * size)
+        j = (texel // size) % size
+        i = texel % size
+        u_out[k], v_out[k] = _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i)
 
 
 # fastmath: inputs are validated finite before resampling, and the result still does not
 # depend on the thread count; it lets LLVM keep the tap arithmetic in registers.
 @numba.njit(parallel=True, cache=True, fastmath=True)
-def _gather(pano, u_table, v_table, u_shift, mode, out):
-    size = u_table.shape[1]
+def _gather(pano, records, mode, out):
+    size = records.shape[1]
     height, width, channels = pano.shape
     flat = pano.reshape(-1)
     stride = channels * width
     tiles = (size + TILE - 1) // TILE
-    fwidth = np.float32(width)
-    fheight = np.float32(height)
-    shift = np.float32(u_shift)
+    weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in numba.prange(6 * tiles * tiles):
         face = task // (tiles * tiles)
         tile = task - face * tiles * tiles
         j_start = (tile // tiles) * TILE
         i_start = (tile % tiles) * TILE
-        value = np.empty(channels)
         for j in range(j_start, min(size, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
-                u = u_table[face, j, i] + shift
-                if u >= 1.0:
-                    u -= np.float32(1.0)
-                v = v_table[face, j, i]
-                x = u * fwidth - np.float32(0.5)
-                y = v * fheight - np.float32(0.5)
-                # int() truncates towards zero, so negative x / y take the general path
-                x0 = int(x)
-                y0 = int(y)
-                if mode == 0 or channels != 3 or x < 0.0 or y < 0.0 or x0 >= width - 1 or y0 >= height - 1:
-                    # nearest, or taps that wrap the u = 0/1 seam or cross a pole
-                    if mode == 0:
-                        _nearest(pano, u, v, value)
-                    else:
-                        _bilinear(pano, u, v, value)
+                record = records[face, j, i]
+                if record == GENERAL_RECORD:
+                    continue  # _gather_general's
+                top = np.int64(record & PIXEL_MASK) * channels
+                if mode == 0:
                     for c in range(channels):
-                        out[face, j, i, c] = value[c]
+                        out[face, j, i, c] = flat[top + c]
                     continue
-                fx = x - np.float32(x0)
-                fy = y - np.float32(y0)
-                top = y0 * stride + 3 * x0
+                fx = np.float32((record >> np.uint64(32)) & WEIGHT_MASK) * weight_scale
+                fy = np.float32(record >> np.uint64(48)) * weight_scale
                 bottom = top + stride
-                for c in range(3):
-                    upper = flat[top + c] + fx * (flat[top + 3 + c] - flat[top + c])
-                    lower = flat[bottom + c] + fx * (flat[bottom + 3 + c] - flat[bottom + c])
+                if channels == 3:
+                    # a literal trip count lets LLVM unroll the common RGB case
+                    for c in range(3):
+                        upper = flat[top + c] + fx * (flat[top + 3 + c] - flat[top + c])
+                        lower = flat[bottom + c] + fx * (flat[bottom + 3 + c] - flat[bottom + c])
+                        out[face, j, i, c] = upper + fy * (lower - upper)
+                    continue
+                for c in range(channels):
+                    upper = flat[top + c] + fx * (flat[top + channels + c] - flat[top + c])
+                    lower = flat[bottom + c] + fx * (flat[bottom + channels + c] - flat[bottom + c])
                     out[face, j, i, c] = upper + fy * (lower - upper)
+
+
+@numba.njit(parallel=True, cache=True)
+def _gather_general(pano, texels, u, v, out):
+    size = out.shape[1]
+    flat_out = out.reshape(6 * size * size, out.shape[3])
+    for k in numba.prange(texels.shape[0]):
+        _bilinear(pano, u[k], v[k], flat_out[texels[k]])
 
 
 @numba.njit(cache=True)
@@ -332,6 +376,39 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
     return total
 
 
+@numba.njit(cache=True, inline="always")
+def _decode_box(boxes, face, j, i, u_shift, width):
+    """A ``box_tables`` record at yaw ``u_shift``: centre column, rows, width, split."""
+    u = boxes[face, j, i, 0] + u_shift
+    if u >= 1.0:
+        u -= 1.0
+    width_px = boxes[face, j, i, 3]
+    return u * width, boxes[face, j, i, 1], boxes[face, j, i, 2], abs(width_px), width_px < 0.0
+
+
+@numba.njit(cache=True)
+def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
+    """Whether the blocks over pixels [x0, x1] x [y0, y1], grown by one block each way,
+    hold a bright value beside a much darker one.  Every ``_is_concentrated`` box inside
+    the range reads blocks (and ``block_flag``'s 3 x 3 neighbourhoods) within it, so
+    ``False`` here means ``False`` for each of them."""
+    block_rows, block_cols = block_max.shape
+    r0 = max(int(math.floor(y0 / BLOCK)) - 1, 0)
+    r1 = min(int(math.floor(y1 / BLOCK)) + 1, block_rows - 1)
+    c0 = int(math.floor(x0 / BLOCK)) - 1
+    c1 = int(math.floor(x1 / BLOCK)) + 1
+    if c1 - c0 + 1 >= block_cols:
+        c0, c1 = 0, block_cols - 1
+    peak = -np.inf
+    low = np.inf
+    for r in range(r0, r1 + 1):
+        for k in range(c0, c1 + 1):
+            col = k % block_cols
+            peak = max(peak, block_max[r, col])
+            low = min(low, block_min[r, col])
+    return peak > bright and low < CONTRAST * peak
+
+
 @numba.njit(cache=True)
 def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
@@ -390,10 +467,64 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
         acc[c] /= weight_sum
 
 
+@numba.njit(cache=True, inline="always")
+def _planned_box(flat, top, bottom, channels, c, column_0, column_1, column_2, lower):
+    upper_sum = (column_0 * flat[top + c] + column_1 * flat[top + channels + c]
+                 + column_2 * flat[top + 2 * channels + c])
+    lower_sum = (column_0 * flat[bottom + c] + column_1 * flat[bottom + channels + c]
+                 + column_2 * flat[bottom + 2 * channels + c])
+    return upper_sum + lower * (lower_sum - upper_sum)
+
+
+@numba.njit(parallel=True, cache=True)
+def _area_plan(boxes, u_shift, height, width, row_weight, pixels, weights, reach):
+    size = boxes.shape[1]
+    tiles = (size + TILE - 1) // TILE
+    for task in numba.prange(6 * tiles * tiles):
+        face = task // (tiles * tiles)
+        tile = task - face * tiles * tiles
+        j_start = (tile // tiles) * TILE
+        i_start = (tile % tiles) * TILE
+        # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
+        reach_x0 = np.inf
+        reach_x1 = -np.inf
+        reach_y0 = np.inf
+        reach_y1 = -np.inf
+        for j in range(j_start, min(size, j_start + TILE)):
+            for i in range(i_start, min(size, i_start + TILE)):
+                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
+                reach_x0 = min(reach_x0, x_centre - 0.5 * width_px - 1.0)
+                reach_x1 = max(reach_x1, x_centre + 0.5 * width_px + 1.0)
+                reach_y0 = min(reach_y0, y0 - 1.0)
+                reach_y1 = max(reach_y1, y1 + 1.0)
+                x0 = x_centre - 0.5 * width_px
+                x1 = x0 + width_px
+                first = int(math.floor(x0))
+                row = min(int(y0), height - 1)
+                if (split or first < 0 or first + 2 >= width or x1 - first > 3.0
+                        or row + 1 >= height or y1 - row > 2.0):
+                    pixels[face, j, i] = GENERAL_PIXEL
+                    continue
+                # the box's overlap with the 3 x 2 pixels from (row, first); zero past its end
+                column_0 = min(x1, first + 1.0) - x0
+                column_1 = max(min(x1, first + 2.0) - (first + 1.0), 0.0)
+                row_0 = (min(y1, row + 1.0) - y0) * row_weight[row]
+                row_1 = max(y1 - (row + 1.0), 0.0) * row_weight[row + 1]
+                pixels[face, j, i] = row * width + first
+                weights[face, j, i, 0] = column_0 / width_px
+                weights[face, j, i, 1] = column_1 / width_px
+                weights[face, j, i, 2] = row_1 / (row_0 + row_1)
+        reach[face, tile, 0] = reach_x0
+        reach[face, tile, 1] = reach_x1
+        reach[face, tile, 2] = reach_y0
+        reach[face, tile, 3] = reach_y1
+
+
 @numba.njit(parallel=True, cache=True)
 def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
-          half, boxes, u_shift, refine, bright, out):
+          half, boxes, pixels, weights, reach_table, u_shift, refine, bright, out):
     height, width, channels = pano.shape
+    pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
     tiles = (size + TILE - 1) // TILE
     for task in numba.prange(6 * tiles * tiles):
@@ -403,19 +534,32 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
         i_start = (tile % tiles) * TILE
         acc = np.empty(channels)
         scratch = np.empty(channels)
-        for j in range(j_start, min(size, j_start + TILE)):
+        j_stop = min(size, j_start + TILE)
+        i_stop = min(size, i_start + TILE)
+        for j in range(j_start, j_stop):
             b0 = j * scale + offset
-            for i in range(i_start, min(size, i_start + TILE)):
+            for i in range(i_start, i_stop):
+                pixel = pixels[face, j, i]
+                if pixel != GENERAL_PIXEL:
+                    # the common case, planned: a box within 3 x 2 pixels, weights precomputed
+                    top = np.int64(pixel) * channels
+                    bottom = top + width * channels
+                    column_0 = weights[face, j, i, 0]
+                    column_1 = weights[face, j, i, 1]
+                    column_2 = np.float32(1.0) - column_0 - column_1
+                    lower = weights[face, j, i, 2]
+                    if channels == 3:
+                        # a literal trip count lets LLVM unroll the common RGB case
+                        for c in range(3):
+                            out[face, j, i, c] = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1,
+                                                              column_2, lower)
+                        continue
+                    for c in range(channels):
+                        out[face, j, i, c] = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1,
+                                                          column_2, lower)
+                    continue
                 a0 = i * scale + offset
-                u = boxes[face, j, i, 0] + u_shift
-                if u >= 1.0:
-                    u -= 1.0
-                x_centre = u * width
-                y0 = boxes[face, j, i, 1]
-                y1 = boxes[face, j, i, 2]
-                width_px = boxes[face, j, i, 3]
-                split = width_px < 0.0
-                width_px = abs(width_px)
+                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 x0 = x_centre - 0.5 * width_px
                 x1 = x0 + width_px
                 first = int(math.floor(x0))
@@ -473,16 +617,30 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                     total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
                     for c in range(channels):
                         acc[c] /= total
-                # (texels around a pole are split finer than any refinement already)
-                if (refine > 0 and not pole_split
-                        and _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright)):
-                    rows = _texel_rows(a0, b0, half, height)
-                    if rows >= REFINE_MIN_ROWS:
-                        k = min(max(int(math.ceil(refine * rows)), 2), MAX_SUBTEXELS)
-                        _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                                     1e-6, acc, scratch)
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
+        if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],
+                                                  reach_table[face, tile, 1], reach_table[face, tile, 2],
+                                                  reach_table[face, tile, 3], bright):
+            continue
+        # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
+        for j in range(j_start, j_stop):
+            b0 = j * scale + offset
+            for i in range(i_start, i_stop):
+                a0 = i * scale + offset
+                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
+                # (texels around a pole are split finer than any refinement already)
+                if split and _near_pole(major, face, a0, b0, half, reach):
+                    continue
+                if not _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
+                    continue
+                rows = _texel_rows(a0, b0, half, height)
+                if rows >= REFINE_MIN_ROWS:
+                    k = min(max(int(math.ceil(refine * rows)), 2), MAX_SUBTEXELS)
+                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                                 1e-6, acc, scratch)
+                    for c in range(channels):
+                        out[face, j, i, c] = acc[c]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -536,23 +694,40 @@ def _cached(key, build):
     return _TABLES[key]
 
 
-def uv_tables(size: int, preset_id: int, layout_key, major, axis_u, axis_v, scale, offset):
-    """(u, v) of every texel centre for yaw 0, cached per (size, preset, layout).
+def tap_records(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset,
+                u_shift: float, mode: int):
+    """Packed tap records for the nearest (``mode`` 0) or bilinear (1) gather.
 
-    A batch converting many panoramas to the same face size reuses the tables, so
-    the per-panorama cost is the gather alone.  Yaw about +Y only shifts u, so it
-    is applied at gather time and is not part of the key.
+    One uint64 per texel: the pixel index of the sample (nearest) or of the top-left
+    tap (bilinear) in the low 32 bits, then the bilinear x and y weights in 16-bit
+    fixed point.  Texels whose taps wrap the u = 0/1 seam or cross a pole hold
+    ``GENERAL_RECORD`` and are sampled apart, from their (u, v).  Cached per (size,
+    preset, panorama size, layout, yaw, filter), so a batch converting many
+    panoramas of one size reuses them and pays for the gather alone.
+
+    Returns
+    -------
+    records : numpy.ndarray
+        ``(6, N, N)`` uint64.
+    general : tuple of numpy.ndarray
+        Flat texel indices (int64) of the ``GENERAL_RECORD`` texels and their u and v.
     """
-    def build():
-        # float32 resolves u to 2.4e-4 pixel at W = 4096 and halves the gather's reads
-        u = np.empty((6, size, size), np.float32)
-        v = np.empty((6, size, size), np.float32)
-        _uv_tables(int(size), int(preset_id), np.ascontiguousarray(major, np.float64),
-                   np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
-                   float(scale), float(offset), u, v)
-        return u, v
+    height, width = int(pano_shape[0]), int(pano_shape[1])
+    if height * width >= int(PIXEL_MASK):
+        raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 32-bit tap records")
+    geometry = (int(preset_id), np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
+                np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(u_shift))
 
-    return _cached(("uv", int(size), int(preset_id), layout_key), build)
+    def build():
+        records = np.empty((6, size, size), np.uint64)
+        _tap_records(int(size), *geometry, height, width, int(mode), records)
+        texels = np.flatnonzero(records.reshape(-1) == GENERAL_RECORD)
+        u = np.empty(texels.size, np.float64)
+        v = np.empty(texels.size, np.float64)
+        _general_uv(texels, int(size), *geometry, u, v)
+        return records, (texels, u, v)
+
+    return _cached(("taps", int(size), int(preset_id), height, width, layout_key, float(u_shift), int(mode)), build)
 
 
 def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset, half):
@@ -571,7 +746,45 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u,
                     float(scale), float(offset), float(half), omega, boxes)
         return boxes
 
-    return _cached(("box", int(size), int(preset_id), height, width, layout_key, float(half)), build)
+    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, half), build)
+
+
+def box_table_key(size, preset_id, pano_shape, layout_key, half):
+    return ("box", int(size), int(preset_id), int(pano_shape[0]), int(pano_shape[1]), layout_key, float(half))
+
+
+def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray):
+    """The area filter's fast path for one yaw, cached with the box table it comes from.
+
+    Most texels' boxes lie within 3 x 2 pixels without wrapping; for those the plan
+    holds the top-left pixel index and the box's weights (the first two columns'
+    shares, and the lower row's), so the kernel reads them like bilinear taps.  The
+    others hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
+    32 x 32 tile's reach in pixels, for the per-tile concentration test.
+
+    Returns
+    -------
+    pixels : numpy.ndarray
+        ``(6, N, N)`` uint32.
+    weights : numpy.ndarray
+        ``(6, N, N, 3)`` float32.
+    reach : numpy.ndarray
+        ``(6, tiles^2, 4)`` float64: first and last column, first and last row.
+    """
+    height, width = int(pano_shape[0]), int(pano_shape[1])
+    if height * width >= int(GENERAL_PIXEL):
+        raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 32-bit indices")
+    size = boxes.shape[1]
+
+    def build():
+        tiles = -(-size // TILE)
+        pixels = np.empty((6, size, size), np.uint32)
+        weights = np.zeros((6, size, size, 3), np.float32)
+        reach = np.empty((6, tiles * tiles, 4), np.float64)
+        _area_plan(boxes, float(u_shift), height, width, row_weight, pixels, weights, reach)
+        return pixels, weights, reach
+
+    return _cached(("plan",) + box_key + (float(u_shift),), build)
 
 
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
@@ -635,8 +848,11 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     major64, axis_u64, axis_v64 = (np.ascontiguousarray(m, np.float64) for m in (major, axis_u, axis_v))
     layout_key = (axis_u64.tobytes(), axis_v64.tobytes(), float(scale), float(offset))
     if mode < 2:
-        u_table, v_table = uv_tables(size, preset_id, layout_key, major64, axis_u64, axis_v64, scale, offset)
-        _gather(pano32, u_table, v_table, shift, mode, out)
+        records, general = tap_records(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale,
+                                       offset, shift, mode)
+        _gather(pano32, records, mode, out)
+        if general[0].size:
+            _gather_general(pano32, *general, out)
         return out
     boxes = box_tables(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale, offset, half)
     theta = np.linspace(0.0, np.pi, height + 1)
@@ -650,11 +866,14 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
     _block_flags(block_max, block_min, bright, block_flag)
+    pixels, weights, reach = area_plan(boxes, box_table_key(size, preset_id, pano32.shape, layout_key, half),
+                                       pano32.shape, shift, row_weight)
     # texels near suns and poles cost far more than the rest: hand tile rows out dynamically
     previous = numba.set_parallel_chunksize(max(1, -(-size // TILE)))
     try:
         _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), major64, axis_u64,
-              axis_v64, float(scale), float(offset), float(half), boxes, shift, float(refine), bright, out)
+              axis_v64, float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift, float(refine),
+              bright, out)
     finally:
         numba.set_parallel_chunksize(previous)
     return out

@@ -258,9 +258,19 @@ def bench_cube_speed() -> list:
     return rows
 
 
-def _cli_cube_process(pano) -> list:
-    import resource
+_PEAK_OF_CHILD = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+                  "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
 
+
+def _peak_memory_mib(command) -> float:
+    """Peak resident memory of one run of ``command``; RUSAGE_CHILDREN of this process would
+    be the largest of every child so far, so a fresh interpreter runs it alone."""
+    result = subprocess.run([sys.executable, "-c", _PEAK_OF_CHILD, *command], check=True, capture_output=True,
+                            text=True)
+    return int(result.stdout) / 1024
+
+
+def _cli_cube_process(pano) -> list:
     import OpenEXR
 
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
@@ -279,7 +289,7 @@ def _cli_cube_process(pano) -> list:
                 result = subprocess.run(command, check=True, capture_output=True, text=True)
                 times.append(time.perf_counter() - start)
                 reports.append(json.loads(result.stdout)["timings"])
-            peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+            peak = _peak_memory_mib(command)
             stages = {k: float(np.median([r[k] for r in reports])) for k in reports[0]}
             rows.append({"case": f"CLI: read 4096x2048 EXR, {filter_name}, write KTX2 with mips",
                          "seconds": float(np.median(times)), "stages": stages, "peak_memory_mib": peak})

@@ -464,3 +464,17 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
     resample._TABLES.clear()
     # float32 weights: a few 1e-8 of the box's brightest pixel (values here reach 100)
     np.testing.assert_allclose(planned, summed, rtol=2e-6, atol=100.0 * 1e-6)
+
+
+@pytest.mark.parametrize("filter_name", ["nearest", "bilinear", "area"])
+def test_values_at_float32_limit_stay_finite(filter_name):
+    """Neighbours of +-3.4e38: their difference overflows float32, the result must not."""
+    big = np.finfo(np.float32).max
+    alternating = np.full((64, 128, 3), big, np.float32)
+    alternating[:, ::2] = -big
+    for size in (16, 64, 200):
+        levels = bake(alternating, size, filter_name, mips=True).levels
+        assert all(np.isfinite(level).all() for level in levels)
+        assert max(np.abs(level).max() for level in levels) <= big
+    constant = bake(np.full((64, 128, 3), big, np.float32), 64, filter_name).levels[0]
+    assert (constant == big).all()

@@ -168,13 +168,12 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
 
 
 def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str) -> int:
-    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering),
-    the cached (u, v) tables and, for area, the per-texel box tables."""
+    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering)
+    and the cached per-texel tables: an 8-byte tap record for nearest and bilinear,
+    a 16-byte box and a 16-byte plan entry for area."""
     faces = 6 * size * size * 3
     total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
-    total += 6 * size * size * 8
-    if filter_name == "area":
-        total += 6 * size * size * 16
+    total += 6 * size * size * (32 if filter_name == "area" else 8)
     return int(total + width * height * 3 * 4)
 
 

@@ -92,6 +92,7 @@ PIXEL_MASK = np.uint64(0xFFFFFFFF)
 WEIGHT_MASK = np.uint64(0xFFFF)
 #: The record of a texel whose taps wrap the u = 0/1 seam or cross a pole (sampled apart).
 GENERAL_RECORD = np.uint64(0xFFFFFFFFFFFFFFFF)
+FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 #: The area plan's pixel index of a texel its box table handles (see ``area_plan``).
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 
@@ -114,8 +115,8 @@ def _bilinear(pano, u, v, out):
     y0 = math.floor(y)
     fx = x - x0
     fy = y - y0
-    for c in range(channels):
-        out[c] = 0.0
+    # float64, so taps near float32's limit cannot overflow the sum
+    acc = np.zeros(channels)
     for dy in range(2):
         wy = fy if dy else 1.0 - fy
         row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
@@ -124,7 +125,9 @@ def _bilinear(pano, u, v, out):
             col = int(x0 + dx + shift) % width
             weight = wx * wy
             for c in range(channels):
-                out[c] += weight * pano[row, col, c]
+                acc[c] += weight * pano[row, col, c]
+    for c in range(channels):
+        out[c] = acc[c]
 
 
 @numba.njit(cache=True, inline="always")
@@ -187,9 +190,16 @@ def _general_uv(texels, size, preset, major, axis_u, axis_v, scale, offset, u_sh
         u_out[k], v_out[k] = _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i)
 
 
-# fastmath: inputs are validated finite before resampling, and the result still does not
-# depend on the thread count; it lets LLVM keep the tap arithmetic in registers.
-@numba.njit(parallel=True, cache=True, fastmath=True)
+@numba.njit(cache=True, inline="always")
+def _lerp_taps(top_left, top_right, bottom_left, bottom_right, fx, fy):
+    upper = top_left + fx * (top_right - top_left)
+    lower = bottom_left + fx * (bottom_right - bottom_left)
+    return upper + fy * (lower - upper)
+
+
+# fastmath without 'nnan' / 'ninf', so the overflow test survives; the result still does
+# not depend on the thread count, and LLVM may fuse the lerps.
+@numba.njit(parallel=True, cache=True, fastmath={"contract", "nsz", "arcp"})
 def _gather(pano, records, mode, out):
     size = records.shape[1]
     height, width, channels = pano.shape
@@ -215,17 +225,28 @@ def _gather(pano, records, mode, out):
                 fx = np.float32((record >> np.uint64(32)) & WEIGHT_MASK) * weight_scale
                 fy = np.float32(record >> np.uint64(48)) * weight_scale
                 bottom = top + stride
+                magnitude = np.float32(0.0)
                 if channels == 3:
                     # a literal trip count lets LLVM unroll the common RGB case
                     for c in range(3):
-                        upper = flat[top + c] + fx * (flat[top + 3 + c] - flat[top + c])
-                        lower = flat[bottom + c] + fx * (flat[bottom + 3 + c] - flat[bottom + c])
-                        out[face, j, i, c] = upper + fy * (lower - upper)
+                        value = _lerp_taps(flat[top + c], flat[top + 3 + c], flat[bottom + c], flat[bottom + 3 + c],
+                                           fx, fy)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                else:
+                    for c in range(channels):
+                        value = _lerp_taps(flat[top + c], flat[top + channels + c], flat[bottom + c],
+                                           flat[bottom + channels + c], fx, fy)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                if magnitude <= FLOAT32_MAX:
                     continue
+                # taps near float32's limit: a difference (or this sum) overflowed; float64 cannot
                 for c in range(channels):
-                    upper = flat[top + c] + fx * (flat[top + channels + c] - flat[top + c])
-                    lower = flat[bottom + c] + fx * (flat[bottom + channels + c] - flat[bottom + c])
-                    out[face, j, i, c] = upper + fy * (lower - upper)
+                    out[face, j, i, c] = _lerp_taps(np.float64(flat[top + c]), np.float64(flat[top + channels + c]),
+                                                    np.float64(flat[bottom + c]),
+                                                    np.float64(flat[bottom + channels + c]),
+                                                    np.float64(fx), np.float64(fy))
 
 
 @numba.njit(parallel=True, cache=True)
@@ -548,16 +569,22 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                     column_1 = weights[face, j, i, 1]
                     column_2 = np.float32(1.0) - column_0 - column_1
                     lower = weights[face, j, i, 2]
+                    magnitude = np.float32(0.0)
                     if channels == 3:
                         # a literal trip count lets LLVM unroll the common RGB case
                         for c in range(3):
-                            out[face, j, i, c] = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1,
-                                                              column_2, lower)
+                            value = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1, column_2, lower)
+                            out[face, j, i, c] = value
+                            magnitude += abs(value)
+                    else:
+                        for c in range(channels):
+                            value = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1, column_2,
+                                                 lower)
+                            out[face, j, i, c] = value
+                            magnitude += abs(value)
+                    if magnitude <= FLOAT32_MAX:
                         continue
-                    for c in range(channels):
-                        out[face, j, i, c] = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1,
-                                                          column_2, lower)
-                    continue
+                    # pixels near float32's limit overflowed the float32 sums: sum this box in float64
                 a0 = i * scale + offset
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 x0 = x_centre - 0.5 * width_px

@@ -139,6 +139,15 @@ def _face_direction(major, axis_u, axis_v, face, a, b):
 
 
 @numba.njit(cache=True, inline="always")
+def _tile_origin(task, tiles):
+    """Face, tile index and first texel (row, column) of parallel task ``task`` over
+    TILE x TILE tiles, ``tiles`` per face side."""
+    face = task // (tiles * tiles)
+    tile = task - face * tiles * tiles
+    return face, tile, (tile // tiles) * TILE, (tile % tiles) * TILE
+
+
+@numba.njit(cache=True, inline="always")
 def _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i):
     """(u, v) of texel (j, i)'s centre on ``face``, with the yaw's u shift applied."""
     dx, dy, dz = _face_direction(major, axis_u, axis_v, face, i * scale + offset, j * scale + offset)
@@ -208,10 +217,7 @@ def _gather(pano, records, mode, out):
     tiles = (size + TILE - 1) // TILE
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in numba.prange(6 * tiles * tiles):
-        face = task // (tiles * tiles)
-        tile = task - face * tiles * tiles
-        j_start = (tile // tiles) * TILE
-        i_start = (tile % tiles) * TILE
+        face, tile, j_start, i_start = _tile_origin(task, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
                 record = records[face, j, i]
@@ -408,16 +414,12 @@ def _decode_box(boxes, face, j, i, u_shift, width):
 
 
 @numba.njit(cache=True)
-def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
-    """Whether the blocks over pixels [x0, x1] x [y0, y1], grown by one block each way,
-    hold a bright value beside a much darker one.  Every ``_is_concentrated`` box inside
-    the range reads blocks (and ``block_flag``'s 3 x 3 neighbourhoods) within it, so
-    ``False`` here means ``False`` for each of them."""
+def _blocks_concentrated(block_max, block_min, r0, r1, c0, c1, bright):
+    """Whether block rows r0..r1 (clamped) and columns c0..c1 (wrapping) hold a bright
+    value beside a much darker one."""
     block_rows, block_cols = block_max.shape
-    r0 = max(int(math.floor(y0 / BLOCK)) - 1, 0)
-    r1 = min(int(math.floor(y1 / BLOCK)) + 1, block_rows - 1)
-    c0 = int(math.floor(x0 / BLOCK)) - 1
-    c1 = int(math.floor(x1 / BLOCK)) + 1
+    r0 = max(r0, 0)
+    r1 = min(r1, block_rows - 1)
     if c1 - c0 + 1 >= block_cols:
         c0, c1 = 0, block_cols - 1
     peak = -np.inf
@@ -431,6 +433,17 @@ def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
 
 
 @numba.njit(cache=True)
+def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
+    """Whether the blocks over pixels [x0, x1] x [y0, y1], grown by one block each way,
+    hold a bright value beside a much darker one.  Every ``_is_concentrated`` box inside
+    the range reads blocks (and ``block_flag``'s 3 x 3 neighbourhoods) within it, so
+    ``False`` here means ``False`` for each of them."""
+    return _blocks_concentrated(block_max, block_min, int(math.floor(y0 / BLOCK)) - 1,
+                                int(math.floor(y1 / BLOCK)) + 1, int(math.floor(x0 / BLOCK)) - 1,
+                                int(math.floor(x1 / BLOCK)) + 1, bright)
+
+
+@numba.njit(cache=True)
 def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
     darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
@@ -441,20 +454,9 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
     if half_width <= BLOCK and half_height <= BLOCK:
         # the box lies within the 3 x 3 blocks around its centre's block
         return block_flag[min(int(y_centre) // BLOCK, block_rows - 1), min(int(x_centre) // BLOCK, block_cols - 1)]
-    r0 = max(int(math.floor((y0 - 1.0) / BLOCK)), 0)
-    r1 = min(int(math.floor((y1 + 1.0) / BLOCK)), block_rows - 1)
-    c0 = int(math.floor((x_centre - half_width) / BLOCK))
-    c1 = int(math.floor((x_centre + half_width) / BLOCK))
-    if c1 - c0 + 1 >= block_cols:
-        c0, c1 = 0, block_cols - 1
-    peak = -np.inf
-    low = np.inf
-    for r in range(r0, r1 + 1):
-        for k in range(c0, c1 + 1):
-            col = k % block_cols
-            peak = max(peak, block_max[r, col])
-            low = min(low, block_min[r, col])
-    return peak > bright and low < CONTRAST * peak
+    return _blocks_concentrated(block_max, block_min, int(math.floor((y0 - 1.0) / BLOCK)),
+                                int(math.floor((y1 + 1.0) / BLOCK)), int(math.floor((x_centre - half_width) / BLOCK)),
+                                int(math.floor((x_centre + half_width) / BLOCK)), bright)
 
 
 @numba.njit(cache=True)
@@ -502,10 +504,7 @@ def _area_plan(boxes, u_shift, height, width, row_weight, pixels, weights, reach
     size = boxes.shape[1]
     tiles = (size + TILE - 1) // TILE
     for task in numba.prange(6 * tiles * tiles):
-        face = task // (tiles * tiles)
-        tile = task - face * tiles * tiles
-        j_start = (tile // tiles) * TILE
-        i_start = (tile % tiles) * TILE
+        face, tile, j_start, i_start = _tile_origin(task, tiles)
         # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
         reach_x0 = np.inf
         reach_x1 = -np.inf
@@ -549,10 +548,7 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
     reach = _pole_reach(height)
     tiles = (size + TILE - 1) // TILE
     for task in numba.prange(6 * tiles * tiles):
-        face = task // (tiles * tiles)
-        tile = task - face * tiles * tiles
-        j_start = (tile // tiles) * TILE
-        i_start = (tile % tiles) * TILE
+        face, tile, j_start, i_start = _tile_origin(task, tiles)
         acc = np.empty(channels)
         scratch = np.empty(channels)
         j_stop = min(size, j_start + TILE)

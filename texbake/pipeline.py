@@ -99,7 +99,7 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
     with timer.stage("bake"):
         height = normalmap.prepare_height(pixels, spec, spec.input)
         texture, facts = normalmap.bake(spec, height)
-        disp = normalmap.bake_displacement(spec, height) if displacement_output else None
+        disp, disp_clamped = normalmap.bake_displacement(spec, height) if displacement_output else (None, 0)
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow="clamp", ktx_metadata=spec.ktx_metadata,
                               zstd_level=spec.zstd)
@@ -107,6 +107,9 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         if disp is not None:
             disp_stats = write_texture(disp, displacement_output, spec.disp_format, overflow=spec.overflow,
                                        ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+            if spec.disp_format == "r32f":
+                # r16f's encode counts these among the values past its own range
+                disp_stats.clamped += disp_clamped
     report = dict(
         facts,
         size=[int(texture.extent[0]), int(texture.extent[1])],

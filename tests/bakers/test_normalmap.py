@@ -205,3 +205,35 @@ def test_cli_normal_and_displacement_round_trip(tmp_path):
     assert back.metadata["stored"] == "displacement"
     expected = (np.rint(h * 65535) / 65535 - 0.25) * 3
     np.testing.assert_allclose(back.levels[0][..., 0], expected, atol=3 * 2**-11)
+
+
+def _normalmap_cli(*args):
+    return subprocess.run([sys.executable, "-m", "texbake.cli", "normalmap", *map(str, args), "--json"],
+                          capture_output=True, text=True)
+
+
+def test_displacement_beyond_float32_is_clamped_and_counted_or_refused(tmp_path):
+    """(h - midlevel) * scale past 3.4e38 would be Inf in float32: clamp (counted) or error."""
+    big = float(np.finfo(np.float32).max)
+    h = np.full((16, 16), big, np.float32)
+    h[:, ::2] = -big
+    import OpenEXR
+
+    src = tmp_path / "h.exr"
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"Y": h}).write(str(src))
+    out, disp = tmp_path / "n.png", tmp_path / "d.exr"
+    for disp_format, stored_limit in (("r16f", 65504.0), ("r32f", big)):
+        result = _normalmap_cli(src, "-o", out, "--displacement", disp, "--scale", "1e30", "--disp-format", disp_format)
+        assert result.returncode == 0, result.stderr
+        assert json.loads(result.stdout)["displacement"]["counts"]["clamped"] == h.size
+        values = read_texture(disp).levels[0][..., 0].astype(np.float64)
+        np.testing.assert_array_equal(np.abs(values), stored_limit)
+        np.testing.assert_array_equal(np.sign(values), np.sign(h))
+    before = disp.read_bytes()
+    out.unlink()
+    refused = _normalmap_cli(src, "-o", out, "--displacement", disp, "--scale", "1e30", "--disp-format", "r32f",
+                             "--overflow", "error")
+    assert refused.returncode != 0
+    assert refused.stderr.strip().splitlines()[-1].startswith(
+        "texbake: error: scale: 256 displacement value(s) beyond float32's range")
+    assert disp.read_bytes() == before and not out.exists()

@@ -127,7 +127,7 @@ def test_flat_normal_map_lights_uniformly(ctx):
 def test_displacement_silhouette_and_wrong_midlevel_fails(ctx, height_field):
     texture, spec = _normal_texture(height_field)
     spec = normalmap.NormalMapSpec(input="h", strength=4.0, midlevel=0.5, scale=0.2, format="rgba16f").validate()
-    disp = normalmap.bake_displacement(spec, height_field)
+    disp, _ = normalmap.bake_displacement(spec, height_field)
     settings = bump.decode_settings(texture.metadata, texture.channels)
     good = displacement.render(SIZE, disp, texture.levels, settings, height_field, 0.5, 0.2)
     assert good.check["passed"], good.check
@@ -135,7 +135,7 @@ def test_displacement_silhouette_and_wrong_midlevel_fails(ctx, height_field):
     wrong = displacement.render(SIZE, disp, texture.levels, settings, height_field, 0.2, 0.2)
     assert not wrong.check["passed"]
     r16 = normalmap.NormalMapSpec(input="h", midlevel=0.5, scale=0.2, disp_format="r16").validate()
-    stored = normalmap.bake_displacement(r16, height_field)
+    stored, _ = normalmap.bake_displacement(r16, height_field)
     assert stored.metadata["stored"] == "height"
     assert displacement.render(SIZE, stored, texture.levels, settings, height_field, 0.5, 0.2).check["passed"]
 

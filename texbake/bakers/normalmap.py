@@ -34,6 +34,8 @@ from ..errors import ConfigError, InputError
 from ..texture import Texture
 from .common import check_zstd, check_memory, first_nonfinite, parse_memory
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 NORMAL_KERNELS = ("central", "sobel", "scharr", "prewitt")
 NORMAL_FORMATS = ("rgba8", "rgba16", "rgba16f", "rgba32f", "rg8", "rg16f")
 DISP_FORMATS = ("r16f", "r32f", "r16")
@@ -202,20 +204,28 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     return Texture("2d", stored, semantic="normal", colorspace="linear", metadata=metadata), facts
 
 
-def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> Texture:
+def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> tuple[Texture, int]:
     """Displacement map of a height field (see the module docstring for storage).
 
     Parameters
     ----------
     spec : NormalMapSpec
-        Validated options (midlevel, scale, disp_format).
+        Validated options (midlevel, scale, disp_format, overflow).
     height : numpy.ndarray
         ``(H, W)`` float64 heights.
 
     Returns
     -------
-    Texture
+    texture : Texture
         ``2d`` one-channel displacement texture.
+    clamped : int
+        Values beyond float32's range, clamped to it (the format's own range is
+        applied when it is written).
+
+    Raises
+    ------
+    ConfigError
+        If ``spec.overflow == 'error'`` and a value is beyond float32's range.
     """
     from ..kernels import gradient
 
@@ -223,6 +233,14 @@ def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> Texture:
         stored, kind = height, "height"
     else:
         stored, kind = gradient.displacement(height, spec.midlevel, spec.scale), "displacement"
+    # float64 here; the float32 texture would hold Inf past 3.4e38
+    beyond = np.abs(stored) > FLOAT32_MAX
+    clamped = int(np.count_nonzero(beyond))
+    if clamped:
+        if spec.overflow == "error":
+            raise ConfigError(f"scale: {clamped} displacement value(s) beyond float32's range +-{FLOAT32_MAX:.6g} "
+                              f"(largest {np.abs(stored).max():.6g}); lower --scale or use --overflow clamp")
+        stored = np.clip(stored, -FLOAT32_MAX, FLOAT32_MAX)
     metadata = {
         "midlevel": repr(float(spec.midlevel)),
         "scale": repr(float(spec.scale)),
@@ -231,4 +249,4 @@ def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> Texture:
         "formula": "(h - midlevel) * scale",
         "wrap": "repeat" if spec.wrap else "clamp",
     }
-    return Texture("2d", [stored[..., None].astype(np.float32)], semantic="displacement", metadata=metadata)
+    return Texture("2d", [stored[..., None].astype(np.float32)], semantic="displacement", metadata=metadata), clamped

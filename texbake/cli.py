@@ -154,7 +154,7 @@ def noise3d(output, noise, size, period, fractal, octaves, lacunarity, gain, see
 @click.option("--midlevel", type=str, default=None, help="Height that does not move (default 0.5).")
 @click.option("--scale", type=str, default=None, help="Displacement scale (default 1).")
 @click.option("--disp-format", type=str, default=None, help="r16f (default) | r32f | r16.")
-@click.option("--overflow", type=str, default=None, help="clamp (default) | error for displacement beyond half range.")
+@click.option("--overflow", type=str, default=None, help="clamp (default) | error for displacement beyond the format's range.")
 @click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2.")
 @click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")

@@ -98,12 +98,13 @@ GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 
 
 @numba.njit(cache=True, inline="always")
-def _reflect_row(row, shift, height, width):
+def _reflect_row(row, height, width):
+    """The stored row for ``row`` and the column shift: past a pole, the mirrored row half a turn away."""
     if row < 0:
-        return -row - 1, shift + width * 0.5
+        return -row - 1, width * 0.5
     if row >= height:
-        return 2 * height - 1 - row, shift + width * 0.5
-    return row, shift
+        return 2 * height - 1 - row, width * 0.5
+    return row, 0.0
 
 
 @numba.njit(cache=True)
@@ -119,7 +120,7 @@ def _bilinear(pano, u, v, out):
     acc = np.zeros(channels)
     for dy in range(2):
         wy = fy if dy else 1.0 - fy
-        row, shift = _reflect_row(int(y0) + dy, 0.0, height, width)
+        row, shift = _reflect_row(int(y0) + dy, height, width)
         for dx in range(2):
             wx = fx if dx else 1.0 - fx
             col = int(x0 + dx + shift) % width
@@ -189,13 +190,16 @@ def _tap_records(size, preset, major, axis_u, axis_v, scale, offset, u_shift, he
             out[face, j, i] = _tap_record(u, v, height, width, mode)
 
 
+@numba.njit(cache=True, inline="always")
+def _unflatten_texel(texel, size):
+    """(face, row, column) of flat texel index ``texel`` in a ``(6, N, N)`` array."""
+    return texel // (size * size), (texel // size) % size, texel % size
+
+
 @numba.njit(parallel=True, cache=True)
 def _general_uv(texels, size, preset, major, axis_u, axis_v, scale, offset, u_shift, u_out, v_out):
     for k in numba.prange(texels.shape[0]):
-        texel = texels[k]
-        face = texel // (size * size)
-        j = (texel // size) % size
-        i = texel % size
+        face, j, i = _unflatten_texel(texels[k], size)
         u_out[k], v_out[k] = _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i)
 
 
@@ -258,9 +262,9 @@ def _gather(pano, records, mode, out):
 @numba.njit(parallel=True, cache=True)
 def _gather_general(pano, texels, u, v, out):
     size = out.shape[1]
-    flat_out = out.reshape(6 * size * size, out.shape[3])
     for k in numba.prange(texels.shape[0]):
-        _bilinear(pano, u[k], v[k], flat_out[texels[k]])
+        face, j, i = _unflatten_texel(texels[k], size)
+        _bilinear(pano, u[k], v[k], out[face, j, i])
 
 
 @numba.njit(cache=True)

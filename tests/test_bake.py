@@ -61,7 +61,7 @@ def test_lattice_only_bakes_nothing_and_says_why(inputs):
     m = manifest(inputs)
     assert {r["status"] for r in m["assets"].values()} == {"skipped"}
     assert all(r["reason"] == "not used by any effect" for r in m["assets"].values())
-    assert sorted(p.name for p in (inputs / "out").iterdir()) == ["manifest.json"]
+    assert sorted(p.name for p in (inputs / "out").iterdir()) == [".texbake.lock", "manifest.json"]
 
 
 def test_envmap_only_bakes_only_the_cube_without_mips_at_roughness_zero(inputs):
@@ -231,6 +231,7 @@ def test_progress_redraws_only_on_a_tty_and_quiet_is_silent(inputs):
 
 def test_file_override_and_yaml_zstd(inputs):
     scene = write_scene(inputs, """output: out
+allow_outside_output: true
 assets:
   vol: {type: noise3d, size: 8, file: custom/volume.ktx2, zstd: 5}
 effects:

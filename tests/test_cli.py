@@ -79,7 +79,7 @@ def test_json_report_on_stdout_and_inspect(tmp_path):
     bad = tmp_path / "bad.ktx2"
     bad.write_bytes(out.read_bytes()[:100])
     result = run("inspect", str(bad))
-    assert result.returncode == 1 and "not a valid KTX2 file" in result.stderr
+    assert result.returncode == 4 and "not a valid KTX2 file" in result.stderr
 
 
 def test_zstd_option_writes_supercompressed_ktx2_with_identical_pixels(tmp_path):

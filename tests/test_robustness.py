@@ -85,7 +85,7 @@ CASES = [
     ("output is input", lambda r, o: ["cube", str(r / "pano.exr"), "-o", str(r / "pano.exr")], EXIT_CONFIG,
      r"pano\.exr: output path is the input file"),
     ("output dir not writable", lambda r, o: ["cube", str(r / "pano.exr"), "-o", str(r / "not_a_dir" / "c.ktx2")],
-     EXIT_IO, r"not_a_dir: cannot create output directory|not_a_dir: output directory"),
+     EXIT_IO, r"not_a_dir: is a file, expected an output directory"),
     ("bad extension", lambda r, o: ["cube", str(r / "pano.exr"), "-o", o + ".bmp"], EXIT_CONFIG, r"output extension must be one of"),
     ("noise size 0", lambda r, o: ["noise3d", "-o", o, "--size", "0"], EXIT_CONFIG, r"size: voxel counts must be at least 1"),
     ("noise period", lambda r, o: ["noise3d", "-o", o, "--period", "2.5"], EXIT_CONFIG, r"period: expected an integer"),
@@ -105,9 +105,9 @@ for name in ("pano", "height", "tex"):
         ext = {"pano": "exr", "height": "png", "tex": "ktx2"}[name]
         command = {"pano": "cube", "height": "normalmap", "tex": "inspect"}[name]
         regex = rf"{stem}_{name}\.{ext}: "
-        if command == "inspect":  # inspect reports a file failing validation with exit 1
+        if command == "inspect":  # a file failing validation is an input error, whatever its container
             CASES.append((f"{stem} {name}", lambda r, o, s=stem, n=name, e=ext: ["inspect", str(r / f"{s}_{n}.{e}")],
-                          1, regex))
+                          EXIT_IO, regex))
         else:
             out = ".ktx2" if command == "cube" else ".png"
             CASES.append((f"{stem} {name}", lambda r, o, s=stem, n=name, e=ext, c=command, x=out:
@@ -133,7 +133,7 @@ def test_bad_input_matrix(case, files, tmp_path):
     for path in tmp_path.iterdir():
         if path.name.startswith("out.ktx2"):
             assert path.read_bytes() == SENTINEL
-    assert not [p for p in tmp_path.iterdir() if ".texbake-tmp-" in p.name]
+    assert not [p for p in tmp_path.iterdir() if "~texbake-tmp-" in p.name]
 
 
 def test_unreadable_file_message(files, monkeypatch, tmp_path):
@@ -170,7 +170,7 @@ def test_killed_write_leaves_previous_output_and_next_run_cleans_up(tmp_path):
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and process.poll() is None:
-        if any(".texbake-tmp-" in p.name for p in tmp_path.iterdir()):
+        if any("~texbake-tmp-" in p.name for p in tmp_path.iterdir()):
             break
         time.sleep(0.0005)
     killed = process.poll() is None
@@ -178,11 +178,11 @@ def test_killed_write_leaves_previous_output_and_next_run_cleans_up(tmp_path):
     process.wait()
     assert killed, "the writer finished before it could be killed"
     assert out.read_bytes() == SENTINEL
-    leftovers = [p for p in tmp_path.iterdir() if ".texbake-tmp-" in p.name]
+    leftovers = [p for p in tmp_path.iterdir() if "~texbake-tmp-" in p.name]
     assert all(p.name.startswith(".") for p in leftovers)  # hidden, never mistaken for output
     small = subprocess.run(command[:-6] + ["--size", "8"], capture_output=True)
     assert small.returncode == 0
-    assert not [p for p in tmp_path.iterdir() if ".texbake-tmp-" in p.name]
+    assert not [p for p in tmp_path.iterdir() if "~texbake-tmp-" in p.name]
     assert ktx2.read_ktx2(out).extent == (8, 8, 8)
 
 

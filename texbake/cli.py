@@ -45,6 +45,9 @@ def _guarded(func):
             return func(*args, **kwargs)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
             raise
+        except KeyboardInterrupt:
+            click.echo("texbake: interrupted; outputs already written are kept, nothing half-written", err=True)
+            sys.exit(130)
         except Exception as exc:  # every failure becomes one line and an exit code
             _fail(exc)
 
@@ -180,15 +183,10 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @_guarded
 def inspect(file, as_json):
-    """Summarise a KTX2/EXR/PNG file texbake wrote; exit 1 if it fails validation."""
-    from .errors import CheckError, FormatError
+    """Summarise a KTX2/EXR/PNG file texbake wrote; exit 4 if it fails validation."""
     from .formats import describe_file
 
-    try:
-        summary = describe_file(file)
-    except FormatError as exc:
-        # for inspect, a file that fails validation is the answer, not an I/O failure
-        raise CheckError(exc.message) from None
+    summary = describe_file(file)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:
@@ -204,9 +202,10 @@ def inspect(file, as_json):
 @click.option("--all", "all_assets", is_flag=True, help="Bake every asset, not only those effects use.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress output.")
 @click.option("-v", "--verbose", is_flag=True, help="Say why each asset is baked or skipped.")
+@click.option("--no-wait", is_flag=True, help="Fail instead of waiting when another bake holds the output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print the manifest (or plan) as JSON on stdout.")
 @_guarded
-def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, as_json):
+def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_json):
     """Bake what the effects of SCENE.yaml need; skip what is up to date."""
     from .pipeline import bake_scene
     from .scene import load_scene
@@ -229,7 +228,7 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, as_json):
             click.echo(line, err=True)
 
     manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
-                                progress=progress)
+                                progress=progress, wait=not no_wait, notify=lambda line: click.echo(line, err=True))
     if dry_run:
         if as_json:
             click.echo(json.dumps(manifest, indent=2, sort_keys=True))
@@ -290,9 +289,12 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
         if cube:
             jobs.append(EffectJob("envmap", {"roughness": 0.0}, {"asset": cube}))
         if lattice:
+            from .scene import validate_effect
+
             repeat_text, _, bar_text = lattice.partition(":")
-            jobs.append(EffectJob("lattice", {"repeat": list(_pair(repeat_text, int, "--lattice")),
-                                              "bar": list(_pair(bar_text or "0.5x0.5", float, "--lattice"))}))
+            params = {"repeat": list(_pair(repeat_text, int, "--lattice")),
+                      "bar": list(_pair(bar_text or "0.5x0.5", float, "--lattice"))}
+            jobs.append(EffectJob("lattice", validate_effect("lattice", params, "--lattice")))
         if volume:
             jobs.append(EffectJob("solid", {"scale": 1.0}, {"asset": volume}))
         if normal:

@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from . import __version__
@@ -25,13 +26,14 @@ def run_cube(spec, output, timer) -> dict:
     from .formats import container_of, write_texture
     from .formats.atomic import prepare_output
     from .formats.image import read_image
+    from .bakers.common import parse_memory
 
     container = container_of(output)
     if container not in ("ktx2", "exr"):
         raise ConfigError(f"{output}: cube maps are written as .ktx2 or .exr")
     prepare_output(output, [spec.input])
     with timer.stage("read"):
-        pixels, info = read_image(spec.input, role="color")
+        pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
         texture = cube.bake(spec, pano, layout="ktx" if container == "ktx2" else "openexr")
@@ -85,6 +87,7 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
     from .formats import container_of, write_texture
     from .formats.atomic import prepare_output
     from .formats.image import read_image
+    from .bakers.common import parse_memory
 
     container_of(output)
     prepare_output(output, [spec.input])
@@ -95,7 +98,7 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         if Path(displacement_output).resolve() == Path(output).resolve():
             raise ConfigError(f"{displacement_output}: displacement output must differ from the normal map output")
     with timer.stage("read"):
-        pixels, info = read_image(spec.input, role="data")
+        pixels, info = read_image(spec.input, role="data", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         height = normalmap.prepare_height(pixels, spec, spec.input)
         texture, facts = normalmap.bake(spec, height)
@@ -130,6 +133,9 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
 def run_asset(asset_type: str, spec, output, **extra) -> dict:
     """Bake one asset to ``output`` and return its report (with per-stage timings).
 
+    All of the asset's files are renamed into place together, after each has been
+    written, verified and fsynced (:func:`texbake.formats.atomic.output_transaction`).
+
     Parameters
     ----------
     asset_type : {'cube', 'noise3d', 'normalmap'}
@@ -144,15 +150,19 @@ def run_asset(asset_type: str, spec, output, **extra) -> dict:
     Returns
     -------
     dict
-        JSON-ready report.
+        JSON-ready report; ``sha256`` maps each file written to the SHA-256 of the
+        bytes written.
     """
     from .bakers.common import Timer
+    from .formats.atomic import output_transaction
 
     timer = Timer()
     start = time.perf_counter()
     runner = {"cube": run_cube, "noise3d": run_noise3d, "normalmap": run_normalmap}[asset_type]
-    report = runner(spec, output, timer, **extra)
+    with output_transaction() as transaction:
+        report = runner(spec, output, timer, **extra)
     report["output"] = str(output)
+    report["sha256"] = dict(transaction.digests)
     report["timings"] = dict(timer.stages, total=time.perf_counter() - start)
     return report
 
@@ -211,26 +221,41 @@ def _bake_job(asset_type, spec, outputs):
         return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
 
 
-def _worker_init(threads: int) -> None:
-    os.environ["NUMBA_NUM_THREADS"] = str(threads)
+def load_manifest(path) -> tuple:
+    """The previous manifest's assets, and what was wrong with the file if anything.
 
+    A missing manifest is no problem; an unreadable, non-JSON or wrongly shaped one is
+    treated as absent (every asset re-bakes), with the reason returned for a warning.
 
-def load_manifest(path) -> dict:
-    """The previous manifest, or an empty one if missing or unreadable."""
+    Returns
+    -------
+    assets : dict
+        Asset name -> record (only records that are mappings).
+    problem : str or None
+    """
+    path = Path(path)
     try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return {}
+        data = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        return {}, None
+    except (OSError, ValueError) as exc:
+        return {}, f"{path}: unreadable manifest ({type(exc).__name__})"
+    assets = data.get("assets") if isinstance(data, dict) else None
+    if not isinstance(assets, dict):
+        return {}, f"{path}: manifest is not a texbake manifest (expected a mapping with an 'assets' mapping)"
+    return {name: record for name, record in assets.items() if isinstance(record, dict)}, None
 
 
 def _relative(path, root) -> str:
     return os.path.relpath(path, root)
 
 
-def _up_to_date(previous: dict, key: str, outputs, root) -> bool:
-    if not previous or previous.get("action_key") != key:
+def _up_to_date(previous, key: str, outputs, root) -> bool:
+    if not isinstance(previous, dict) or previous.get("action_key") != key:
         return False
-    recorded = previous.get("sha256", {})
+    recorded = previous.get("sha256")
+    if not isinstance(recorded, dict):
+        return False
     for out in outputs:
         p = Path(out)
         if not p.is_file() or recorded.get(_relative(p, root)) != file_digest(p):
@@ -238,9 +263,62 @@ def _up_to_date(previous: dict, key: str, outputs, root) -> bool:
     return True
 
 
+LOCK_NAME = ".texbake.lock"
+
+
+@contextmanager
+def output_lock(folder, *, wait: bool = True, notify=None):
+    """Hold an exclusive lock on an output folder for one bake run.
+
+    Two runs into one folder would interleave their outputs and manifests; the
+    second waits (saying so through ``notify``) or, with ``wait=False``, fails.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The scene's output folder (created if missing).
+    wait : bool
+        Block until the other run finishes.
+    notify : callable, optional
+        Called with one line when the lock is busy.
+
+    Raises
+    ------
+    OutputError
+        If the folder cannot hold the lock file, or it is busy and ``wait`` is off.
+    """
+    import fcntl
+
+    from .errors import OutputError
+    from .formats.atomic import ensure_directory
+
+    ensure_directory(folder)
+    lock_path = Path(folder) / LOCK_NAME
+    try:
+        handle = open(lock_path, "a+b")
+    except OSError as exc:
+        raise OutputError(f"{lock_path}: cannot open the output folder's lock ({exc.strerror or exc})") from None
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not wait:
+                raise OutputError(f"{folder}: another texbake bake is writing into this folder (--no-wait)") from None
+            if notify:
+                notify(f"texbake: waiting for another bake of {folder} to finish")
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+    finally:
+        handle.close()
+
+
 def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
-               progress=None) -> tuple:
+               progress=None, wait: bool = True, notify=None) -> tuple:
     """Bake what a scene's effects need; skip what is up to date; write the manifest.
+
+    The run holds the output folder's lock (:func:`output_lock`), removes
+    temporaries of killed runs, and rewrites the manifest after every finished
+    asset, so a run killed half-way keeps what it finished.
 
     Parameters
     ----------
@@ -256,6 +334,10 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         Bake every asset, not just the ones effects use.
     progress : callable, optional
         Called with ``(name, status, detail)`` as assets finish.
+    wait : bool
+        Wait for another run holding the output folder (else fail).
+    notify : callable, optional
+        Called with one line for warnings (a damaged manifest, a busy lock).
 
     Returns
     -------
@@ -267,12 +349,28 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
     """
     from .scene import plan_scene
 
+    plan = plan_scene(scene, all_assets=all_assets)
+    if dry_run:
+        return _bake_plan(scene, plan, jobs=jobs, dry_run=True, force=force, progress=progress, notify=notify)
+    with output_lock(scene.output, wait=wait, notify=notify):
+        return _bake_plan(scene, plan, jobs=jobs, dry_run=False, force=force, progress=progress, notify=notify)
+
+
+def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
+    from .formats.atomic import remove_stale_temporaries, write_bytes_atomic
+
     progress = progress or (lambda *args: None)
     manifest_path = scene.output / "manifest.json"
-    previous = load_manifest(manifest_path).get("assets", {})
+    previous, problem = load_manifest(manifest_path)
+    if problem and notify:
+        notify(f"texbake: warning: {problem}; treating it as absent, every asset re-bakes")
+    if not dry_run:
+        folders = {scene.output} | {Path(p).parent for planned in plan for p in planned.outputs}
+        for folder in folders:
+            remove_stale_temporaries(folder)
     entries = {}
-    todo = []
-    for planned in plan_scene(scene, all_assets=all_assets):
+    todo = {}
+    for planned in plan:
         entry = planned.entry
         record = {"name": entry.name, "type": entry.type, "reason": planned.reason,
                   "files": [_relative(p, scene.output) for p in (planned.outputs or [entry.file])]}
@@ -284,56 +382,62 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         key = action_key(entry.type, planned.spec, entry.inputs, planned.outputs)
         record["action_key"] = key
         if not force and _up_to_date(previous.get(entry.name), key, planned.outputs, scene.output):
-            record.update(status="up-to-date", seconds=0.0, sha256=previous[entry.name].get("sha256", {}))
+            record.update(status="up-to-date", seconds=0.0, sha256=previous[entry.name]["sha256"])
             entries[entry.name] = record
             progress(entry.name, "up-to-date", record["files"][0])
             continue
         record["status"] = "would bake" if dry_run else "pending"
         entries[entry.name] = record
-        todo.append((entry, planned))
+        todo[entry.name] = planned
 
-    failed = False
-    if not dry_run and todo:
-        scene.output.mkdir(parents=True, exist_ok=True)
-        start_times = {}
-        if jobs > 1 and len(todo) > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+    def manifest(finished_only: bool) -> dict:
+        assets = {}
+        for name, record in entries.items():
+            if finished_only and name in todo and record["status"] == "pending":
+                # until this asset finishes, its previous record still describes its files
+                if isinstance(previous.get(name), dict):
+                    assets[name] = previous[name]
+                continue
+            assets[name] = record
+        return {
+            "texbake": __version__,
+            "scene": str(scene.path),
+            "output": str(scene.output),
+            "assets": assets,
+            "effects": [dict({"type": e.type, "assets": [e.asset] if e.asset else []}, **e.params)
+                        for e in scene.effects],
+        }
 
-            threads = max(1, (os.cpu_count() or 1) // jobs)
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=_worker_init, initargs=(threads,)) as pool:
-                futures = {}
-                for entry, planned in todo:
-                    start_times[entry.name] = time.perf_counter()
-                    futures[entry.name] = pool.submit(_bake_job, entry.type, planned.spec, planned.outputs)
-                results = {name: future.result() for name, future in futures.items()}
+    def write_manifest(finished_only: bool) -> None:
+        payload = json.dumps(manifest(finished_only), indent=2, sort_keys=True) + "\n"
+        write_bytes_atomic(manifest_path, payload.encode())
+
+    failed = []
+
+    def on_result(name, result):
+        planned = todo[name]
+        record = entries[name]
+        if result["ok"]:
+            digests = result["report"]["sha256"]
+            record.update(status="baked", seconds=round(result["report"]["timings"]["total"], 4),
+                          sha256={_relative(p, scene.output): digests[str(p)] for p in planned.outputs})
+            progress(name, "baked", f"{record['files'][0]} ({record['seconds']:.2f} s)")
         else:
-            results = {}
-            for entry, planned in todo:
-                start_times[entry.name] = time.perf_counter()
-                results[entry.name] = _bake_job(entry.type, planned.spec, planned.outputs)
-        for entry, planned in todo:
-            result = results[entry.name]
-            record = entries[entry.name]
-            if result["ok"]:
-                record.update(status="baked", seconds=round(result["report"]["timings"]["total"], 4),
-                              sha256={_relative(p, scene.output): file_digest(p) for p in planned.outputs})
-                progress(entry.name, "baked", f"{record['files'][0]} ({record['seconds']:.2f} s)")
-            else:
-                failed = True
-                record.update(status="failed", error=result["error"])
-                record.pop("action_key", None)
-                progress(entry.name, "failed", result["error"])
-    manifest = {
-        "texbake": __version__,
-        "scene": str(scene.path),
-        "output": str(scene.output),
-        "assets": entries,
-        "effects": [dict({"type": e.type, "assets": [e.asset] if e.asset else []}, **e.params) for e in scene.effects],
-    }
-    if not dry_run:
-        from .formats.atomic import write_bytes_atomic
+            failed.append(name)
+            record.update(status="failed", error=result["error"])
+            record.pop("action_key", None)
+            progress(name, "failed", result["error"])
+        write_manifest(finished_only=True)
 
-        write_bytes_atomic(manifest_path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
-    return manifest, (1 if failed else 0)
+    if not dry_run and todo:
+        tasks = [(name, (planned.entry.type, planned.spec, planned.outputs)) for name, planned in todo.items()]
+        if jobs > 1 and len(todo) > 1:
+            from .executors.local import run_tasks
+
+            run_tasks(tasks, _bake_job, jobs=jobs, on_result=on_result)
+        else:
+            for name, args in tasks:
+                on_result(name, _bake_job(*args))
+    if not dry_run:
+        write_manifest(finished_only=False)
+    return manifest(finished_only=False), (1 if failed else 0)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import os
+import re
 from pathlib import Path
 
 from .errors import ConfigError
@@ -45,7 +46,7 @@ EFFECT_KEYS = {
 }
 EFFECT_ASSET = {"envmap": ("cube", "cube"), "solid": ("volume", "noise3d"), "bump": ("normal", "normalmap"),
                 "displacement": ("map", "normalmap")}
-SCENE_KEYS = {"output", "assets", "effects", "preview"}
+SCENE_KEYS = {"output", "assets", "effects", "preview", "allow_outside_output"}
 
 
 class Located:
@@ -70,6 +71,8 @@ def _load_yaml(path: Path):
         raise ConfigError(f"{path}: cannot read scene file ({exc})") from None
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:
+        raise ConfigError(f"{path}:1: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark else 1
@@ -77,29 +80,71 @@ def _load_yaml(path: Path):
         raise ConfigError(f"{path}:{line}: YAML syntax error: {problem}") from None
     if node is None:
         raise ConfigError(f"{path}:1: scene file is empty")
-    return _convert(node, path)
+    try:
+        return _convert(node, path)
+    except RecursionError:
+        raise ConfigError(f"{path}:1: YAML nested too deeply") from None
 
 
-def _convert(node, path):
+#: Most YAML nodes a scene may expand to once aliases are followed: a few thousand
+#: assets fit many times over, an alias bomb ("billion laughs") does not.
+MAX_SCENE_NODES = 100_000
+
+
+def _convert(root, path):
+    """YAML node graph -> Located values, each node converted once.
+
+    Aliases make the node graph a DAG whose expansion can be exponential in the
+    file's size, or a cycle; the expansion is counted without being walked.
+    """
     import yaml
 
-    line = node.start_mark.line + 1
-    if isinstance(node, yaml.MappingNode):
-        value, children = {}, {}
-        for key_node, value_node in node.value:
-            key = key_node.value
-            if key in value:
-                raise ConfigError(f"{path}:{key_node.start_mark.line + 1}: {key}: duplicate key")
-            child = _convert(value_node, path)
-            child.line = key_node.start_mark.line + 1
-            value[key] = child.value
-            children[key] = child
-        return Located(value, line, children)
-    if isinstance(node, yaml.SequenceNode):
-        items = [_convert(item, path) for item in node.value]
-        return Located([i.value for i in items], line, dict(enumerate(items)))
-    constructor = yaml.SafeLoader(" ")
-    return Located(constructor.construct_object(node, deep=True), line)
+    converted = {}
+    sizes = {}
+    in_progress = set()
+    constructor = yaml.SafeLoader("")
+
+    def visit(node):
+        ident = id(node)
+        if ident in converted:
+            return converted[ident]
+        if ident in in_progress:
+            _fail(path, node.start_mark.line + 1, "recursive YAML alias (an anchor that contains itself)")
+        in_progress.add(ident)
+        line = node.start_mark.line + 1
+        size = 1
+        if isinstance(node, yaml.MappingNode):
+            value, children = {}, {}
+            for key_node, value_node in node.value:
+                key_line = key_node.start_mark.line + 1
+                if not isinstance(key_node, yaml.ScalarNode):
+                    _fail(path, key_line, "mapping keys must be plain names, not lists or mappings")
+                key = key_node.value
+                if key in value:
+                    _fail(path, key_line, f"{key}: duplicate key")
+                child = visit(value_node)
+                size += sizes[id(value_node)]
+                value[key] = child.value
+                children[key] = Located(child.value, key_line, child.children)
+        elif isinstance(node, yaml.SequenceNode):
+            items = [visit(item) for item in node.value]
+            size += sum(sizes[id(item)] for item in node.value)
+            value, children = [i.value for i in items], dict(enumerate(items))
+        else:
+            value, children = constructor.construct_object(node, deep=True), None
+        if size > MAX_SCENE_NODES:
+            _fail(path, line, f"scene expands to more than {MAX_SCENE_NODES} YAML values through aliases")
+        in_progress.discard(ident)
+        sizes[ident] = size
+        converted[ident] = Located(value, line, children)
+        return converted[ident]
+
+    return visit(root)
+
+
+#: Asset names become file names: plain names only, so none can leave the output
+#: folder, hide, or look like a temporary.
+ASSET_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 
 @dataclass
@@ -191,11 +236,29 @@ def load_scene(path) -> Scene:
     if not isinstance(output_node.value, str) or not output_node.value:
         _fail(path, output_node.line, "output: expected a directory path")
     output = resolve(output_node.value)
+    allow_outside = root.value.get("allow_outside_output", False)
+    if not isinstance(allow_outside, bool):
+        _fail(path, root.children["allow_outside_output"].line, "allow_outside_output: expected true or false")
+
+    def output_file(value, node, key, name) -> Path:
+        if not isinstance(value, str) or not value or "\0" in value:
+            _fail(path, node.children[key].line, f"assets.{name}.{key}: expected a file name")
+        target = resolve(value)
+        if not allow_outside and not _inside(target, output):
+            _fail(path, node.children[key].line,
+                  f"assets.{name}.{key}: {target} is outside the output folder {output} "
+                  "(set allow_outside_output: true in the scene to allow it)")
+        return target
+
     assets_node = root.children["assets"]
     if not isinstance(assets_node.value, dict):
         _fail(path, assets_node.line, "assets: expected a mapping of asset names")
     assets = {}
     for name, node in assets_node.children.items():
+        if not ASSET_NAME.fullmatch(name):
+            shown = repr(name) if len(name) <= 60 else repr(name[:60]) + "..."
+            _fail(path, node.line, f"assets: {shown}: asset names are 1 to 100 of A-Z a-z 0-9 _ . - "
+                                   "and do not start with '.' or '-' (they become file names)")
         if not isinstance(node.value, dict):
             _fail(path, node.line, f"assets.{name}: expected a mapping")
         values = dict(node.value)
@@ -229,15 +292,13 @@ def load_scene(path) -> Scene:
             field_name = exc.message.split(":")[0].split(".")[-1]
             line = node.children[field_name].line if field_name in node.children else node.line
             raise ConfigError(f"{path}:{line}: {exc.message}") from None
-        if file_value is not None and not isinstance(file_value, str):
-            _fail(path, node.children["file"].line, f"assets.{name}.file: expected a file name")
-        out_file = resolve(file_value) if file_value else output / f"{name}.ktx2"
+        out_file = output_file(file_value, node, "file", name) if file_value is not None else output / f"{name}.ktx2"
         disp_file = None
         if displacement is not None:
             if displacement is True:
                 disp_file = output / f"{name}_disp.exr"
             elif isinstance(displacement, str) and displacement:
-                disp_file = resolve(displacement)
+                disp_file = output_file(displacement, node, "displacement", name)
             elif displacement is not False:
                 _fail(path, node.children["displacement"].line,
                       f"assets.{name}.displacement: expected true, false or a file name")
@@ -276,6 +337,7 @@ def load_scene(path) -> Scene:
                 assets[asset_name].displacement_file = assets[asset_name].file.with_name(f"{asset_name}_disp.exr")
         params = _validate_effect(path, node, kind, params, where)
         effects.append(EffectEntry(kind, params, asset_name, node.line))
+    _check_distinct_outputs(path, output, assets)
 
     preview_size = (256, 256)
     if "preview" in root.value:
@@ -289,27 +351,88 @@ def load_scene(path) -> Scene:
     return Scene(path, output, assets, effects, preview_size)
 
 
-def _number(path, node, key, where, value, low, high, integer=False):
+def _inside(target: Path, folder: Path) -> bool:
+    """Whether ``target`` stays inside ``folder`` once symbolic links are followed."""
+    target, folder = target.resolve(), folder.resolve()
+    return target != folder and folder in target.parents
+
+
+def _check_distinct_outputs(path, output, assets) -> None:
+    """Two assets writing one file would both report success for one set of bytes."""
+    reserved = {str((output / n).resolve()).casefold(): n for n in ("manifest.json", ".texbake.lock")}
+    owners = {}
+    for name, entry in assets.items():
+        for target in (entry.file, entry.displacement_file):
+            if target is None:
+                continue
+            key = str(target.resolve()).casefold()
+            if key in reserved:
+                _fail(path, entry.line, f"assets.{name}: output {target} is texbake's own {reserved[key]}")
+            if key in owners and owners[key] != name:
+                _fail(path, entry.line, f"assets.{name}: output {target} is also written by asset {owners[key]!r}")
+            if key in owners:
+                _fail(path, entry.line, f"assets.{name}: normal map and displacement are both {target}")
+            owners[key] = name
+
+
+def _number(key, where, value, low, high, integer=False):
     kinds = (int,) if integer else (int, float)
     if isinstance(value, bool) or not isinstance(value, kinds) or not (low <= value <= high):
-        line = node.children[key].line if key in node.children else node.line
-        _fail(path, line, f"{where}.{key}: expected {'an integer' if integer else 'a number'} from {low} to {high}, got {value!r}")
+        raise _FieldError(key, f"{where}.{key}: expected {'an integer' if integer else 'a number'} "
+                               f"from {low} to {high}, got {value!r}")
     return value
 
 
-def _validate_effect(path, node, kind, params, where):
+class _FieldError(ConfigError):
+    def __init__(self, key, message):
+        super().__init__(message)
+        self.key = key
+
+
+def validate_effect(kind: str, params: dict, where: str = "") -> dict:
+    """Check an effect's parameters and fill in their defaults.
+
+    The one validation for scene effects and the preview's ad hoc flags.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`EFFECT_TYPES`.
+    params : dict
+        The effect's keys other than ``type``.
+    where : str
+        Name for messages (``effects[2]``, ``--lattice``).
+
+    Returns
+    -------
+    dict
+        The parameters with defaults.
+
+    Raises
+    ------
+    ConfigError
+        ``where.key: what is wrong``.
+    """
+    where = where or kind
     out = dict(params)
     if kind == "envmap":
-        out["roughness"] = float(_number(path, node, "roughness", where, params.get("roughness", 0.0), 0.0, 1.0))
+        out["roughness"] = float(_number("roughness", where, params.get("roughness", 0.0), 0.0, 1.0))
     elif kind == "solid":
-        out["scale"] = float(_number(path, node, "scale", where, params.get("scale", 1.0), 1e-3, 1e3))
+        out["scale"] = float(_number("scale", where, params.get("scale", 1.0), 1e-3, 1e3))
     elif kind == "lattice":
         for key, default, integer, low, high in (("repeat", [8, 8], True, 1, 1000), ("bar", [0.5, 0.5], False, 0.01, 1.0)):
             value = params.get(key, default)
             if not isinstance(value, list) or len(value) != 2:
-                _fail(path, node.children.get(key, node).line, f"{where}.{key}: expected a list of two numbers, got {value!r}")
-            out[key] = [_number(path, node, key, where, v, low, high, integer) for v in value]
+                raise _FieldError(key, f"{where}.{key}: expected a list of two numbers, got {value!r}")
+            out[key] = [_number(key, where, v, low, high, integer) for v in value]
     return out
+
+
+def _validate_effect(path, node, kind, params, where):
+    try:
+        return validate_effect(kind, params, where)
+    except _FieldError as exc:
+        _fail(path, node.children[exc.key].line if exc.key in node.children else node.line, exc.message)
 
 
 def plan_scene(scene: Scene, all_assets: bool = False) -> list:

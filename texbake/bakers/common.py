@@ -181,13 +181,13 @@ def parse_memory(value) -> int:
         Bytes.
     """
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return int(value)
+        value = repr(value)
     text = str(value).strip().upper().rstrip("B").rstrip("I")
     scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(text[-1:], 1)
     number = text[:-1] if text[-1:] in "KMGT" else text
     try:
         result = int(float(number) * scale)
-    except ValueError:
+    except (ValueError, OverflowError):
         raise ConfigError(f"max_memory: expected bytes like 8G or 512M, got {value!r}") from None
     if result <= 0:
         raise ConfigError(f"max_memory: must be positive, got {value!r}")

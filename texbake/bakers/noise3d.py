@@ -133,6 +133,10 @@ class Noise3DSpec:
             raise ConfigError(f"octaves: the finest octave's period {top} exceeds {MAX_PERIOD}; use fewer octaves")
         if not np.isfinite(self.gain) or self.gain <= 0:
             raise ConfigError(f"gain: expected a positive number, got {self.gain!r}")
+        bound = noise_bound(self)
+        if not bound <= FLOAT32_MAX:
+            raise ConfigError(f"gain: {self.gain!r} over {octaves} octaves sums to amplitudes of about {bound:.3g}, "
+                              f"past float32's range {FLOAT32_MAX:.3g}; use a smaller gain or fewer octaves")
         if not -(1 << 63) <= int(self.seed) < (1 << 64):
             raise ConfigError(f"seed: expected a 64-bit integer, got {self.seed!r}")
         if not np.isfinite(self.rings) or not np.isfinite(self.distortion):
@@ -164,6 +168,9 @@ def _validate_ramp(ramp):
     return stops
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def output_format(spec: Noise3DSpec) -> str:
     """The storage format: the spec's, or ``r8`` (raw) / ``rgba8-srgb`` (materials)."""
     if spec.format:
@@ -185,7 +192,10 @@ def noise_bound(spec: Noise3DSpec) -> float:
 
     basis = PERLIN_BOUND if spec.noise == "perlin" else SIMPLEX_BOUND
     octaves = spec.octaves if spec.fractal != "none" else 1
-    amplitude = sum(spec.gain**o for o in range(octaves))
+    try:
+        amplitude = sum(spec.gain**o for o in range(octaves))
+    except OverflowError:
+        return float("inf")
     if spec.fractal == "ridged":
         return amplitude
     return basis * amplitude

@@ -1,24 +1,44 @@
-"""Atomic output: write next to the target, fsync, rename.
+"""Atomic output: write next to the target, verify, fsync, rename.
 
 A failed or killed run must leave an existing output byte-identical and must not
 leave anything a later run could mistake for output.  Temporary files are hidden
-(leading dot), carry ``.texbake-tmp-`` and the process id, and keep the target's
+(leading dot), carry :data:`TMP_MARKER` (with a ``~``, which no asset name may
+hold), the writer's process id and a per-process counter, and keep the target's
 extension so extension-sniffing writers (OpenImageIO) pick the right format.
+
+Libraries can report success on a full disk (OpenImageIO's PNG writer does), so
+every write is verified before the rename: the caller's ``verify`` reads the
+temporary back, and byte payloads are checked against the file's size.  The
+SHA-256 of what was written is computed from the temporary before it is renamed,
+so a concurrent writer of the same path cannot make a run record foreign bytes.
+
+Inside :func:`output_transaction`, renames wait until every output of the block is
+written and verified: an asset with two files (normal map and displacement) is
+replaced whole or not at all.
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import hashlib
+import itertools
 import os
+import re
 from pathlib import Path
 
 from ..errors import ConfigError, OutputError
 
-TMP_MARKER = ".texbake-tmp-"
+TMP_MARKER = ".~texbake-tmp-"
+#: Longest file name (bytes) the usual Linux/macOS file systems accept.
+NAME_MAX = 255
+_TMP_NAME = re.compile(r"^\..*" + re.escape(TMP_MARKER) + r"(\d+)-\d+(\.[^.]*)?$")
+_sequence = itertools.count()
+_transaction = contextvars.ContextVar("texbake_output_transaction", default=None)
 
 
 def temporary_path(target: Path) -> Path:
-    """Path of the temporary file used while writing ``target``.
+    """Path of a fresh temporary file for writing ``target``.
 
     Parameters
     ----------
@@ -28,9 +48,13 @@ def temporary_path(target: Path) -> Path:
     Returns
     -------
     pathlib.Path
-        A hidden sibling that keeps the target's extension.
+        A hidden sibling that keeps the target's extension; its name fits in
+        :data:`NAME_MAX` bytes whenever the target's does (the stem is shortened).
     """
-    return target.with_name(f".{target.stem}{TMP_MARKER}{os.getpid()}{target.suffix}")
+    tail = f"{TMP_MARKER}{os.getpid()}-{next(_sequence)}{target.suffix}"
+    room = NAME_MAX - 1 - len(tail.encode())
+    stem = target.stem.encode()[:room].decode(errors="ignore")
+    return target.with_name(f".{stem}{tail}")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -43,16 +67,17 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(target: Path) -> list:
-    """Delete temporaries of ``target`` left by killed runs (their writer PID is gone).
+def remove_stale_temporaries(folder) -> list:
+    """Delete temporaries in ``folder`` left by killed runs (their writer PID is gone).
 
     A SIGKILL cannot be cleaned up by the process that received it, so the next run
-    that writes the same target does it.
+    that writes into the same folder does it.  Only names with the temporary marker
+    are touched, and only when the process that made them no longer exists.
 
     Parameters
     ----------
-    target : pathlib.Path
-        The output path.
+    folder : str or os.PathLike
+        An output folder.
 
     Returns
     -------
@@ -60,16 +85,46 @@ def remove_stale_temporaries(target: Path) -> list:
         The files removed.
     """
     removed = []
-    prefix = f".{target.stem}{TMP_MARKER}"
-    if not target.parent.is_dir():
+    folder = Path(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:
         return removed
-    for candidate in target.parent.glob(f"{prefix}*{target.suffix}"):
-        pid_text = candidate.name[len(prefix):len(candidate.name) - len(target.suffix)]
-        if pid_text.isdigit() and (int(pid_text) == os.getpid() or not _pid_alive(int(pid_text))):
+    for name in names:
+        match = _TMP_NAME.match(name)
+        if not match:
+            continue
+        pid = int(match.group(1))
+        if pid != os.getpid() and not _pid_alive(pid):
+            candidate = folder / name
             with contextlib.suppress(OSError):
                 candidate.unlink()
                 removed.append(candidate)
     return removed
+
+
+def check_output_name(path: Path) -> None:
+    """Refuse file names the file system or the temporary scheme cannot hold.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        An output path.
+
+    Raises
+    ------
+    ConfigError
+        If the name is longer than :data:`NAME_MAX` bytes, holds a NUL or the
+        temporary marker.
+    """
+    name = path.name
+    if "\0" in str(path):
+        raise ConfigError(f"{str(path)!r}: output path contains a NUL character")
+    if len(name.encode()) > NAME_MAX:
+        raise ConfigError(f"{name[:40]}...: output file name is {len(name.encode())} bytes, "
+                          f"longer than the {NAME_MAX} a file system allows")
+    if "~texbake-tmp-" in name:
+        raise ConfigError(f"{path}: output file names must not contain '~texbake-tmp-' (texbake's temporaries)")
 
 
 def prepare_output(target, inputs=()) -> Path:
@@ -85,16 +140,18 @@ def prepare_output(target, inputs=()) -> Path:
     Returns
     -------
     pathlib.Path
-        The resolved output path.
+        The output path.
 
     Raises
     ------
     ConfigError
-        If the output is one of the inputs or an existing directory.
+        If the output is one of the inputs, an existing directory, or a name the
+        file system cannot hold.
     OutputError
         If the directory cannot be created or is not writable.
     """
     path = Path(target)
+    check_output_name(path)
     for source in inputs:
         if source is not None and Path(source).exists() and path.exists() and os.path.samefile(source, path):
             raise ConfigError(f"{path}: output path is the input file; refusing to overwrite it")
@@ -102,31 +159,133 @@ def prepare_output(target, inputs=()) -> Path:
             raise ConfigError(f"{path}: output path is the input file; refusing to overwrite it")
     if path.is_dir():
         raise ConfigError(f"{path}: output path is a directory, expected a file name")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{path.parent}: cannot create output directory ({exc.strerror or exc})") from None
-    if not path.parent.is_dir():
-        raise OutputError(f"{path.parent}: output directory is not a directory")
-    if not os.access(path.parent, os.W_OK):
-        raise OutputError(f"{path.parent}: output directory is not writable")
-    remove_stale_temporaries(path)
+    ensure_directory(path.parent)
+    remove_stale_temporaries(path.parent)
     return path
 
 
-def _fsync_and_replace(tmp: Path, target: Path) -> None:
-    with open(tmp, "rb+") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, target)
+def ensure_directory(folder) -> Path:
+    """Create ``folder`` (and parents) or raise one clear line.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        A directory that outputs go into.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    OutputError
+        If it, or one of its parents, is an existing file, or it is not writable.
+    """
+    folder = Path(folder)
+    for parent in [folder, *folder.parents]:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"{parent}: is a file, expected an output directory")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot create output directory ({exc.strerror or exc})") from None
+    if not os.access(folder, os.W_OK):
+        raise OutputError(f"{folder}: output directory is not writable")
+    return folder
+
+
+def _fsync_directory(folder: Path) -> None:
     with contextlib.suppress(OSError):
-        dir_fd = os.open(target.parent, os.O_RDONLY)
+        dir_fd = os.open(folder, os.O_RDONLY)
         try:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
 
 
-def write_bytes_atomic(target, payload: bytes) -> None:
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+class OutputTransaction:
+    """Outputs written and verified inside one :func:`output_transaction` block.
+
+    Attributes
+    ----------
+    digests : dict of str to str
+        SHA-256 (hex) of every output committed, by target path.
+    """
+
+    def __init__(self):
+        self.staged = []
+        self.digests = {}
+
+    def _stage(self, tmp: Path, target: Path, digest: str) -> None:
+        self.staged.append((tmp, target, digest))
+
+    def _commit(self) -> None:
+        for tmp, target, digest in self.staged:
+            os.replace(tmp, target)
+            self.digests[str(target)] = digest
+        for folder in {target.parent for _, target, _ in self.staged}:
+            _fsync_directory(folder)
+        self.staged = []
+
+    def _abort(self) -> None:
+        for tmp, _, _ in self.staged:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        self.staged = []
+
+
+@contextlib.contextmanager
+def output_transaction():
+    """Group atomic writes: all outputs of the block are renamed into place together.
+
+    Every write inside the block goes to a verified, fsynced temporary; the renames
+    happen only when the block ends without an exception, otherwise every temporary
+    is removed and every existing output keeps its bytes.
+
+    Yields
+    ------
+    OutputTransaction
+        Its ``digests`` are filled when the block ends.
+
+    Raises
+    ------
+    OutputError
+        If a rename fails.
+    """
+    transaction = OutputTransaction()
+    token = _transaction.set(transaction)
+    try:
+        yield transaction
+        try:
+            transaction._commit()
+        except OSError as exc:
+            raise OutputError(f"cannot rename output into place ({exc.strerror or exc})") from None
+    finally:
+        transaction._abort()
+        _transaction.reset(token)
+
+
+def _finish(tmp: Path, target: Path, digest: str) -> str:
+    transaction = _transaction.get()
+    if transaction is not None:
+        transaction._stage(tmp, target, digest)
+        return digest
+    os.replace(tmp, target)
+    _fsync_directory(target.parent)
+    return digest
+
+
+def write_bytes_atomic(target, payload: bytes) -> str:
     """Write ``payload`` to ``target`` atomically.
 
     Parameters
@@ -135,6 +294,11 @@ def write_bytes_atomic(target, payload: bytes) -> None:
         Output path.
     payload : bytes
         The whole file.
+
+    Returns
+    -------
+    str
+        SHA-256 (hex) of the bytes written.
 
     Raises
     ------
@@ -146,16 +310,25 @@ def write_bytes_atomic(target, payload: bytes) -> None:
     try:
         with open(tmp, "wb") as handle:
             handle.write(payload)
-        _fsync_and_replace(tmp, path)
+            handle.flush()
+            os.fsync(handle.fileno())
+            written = os.fstat(handle.fileno()).st_size
+        if written != len(payload):
+            raise OutputError(f"{path}: cannot write (wrote {written} of {len(payload)} bytes)")
+        return _finish(tmp, path, hashlib.sha256(payload).hexdigest())
     except OSError as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 @contextlib.contextmanager
-def atomic_path(target):
-    """Yield a temporary path to write to; rename it onto ``target`` on success.
+def atomic_path(target, verify=None):
+    """Yield a temporary path to write to; verify it and rename it onto ``target``.
 
     For writers that want a file name rather than bytes (OpenEXR, OpenImageIO).
 
@@ -163,21 +336,32 @@ def atomic_path(target):
     ----------
     target : str or os.PathLike
         Output path.
+    verify : callable, optional
+        ``verify(tmp)`` reads the written temporary back and raises
+        :class:`~texbake.errors.OutputError` if it is not what was meant to be
+        written (libraries can report success on a full disk).
 
     Yields
     ------
     pathlib.Path
-        Where to write.  Removed if the block raises.
+        Where to write.  Removed if the block or the verification raises.
     """
     path = prepare_output(target)
     tmp = temporary_path(path)
+    staged = False
     try:
         yield tmp
-        if not tmp.exists():
+        if not tmp.is_file():
             raise OutputError(f"{path}: writer produced no file")
-        _fsync_and_replace(tmp, path)
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        if verify is not None:
+            verify(tmp)
+        _finish(tmp, path, _file_sha256(tmp))
+        staged = _transaction.get() is not None
     except OSError as exc:
         raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
     finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        if not staged:
+            with contextlib.suppress(OSError):
+                tmp.unlink()

@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import ConfigError, FormatError, OutputError
 from ..texture import Texture
 from .atomic import atomic_path
-from .image import check_readable
+from .image import check_readable, verify_decodes
 from .pixels import HALF_MAX, EncodeStats
 
 _CHANNEL_NAMES = {1: ("Y",), 2: ("R", "G"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
@@ -124,7 +124,10 @@ def write_exr(texture: Texture, path, *, pixel_type: str = "half", compression: 
         header[f"texbake:{key}"] = str(value)
     names = _CHANNEL_NAMES[image.shape[-1]]
     channels = {name: np.ascontiguousarray(image[..., i]) for i, name in enumerate(names)}
-    with atomic_path(path) as tmp:
+    def verify(tmp):
+        verify_decodes(path, tmp, image.shape[1], image.shape[0])
+
+    with atomic_path(path, verify=verify) as tmp:
         try:
             OpenEXR.File(header, channels).write(str(tmp))
         except Exception as exc:  # OpenEXR raises bare exceptions

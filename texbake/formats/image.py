@@ -7,6 +7,8 @@ read with ``role='data'`` (height maps) are never decoded, only scaled to [0, 1]
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 from pathlib import Path
 
@@ -17,6 +19,7 @@ from .atomic import atomic_path
 from .pixels import srgb_decode
 
 IMAGE_ROLES = ("color", "data")
+TIFF_DESCRIPTION_PREFIX = "texbake:"
 
 
 def check_readable(path) -> Path:
@@ -71,6 +74,47 @@ def oiio_error(source=None) -> str:
     return lines[0] if lines else ""
 
 
+@contextlib.contextmanager
+def _libpng_quiet():
+    """Drop libpng's own ``libpng error: ...`` lines, which it prints to stderr beside
+    the error OpenImageIO reports (texbake's error says it in one line)."""
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    with tempfile.TemporaryFile() as capture:
+        os.dup2(capture.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            kept = [line for line in capture.read().splitlines(keepends=True) if not line.startswith(b"libpng ")]
+            if kept:
+                os.write(2, b"".join(kept))
+
+
+def _open_input(path):
+    oiio = _oiio()
+    # the file's values as stored: OpenImageIO would otherwise multiply colour by
+    # an unassociated alpha (PNG, TIFF) on read, changing heights and normals
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    with _libpng_quiet():
+        return oiio.ImageInput.open(str(path), config)
+
+
+def _read_pixels(inp, nchannels, type_name):
+    with _libpng_quiet():
+        return inp.read_image(0, 0, 0, nchannels, type_name)
+
+
 def _oiio():
     try:
         import OpenImageIO as oiio
@@ -79,7 +123,7 @@ def _oiio():
     return oiio
 
 
-def read_image(path, role: str = "color"):
+def read_image(path, role: str = "color", max_bytes: int | None = None):
     """Read an image as float32 ``(H, W, C)`` plus facts about it.
 
     Parameters
@@ -89,6 +133,9 @@ def read_image(path, role: str = "color"):
     role : {'color', 'data'}
         ``color`` sRGB-decodes integer images (unless tagged linear); ``data``
         never does.
+    max_bytes : int, optional
+        Memory budget: an image whose decoded size (float32, plus the decoder's
+        own buffer) exceeds it is refused from its header, before decoding.
 
     Returns
     -------
@@ -107,15 +154,19 @@ def read_image(path, role: str = "color"):
     if role not in IMAGE_ROLES:
         raise ConfigError(f"role: expected one of {IMAGE_ROLES}, got {role!r}")
     p = check_readable(path)
-    oiio = _oiio()
-    inp = oiio.ImageInput.open(str(p))
+    inp = _open_input(p)
     if inp is None:
         raise InputError(f"{p}: cannot read image ({oiio_error() or 'unknown format'})")
     try:
         spec = inp.spec()
         if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
             raise InputError(f"{p}: image has no pixels ({spec.width}x{spec.height}x{spec.nchannels})")
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        decoded = 2 * 4 * spec.width * spec.height * spec.nchannels
+        if max_bytes is not None and decoded > max_bytes:
+            raise ConfigError(f"max_memory: decoding {p} ({spec.width}x{spec.height}x{spec.nchannels}) needs about "
+                              f"{decoded / 2**30:.2f} GiB, above the memory budget of {max_bytes / 2**30:.2f} GiB; "
+                              "raise --max-memory to allow it")
+        pixels = _read_pixels(inp, spec.nchannels, "float")
         error = oiio_error(inp)
         if pixels is None or error:
             raise InputError(f"{p}: cannot decode image ({error or oiio_error() or 'truncated or corrupt'})")
@@ -159,8 +210,7 @@ def read_image_metadata(path) -> dict:
         Keys without the ``texbake:`` prefix.
     """
     p = check_readable(path)
-    oiio = _oiio()
-    inp = oiio.ImageInput.open(str(p))
+    inp = _open_input(p)
     if inp is None:
         raise InputError(f"{p}: cannot read image ({oiio_error()})")
     try:
@@ -169,6 +219,14 @@ def read_image_metadata(path) -> dict:
         for attribute in spec.extra_attribs:
             if attribute.name.startswith("texbake:"):
                 out[attribute.name[len("texbake:"):]] = str(attribute.value)
+        description = str(spec.getattribute("ImageDescription") or "")
+        if description.startswith(TIFF_DESCRIPTION_PREFIX):
+            try:
+                stored = json.loads(description[len(TIFF_DESCRIPTION_PREFIX):])
+            except ValueError:
+                raise InputError(f"{p}: damaged texbake metadata in the TIFF ImageDescription") from None
+            if isinstance(stored, dict):
+                out.update({str(k): str(v) for k, v in stored.items()})
         return out
     finally:
         inp.close()
@@ -200,16 +258,73 @@ def write_image(path, data: np.ndarray, metadata: dict | None = None) -> None:
         raise OutputError(f"{path}: images are written as uint8 or uint16, got {data.dtype}")
     height, width, channels = data.shape
     spec = oiio.ImageSpec(width, height, channels, type_name)
-    for key, value in (metadata or {}).items():
-        spec.attribute(f"texbake:{key}", str(value))
-    with atomic_path(path) as tmp:
+    # store the given values, not colour divided by alpha (OpenImageIO's default)
+    spec.attribute("oiio:UnassociatedAlpha", 1)
+    metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+    if Path(path).suffix.lower() in (".tif", ".tiff"):
+        # TIFF has no free-form text keys: texbake's go into ImageDescription as JSON.
+        # No Exif block (OpenImageIO fails to write it) and no DateTime, so the same
+        # pixels give the same bytes on every run.
+        spec.attribute("ImageDescription", TIFF_DESCRIPTION_PREFIX + json.dumps(metadata, sort_keys=True))
+        spec.attribute("tiff:write_exif", 0)
+        spec.attribute("DateTime", "")
+    else:
+        for key, value in metadata.items():
+            spec.attribute(f"texbake:{key}", value)
+    def verify(tmp):
+        _verify_image(path, tmp, data)
+
+    with atomic_path(path, verify=verify) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise OutputError(f"{path}: no image writer for this extension ({oiio_error()})")
         try:
             if not out.open(str(tmp), spec):
                 raise OutputError(f"{path}: cannot open for writing ({oiio_error(out)})")
-            if not out.write_image(np.ascontiguousarray(data)):
+            # OpenImageIO's PNG writer returns True on a full disk and keeps the failure in
+            # its error state, so the state is read after every call
+            if not out.write_image(np.ascontiguousarray(data)) or out.has_error:
                 raise OutputError(f"{path}: cannot write pixels ({oiio_error(out)})")
         finally:
-            out.close()
+            closed = out.close()
+        if not closed or out.has_error:
+            raise OutputError(f"{path}: cannot write ({oiio_error(out) or 'close failed'})")
+
+
+def verify_decodes(path, tmp, width: int, height: int) -> None:
+    """Raise OutputError unless the written file ``tmp`` decodes whole at ``width x height``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target (for the message).
+    tmp : str or os.PathLike
+        The written temporary.
+    width, height : int
+        What was written.
+    """
+    inp = _open_input(tmp)
+    if inp is None:
+        raise OutputError(f"{path}: written file does not read back ({oiio_error()}); is the disk full?")
+    try:
+        spec = inp.spec()
+        back = _read_pixels(inp, spec.nchannels, "float") if (spec.width, spec.height) == (width, height) else None
+        error = oiio_error(inp)
+    finally:
+        inp.close()
+    if back is None or error:
+        raise OutputError(f"{path}: written file does not read back ({error or 'wrong size'}); is the disk full?")
+
+
+def _verify_image(path, tmp, expected: np.ndarray) -> None:
+    """Decode the written file and compare it with what was meant to be written."""
+    inp = _open_input(tmp)
+    if inp is None:
+        raise OutputError(f"{path}: written file does not read back ({oiio_error()}); is the disk full?")
+    try:
+        back = _read_pixels(inp, expected.shape[2], str(expected.dtype))
+        error = oiio_error(inp)
+    finally:
+        inp.close()
+    if back is None or error or np.asarray(back).reshape(expected.shape).tobytes() != expected.tobytes():
+        raise OutputError(f"{path}: written file does not read back ({error or 'pixels differ'}); is the disk full?")

@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 
+from ..errors import FormatError
+
 from . import geometry, gl
 from .bump import _FS, LIGHT
 from .common import VERSION, EffectResult, mat, sample_2d_wrap
@@ -39,6 +41,17 @@ void main() {
     gl_Position = mvp * vec4(position, 1.0);
 }
 """
+
+
+def _metadata_number(meta, key, default) -> float:
+    text = meta.get(key, default)
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not np.isfinite(value):
+        raise FormatError(f"displacement map metadata texbake:{key} = {text!r} is not a finite number")
+    return value
 
 
 def render(size, displacement_texture, normal_levels, normal_settings: dict, source_height=None,
@@ -69,7 +82,7 @@ def render(size, displacement_texture, normal_levels, normal_settings: dict, sou
     ctx = gl.context()
     meta = displacement_texture.metadata
     stored_height = meta.get("stored", "displacement") == "height"
-    meta_mid, meta_scale = float(meta.get("midlevel", 0.5)), float(meta.get("scale", 1.0))
+    meta_mid, meta_scale = _metadata_number(meta, "midlevel", 0.5), _metadata_number(meta, "scale", 1.0)
     disp = gl.texture_2d([displacement_texture.levels[0]])
     normal = gl.texture_2d(normal_levels)
     program = gl.program(_VS, _FS)

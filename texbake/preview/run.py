@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import FormatError, InputError
 
 
 @dataclass
@@ -97,8 +97,11 @@ def _render_job(job: EffectJob, size):
         else:
             disp_path = _require(job.files["displacement"])
             disp = read_texture(disp_path)
-            result = displacement.render(size, disp, texture.levels, settings, height,
-                                         getattr(spec, "midlevel", None), getattr(spec, "scale", None))
+            try:
+                result = displacement.render(size, disp, texture.levels, settings, height,
+                                             getattr(spec, "midlevel", None), getattr(spec, "scale", None))
+            except FormatError as exc:
+                raise FormatError(f"{disp_path}: {exc.message}") from None
             result.assets.append(str(disp_path))
     result.assets.insert(0, str(path))
     return result
@@ -160,8 +163,9 @@ def run_preview(jobs, output_dir, size=(256, 256), check: bool = True) -> tuple:
     from . import gl
     from .sheet import contact_sheet
 
-    out = Path(output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..formats.atomic import ensure_directory
+
+    out = ensure_directory(output_dir)
     renderer = gl.renderer_string()
     results, entries = [], []
     for job in jobs:

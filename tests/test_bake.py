@@ -86,7 +86,7 @@ def test_displacement_only_when_an_effect_uses_it(inputs):
     scene = write_scene(inputs, FULL % "  - {type: displacement, map: rock}")
     planned = {p.entry.name: p for p in plan_scene(load_scene(scene))}
     assert planned["rock"].displacement is True
-    assert [p.name for p in planned["rock"].outputs] == ["rock.ktx2", "rock_disp.exr"]
+    assert [p.name for p in planned["rock"].outputs] == ["rock.ktx2", "rock.ktx2.json", "rock_disp.exr"]
 
 
 ALL_EFFECTS = """  - {type: envmap, cube: sky, roughness: 0.2}

@@ -311,8 +311,12 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
             raise ConfigError(f"size: expected WxH from 16 to 4096, got {size!r}")
     report, code = run_preview(jobs, output_dir, render_size, check)
     for entry in report["effects"]:
-        verdict = "pass" if entry["passed"] else "FAIL"
-        click.echo(f"texbake: {entry['effect']:<12} {verdict}  mean error {entry.get('mean_error', float('nan')):.4g} "
+        label = entry["image"][:-4]
+        if entry["status"] == "unchecked":
+            click.echo(f"texbake: {label:<20} unchecked  ({entry['reason']}), {entry['render_seconds']:.2f} s", err=True)
+            continue
+        verdict = "pass" if entry["status"] == "pass" else "FAIL"
+        click.echo(f"texbake: {label:<20} {verdict}  mean error {entry.get('mean_error', float('nan')):.4g} "
                    f"(tolerance {entry.get('tolerance', float('nan')):.3g}) over {entry.get('pixels', 0)} pixels, "
                    f"{entry['render_seconds']:.2f} s", err=True)
     click.echo(f"texbake: preview -> {output_dir} ({report['renderer']})", err=True)

@@ -209,11 +209,11 @@ def action_key(asset_type: str, spec, inputs, outputs) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _bake_job(asset_type, spec, outputs):
+def _bake_job(asset_type, spec, output, displacement_output=None):
     """Worker entry point: bake one asset, never raise (the error goes in the result)."""
     try:
-        extra = {"displacement_output": str(outputs[1])} if len(outputs) > 1 else {}
-        report = run_asset(asset_type, spec, str(outputs[0]), **extra)
+        extra = {"displacement_output": displacement_output} if displacement_output else {}
+        report = run_asset(asset_type, spec, output, **extra)
         return {"ok": True, "report": report}
     except TexbakeError as exc:
         return {"ok": False, "error": exc.message}
@@ -430,7 +430,9 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
         write_manifest(finished_only=True)
 
     if not dry_run and todo:
-        tasks = [(name, (planned.entry.type, planned.spec, planned.outputs)) for name, planned in todo.items()]
+        tasks = [(name, (planned.entry.type, planned.spec, str(planned.entry.file),
+                         str(planned.entry.displacement_file) if planned.displacement else None))
+                 for name, planned in todo.items()]
         if jobs > 1 and len(todo) > 1:
             from .executors.local import run_tasks
 

@@ -475,5 +475,10 @@ def plan_scene(scene: Scene, all_assets: bool = False) -> list:
                 notes.append("displacement skipped: no displacement effect uses it")
         reason = "used by " + ", ".join(sorted({e.type for e in effects})) if effects else "--all"
         outputs = [entry.file] + ([entry.displacement_file] if displacement else [])
+        if entry.type == "normalmap" and entry.file.suffix.lower() == ".ktx2":
+            from .formats.ktx2 import needs_sidecar, sidecar_path
+
+            if needs_sidecar("normal", spec.ktx_metadata):
+                outputs.insert(1, sidecar_path(entry.file))
         planned.append(PlannedAsset(entry, "bake", "; ".join([reason] + notes), spec, outputs, displacement))
     return planned

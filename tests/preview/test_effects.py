@@ -38,11 +38,21 @@ def test_envmap_matches_source_and_mirrored_cube_fails(ctx, direction_cube):
     assert not wrong_preset.check["passed"]
 
 
-def test_envmap_roughness_uses_mips_but_checks_lod_zero(ctx, direction_cube):
+def test_envmap_roughness_checks_lod_zero_and_the_level_it_reads(ctx, direction_cube):
     pano, levels = direction_cube
-    result = envmap.render(SIZE, levels, 1.0, {"pano": pano, "latlong": "openexr", "yaw": 0.0})
+    source = {"pano": pano, "latlong": "openexr", "yaw": 0.0, "filter": "bilinear"}
+    result = envmap.render(SIZE, levels, 1.0, source)
     assert result.settings["lod"] == pytest.approx(len(levels) - 1)
-    assert result.check["passed"] and result.check["checked_lod"] == 0.0
+    # the 1x1 level is all face edge (GL blends it across faces): the 3x3 one is the last compared
+    assert [lv.shape[1] for lv in levels] == [48, 24, 12, 6, 3, 1]
+    assert result.check["passed"] and result.check["checked_lods"] == [0.0, 4.0], result.check
+    half = envmap.render(SIZE, levels, 0.5, source)
+    assert half.check["passed"] and half.check["checked_lods"] == [0.0, 2.5]
+    # a chain whose coarse levels are wrong passes at LOD 0 and fails at the level it reads
+    wrong = levels[:2] + [lv[[1, 0, 3, 2, 5, 4]] for lv in levels[2:]]
+    broken = envmap.render(SIZE, wrong, 0.5, source)
+    assert broken.check["levels"][0]["passed"] and not broken.check["levels"][1]["passed"]
+    assert not broken.check["passed"]
 
 
 def test_cube_upload_keeps_texbakes_own_mips(ctx, direction_cube):
@@ -131,7 +141,7 @@ def test_displacement_silhouette_and_wrong_midlevel_fails(ctx, height_field):
     settings = bump.decode_settings(texture.metadata, texture.channels)
     good = displacement.render(SIZE, disp, texture.levels, settings, height_field, 0.5, 0.2)
     assert good.check["passed"], good.check
-    assert good.check["silhouette_change_px"] >= 5
+    assert good.check["silhouette_change"] >= 0.05 and good.check["units"].startswith("world")
     wrong = displacement.render(SIZE, disp, texture.levels, settings, height_field, 0.2, 0.2)
     assert not wrong.check["passed"]
     r16 = normalmap.NormalMapSpec(input="h", midlevel=0.5, scale=0.2, disp_format="r16").validate()
@@ -195,7 +205,7 @@ preview: {size: [96, 96]}
     mirrored = Texture("cube", [lv[[1, 0, 2, 3, 5, 4]][:, :, ::-1].copy() for lv in baked.levels])
     write_texture(mirrored, tmp_path / "out" / "sky.ktx2", "rgba16f")
     result = subprocess.run(cli + ["preview", str(scene)], capture_output=True, text=True)
-    assert result.returncode == 1 and "envmap       FAIL" in result.stderr
+    assert result.returncode == 1 and "envmap-sky           FAIL" in result.stderr
 
 
 def test_no_gl_is_one_clear_line_exit_4(tmp_path):
@@ -231,7 +241,11 @@ def test_cli_ad_hoc_flags_render_each_effect(ctx, tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert [e["effect"] for e in report["effects"]] == ["envmap", "lattice", "solid", "bump", "displacement"]
-    assert all(e["passed"] for e in report["effects"])
-    # without sources the references come from the baked files, and say so
-    assert "no source panorama" in report["effects"][0]["reference"]
+    # without sources nothing independent of the files can be compared: unchecked, never "pass"
+    assert [e["status"] for e in report["effects"]] == ["unchecked", "pass", "unchecked", "unchecked", "unchecked"]
+    assert [e["passed"] for e in report["effects"]] == [None, True, None, None, None]
+    assert "no source panorama" in report["effects"][0]["reason"]
+    assert report["unchecked"] == ["envmap-c", "solid-v", "bump-n", "displacement-n"] and report["failed"] == []
     assert report["effects"][0]["assets"] == [str(tmp_path / "c.exr")]
+    verdicts = [line.split()[2] for line in result.stderr.splitlines() if line.startswith("texbake: ")][:-1]
+    assert verdicts == ["unchecked", "pass", "unchecked", "unchecked", "unchecked"]

@@ -14,8 +14,11 @@ Written keys: ``KTXorientation`` (``rd`` for 2D and cube, ``rdi`` for 3D) and
 
 from __future__ import annotations
 
+import hashlib
+import json
 import struct
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -243,8 +246,44 @@ def write_ktx2(texture: Texture, path, format_name: str, **options) -> EncodeSta
         What the conversion clamped.
     """
     payload, stats = encode_ktx2(texture, format_name, **options)
-    write_bytes_atomic(path, payload)
+    digest = write_bytes_atomic(path, payload)
+    if needs_sidecar(texture.semantic, options.get("ktx_metadata", False)):
+        record = {"texbake_sidecar": 1, "file": Path(path).name, "sha256": digest, "semantic": texture.semantic,
+                  "metadata": {str(k): str(v) for k, v in sorted(texture.metadata.items())}}
+        write_bytes_atomic(sidecar_path(path), (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
     return stats
+
+
+def needs_sidecar(semantic: str, ktx_metadata: bool) -> bool:
+    """Whether a KTX2 file gets a ``.json`` sidecar with its conventions.
+
+    Normal maps do, unless their conventions are in the file (``--ktx-metadata``): a
+    consumer cannot tell OpenGL from DirectX green from the pixels, and any custom
+    KTX2 key is a ``ktx validate`` warning.
+    """
+    return semantic == "normal" and not ktx_metadata
+
+
+def sidecar_path(path) -> Path:
+    """``<file>.ktx2.json``: where a KTX2 file's conventions are recorded."""
+    path = Path(path)
+    return path.with_name(path.name + ".json")
+
+
+def _sidecar_metadata(path, payload: bytes) -> dict:
+    """The sidecar's record if it describes exactly these bytes, else nothing."""
+    side = sidecar_path(path)
+    try:
+        record = json.loads(side.read_bytes())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(record, dict) or record.get("sha256") != hashlib.sha256(payload).hexdigest():
+        return {}
+    metadata = record.get("metadata")
+    out = {str(k): str(v) for k, v in metadata.items()} if isinstance(metadata, dict) else {}
+    if isinstance(record.get("semantic"), str):
+        out["semantic"] = record["semantic"]
+    return out
 
 
 def _fail(path, what: str):
@@ -421,7 +460,15 @@ def read_ktx2(path) -> Texture:
     """
     from .image import read_file_bytes
 
-    return decode_ktx2(read_file_bytes(path), path)
+    payload = read_file_bytes(path)
+    texture = decode_ktx2(payload, path)
+    if not any(key.startswith(METADATA_PREFIX) for key in parse_ktx2(payload, path).keys):
+        recorded = _sidecar_metadata(path, payload)
+        if recorded:
+            semantic = recorded.pop("semantic", texture.semantic)
+            texture = Texture(texture.kind, texture.levels, semantic=semantic if semantic in SEMANTICS else "data",
+                              colorspace=texture.colorspace, metadata=dict(texture.metadata, **recorded))
+    return texture
 
 
 def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:

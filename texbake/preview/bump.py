@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_2d_wrap, sample_grid
+from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_2d_wrap, sample_grid, unchecked
 
 PLANE_CENTRE, PLANE_SIZE = np.array([-1.05, 0.0, 0.0]), 1.8
 SPHERE_CENTRE, SPHERE_RADIUS = np.array([1.0, 0.0, 0.0]), 0.85
@@ -55,11 +55,11 @@ void main() {
 """
 _FS = VERSION + """
 uniform sampler2D normal_map; uniform vec3 light; uniform vec3 eye;
-uniform int biased; uniform int channels; uniform float green_sign;
+uniform int biased; uniform int channels; uniform float green_sign; uniform float lod;
 in vec3 position; in vec3 normal; in vec3 tangent; in vec3 bitangent; in vec2 uv; out vec4 colour;
 """ + SHADE_GLSL + """
 void main() {
-    vec3 n = decode(texture(normal_map, uv));
+    vec3 n = decode(lod < 0.0 ? texture(normal_map, uv) : textureLod(normal_map, uv, lod));
     vec3 world = normalize(normalize(tangent) * n.x + normalize(bitangent) * n.y + normalize(normal) * n.z);
     colour = vec4(shade(world, normalize(eye - position)), 1.0);
 }
@@ -115,24 +115,25 @@ def render(size, normal_levels, settings: dict, reference_normals=None) -> Effec
     meshes = [gl.mesh_vao(program, *geometry.plane_mesh(PLANE_SIZE, 1, PLANE_CENTRE)),
               gl.mesh_vao(program, *geometry.sphere_mesh(160, 120, SPHERE_RADIUS, SPHERE_CENTRE))]
     target = gl.target(size)
-    target.begin((0.0, 0.0, 0.0, 1.0))
     texture.use(0)
-    for vao in meshes:
-        vao.render()
-    image = target.read()[..., :3]
-    texture.release()
 
+    def draw(lod):
+        target.begin((0.0, 0.0, 0.0, 1.0))
+        program["lod"] = float(lod)
+        for vao in meshes:
+            vao.render()
+        return target.read()[..., :3]
+
+    display = draw(-1.0)
+    settings_out = {"convention": settings["convention"]}
     if reference_normals is None:
-        base = normal_levels[0].astype(np.float64)
-        if settings["channels"] == 2:
-            xy = base[..., :2] * 2 - 1 if settings["biased"] else base[..., :2]
-            reference_normals = np.concatenate([xy, np.sqrt(np.maximum(0, 1 - (xy**2).sum(-1)))[..., None]], -1)
-        else:
-            reference_normals = base[..., :3] * 2 - 1 if settings["biased"] else base[..., :3]
-        reference_normals = reference_normals * np.array([1, settings["green_sign"], 1])
-        label = "baked normal map decoded on the CPU (no height source given)"
-    else:
-        label = "normals of the source height field (CPU kernel)"
+        texture.release()
+        check = unchecked("no source height field: nothing independent of the baked map to compare with")
+        return EffectResult("bump", np.clip(display, 0, 1), check, settings_out, seconds=time.perf_counter() - start)
+    # level 0 is what the reference models; minified mip levels are the mip chain's own tests
+    image = draw(0.0) if len(normal_levels) > 1 else display
+    texture.release()
+    label = "normals of the source height field (CPU kernel), level 0"
     candidates = sample_grid(size, 2)
     origins, directions = camera.rays(candidates)
     pixels_all, expected_all = [], []
@@ -168,5 +169,5 @@ def render(size, normal_levels, settings: dict, reference_normals=None) -> Effec
     pixels = np.concatenate(pixels_all)
     expected = np.clip(np.concatenate(expected_all), 0, None)
     check = compare(at_pixels(image, pixels), expected, TOLERANCE, TOLERANCE_P95, label)
-    return EffectResult("bump", np.clip(image, 0, 1), check, {"convention": settings["convention"]},
-                        seconds=time.perf_counter() - start)
+    check["checked_lods"] = [0.0]
+    return EffectResult("bump", np.clip(display, 0, 1), check, settings_out, seconds=time.perf_counter() - start)

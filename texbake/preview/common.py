@@ -59,12 +59,21 @@ def compare(rendered: np.ndarray, expected: np.ndarray, tolerance: float, tolera
     error = np.abs(np.asarray(rendered, float) - np.asarray(expected, float)).max(axis=-1)
     count = int(error.size)
     if count < MIN_SAMPLES:
-        return {"pixels": count, "passed": False, "reason": f"only {count} sample pixels (need {MIN_SAMPLES})",
-                "reference": reference}
+        return {"pixels": count, "passed": False, "status": "fail",
+                "reason": f"only {count} sample pixels (need {MIN_SAMPLES})", "reference": reference}
     mean, p95, worst = float(error.mean()), float(np.quantile(error, 0.95)), float(error.max())
+    passed = bool(mean <= tolerance and p95 <= tolerance_p95)
     return {"pixels": count, "mean_error": mean, "p95_error": p95, "max_error": worst, "tolerance": tolerance,
-            "tolerance_p95": tolerance_p95, "passed": bool(mean <= tolerance and p95 <= tolerance_p95),
+            "tolerance_p95": tolerance_p95, "passed": passed, "status": "pass" if passed else "fail",
             "reference": reference}
+
+
+def unchecked(reason: str) -> dict:
+    """Check summary of a render that had nothing independent to be compared with.
+
+    It is neither a pass nor a failure: ``passed`` is None and ``status`` says why.
+    """
+    return {"status": "unchecked", "passed": None, "pixels": 0, "reference": None, "reason": reason}
 
 
 def sample_grid(size, step: int = 2) -> np.ndarray:

@@ -20,13 +20,17 @@ from ..errors import FormatError
 
 from . import geometry, gl
 from .bump import _FS, LIGHT
-from .common import VERSION, EffectResult, mat, sample_2d_wrap
+from .common import VERSION, EffectResult, mat, sample_2d_wrap, unchecked
 
 PLANE_SIZE = 2.0
 CELLS = 256
 EYE, TARGET = (0.0, 1.55, 2.7), (0.0, -0.05, 0.0)
 SIDE_HALF_HEIGHT = 0.25
-TOLERANCE_PX, TOLERANCE_P95_PX = 0.75, 2.0
+#: World units (the plane is 2 wide): half-float storage of a displacement of about
+#: 0.1 is 5e-5; ties at the silhouette make GPU rounding pick the next row now and then.
+TOLERANCE_WORLD, TOLERANCE_P95_WORLD = 5e-4, 2e-3
+#: The displacement must move the silhouette visibly for the check to mean anything.
+MIN_CHANGE_WORLD = 0.005
 
 _VS = VERSION + """
 uniform mat4 mvp; uniform sampler2D displacement_map; uniform int stored_height;
@@ -114,41 +118,59 @@ def render(size, displacement_texture, normal_levels, normal_settings: dict, sou
     disp.release()
     normal.release()
 
+    settings_out = {"midlevel": meta_mid, "scale": meta_scale, "stored": meta.get("stored", "displacement")}
+    if source_height is None:
+        check = unchecked("no source height field: nothing independent of the baked map to compare with")
+        return EffectResult("displacement", np.clip(shaded[..., :3], 0, 1), check, settings_out,
+                            seconds=time.perf_counter() - start)
     width, height = size
     covered = side[..., 3] > 0.5
-    columns = np.arange(width)
     has = covered.any(axis=0)
     top_row = np.where(has, covered.argmax(axis=0), height)
-    # world x of each column centre (orthographic): x = (2 (c + 0.5) / W - 1) * half_width
     half_width = SIDE_HALF_HEIGHT * width / height
-    x = (2 * (columns + 0.5) / width - 1) * half_width
-    s = x / PLANE_SIZE + 0.5
-    t = (np.arange(CELLS + 1) / CELLS)  # mesh rows
-    ss, tt = np.meshgrid(s, t, indexing="ij")
-    if source_height is not None:
-        mid = meta_mid if midlevel is None else midlevel
-        sc = meta_scale if scale is None else scale
-        heights = sample_2d_wrap(source_height[..., None], ss.ravel(), tt.ravel())[:, 0].reshape(ss.shape)
-        offsets = (heights - mid) * sc
-        label = "displaced silhouette from the source height (spec midlevel and scale)"
-    else:
-        values = sample_2d_wrap(displacement_texture.levels[0][..., :1].astype(np.float64), ss.ravel(), tt.ravel())
-        values = values[:, 0].reshape(ss.shape)
-        offsets = (values - meta_mid) * meta_scale if stored_height else values
-        label = "displaced silhouette from the baked map (no height source given)"
-    expected_y = offsets.max(axis=1)
-    expected_row = (1 - expected_y / SIDE_HALF_HEIGHT) * height / 2 - 0.5
+    pixel_world = 2 * SIDE_HALF_HEIGHT / height
+    x = (2 * (np.arange(width) + 0.5) / width - 1) * half_width
+    mid = meta_mid if midlevel is None else midlevel
+    sc = meta_scale if scale is None else scale
+    expected_top = mesh_silhouette(source_height, x, mid, sc)
+    # a pixel is covered when its centre is under the silhouette: the first covered row
+    # r is the one with r - 1 < boundary <= r, so only distance beyond that is error
+    boundary = (1 - expected_top / SIDE_HALF_HEIGHT) * height / 2 - 0.5
     inside = (np.abs(x) < 0.97 * PLANE_SIZE / 2) & has
-    error = np.abs(top_row[inside] - expected_row[inside])
-    flat_row = height / 2 - 0.5
-    check = {"pixels": int(inside.sum()), "mean_error": float(error.mean()) if error.size else float("inf"),
-             "p95_error": float(np.quantile(error, 0.95)) if error.size else float("inf"),
-             "max_error": float(error.max()) if error.size else float("inf"), "units": "pixels",
-             "tolerance": TOLERANCE_PX, "tolerance_p95": TOLERANCE_P95_PX,
-             "silhouette_change_px": float(np.abs(top_row[inside] - flat_row).max()) if error.size else 0.0,
-             "reference": label}
-    check["passed"] = bool(check["pixels"] >= 64 and check["mean_error"] <= TOLERANCE_PX
-                           and check["p95_error"] <= TOLERANCE_P95_PX and check["silhouette_change_px"] >= 2.0)
-    return EffectResult("displacement", np.clip(shaded[..., :3], 0, 1), check,
-                        {"midlevel": meta_mid, "scale": meta_scale, "stored": meta.get("stored", "displacement")},
+    miss = np.maximum(np.maximum(top_row - 1 - boundary, boundary - top_row), 0.0)[inside] * pixel_world
+    flat_top = np.zeros_like(expected_top)
+    change = float(np.abs(expected_top - flat_top)[inside].max()) if inside.any() else 0.0
+    check = {"pixels": int(inside.sum()), "units": "world units (the plane is 2 wide)",
+             "mean_error": float(miss.mean()) if miss.size else float("inf"),
+             "p95_error": float(np.quantile(miss, 0.95)) if miss.size else float("inf"),
+             "max_error": float(miss.max()) if miss.size else float("inf"),
+             "tolerance": TOLERANCE_WORLD, "tolerance_p95": TOLERANCE_P95_WORLD,
+             "silhouette_change": change, "checked_lods": [0.0],
+             "reference": "silhouette of the 256 x 256 vertex grid displaced by the source height "
+                          "(spec midlevel and scale), edge-on, with the rasteriser's pixel-centre rule",
+             "tolerance_covers": "half-float storage of the displacement and GPU rounding at silhouette ties"}
+    check["passed"] = bool(check["pixels"] >= 64 and check["mean_error"] <= TOLERANCE_WORLD
+                           and check["p95_error"] <= TOLERANCE_P95_WORLD and change >= MIN_CHANGE_WORLD)
+    check["status"] = "pass" if check["passed"] else "fail"
+    return EffectResult("displacement", np.clip(shaded[..., :3], 0, 1), check, settings_out,
                         seconds=time.perf_counter() - start)
+
+
+def mesh_silhouette(source_height, x, midlevel, scale) -> np.ndarray:
+    """Top of the displaced grid seen edge-on at world ``x``: exact for the mesh drawn.
+
+    Vertex heights are the source height read bilinearly at the vertices' uv, as the
+    vertex shader reads the map; between vertices the mesh is planar, so the top at
+    ``x`` is the highest of the grid's edges crossing it: the rows' edges and the
+    cells' diagonals (from vertex (row j, col i + 1) to (row j + 1, col i)).
+    """
+    grid = np.arange(CELLS + 1) / CELLS
+    ss, tt = np.meshgrid(grid, grid)  # rows t, columns s
+    heights = sample_2d_wrap(np.asarray(source_height, np.float64)[..., None], ss.ravel(), tt.ravel())[:, 0]
+    offsets = (heights.reshape(ss.shape) - midlevel) * scale
+    column = np.clip((x / PLANE_SIZE + 0.5) * CELLS, 0, CELLS - 1e-9)
+    cell = np.floor(column).astype(np.int64)
+    f = column - cell
+    rows = (1 - f) * offsets[:, cell] + f * offsets[:, cell + 1]
+    diagonals = (1 - f) * offsets[1:, cell] + f * offsets[:-1, cell + 1]
+    return np.maximum(rows.max(axis=0), diagonals.max(axis=0))

@@ -137,6 +137,7 @@ def texture_cube(levels):
 
 # GL enums for the cube-map calls moderngl does not offer
 _GL_TEXTURE_CUBE_MAP, _GL_CUBE_POSITIVE_X, _GL_FLOAT = 0x8513, 0x8515, 0x1406
+_GL_TEXTURE_3D = 0x806F
 _GL_UNPACK_ALIGNMENT, _GL_PACK_ALIGNMENT = 0x0CF5, 0x0D05
 _GL_FORMATS = {1: 0x1903, 2: 0x8227, 3: 0x1907, 4: 0x1908}  # GL_RED, GL_RG, GL_RGB, GL_RGBA
 
@@ -183,8 +184,21 @@ def texture_3d(levels):
     tex = ctx.texture3d((width, height, depth), channels, np.ascontiguousarray(levels[0], np.float32).tobytes(),
                         dtype="f4")
     tex.repeat_x = tex.repeat_y = tex.repeat_z = True
-    _mips(tex, levels, lambda t, data, level: t.write(data, level=level))
+    _mips(tex, levels, _volume_level)
     return tex
+
+
+def _volume_level(tex, data: bytes, level: int) -> None:
+    """Replace one mip level of a 3D texture (moderngl's ``Texture3D.write`` has no level)."""
+    import ctypes
+
+    libgl = _libgl()
+    libgl.glBindTexture(_GL_TEXTURE_3D, tex.glo)
+    libgl.glPixelStorei(_GL_UNPACK_ALIGNMENT, 1)
+    width, height, depth = (max(1, v >> level) for v in tex.size)
+    buffer = ctypes.create_string_buffer(data, len(data))
+    libgl.glTexSubImage3D(_GL_TEXTURE_3D, level, 0, 0, 0, width, height, depth, _GL_FORMATS[tex.components],
+                          _GL_FLOAT, buffer)
 
 
 def _mips(tex, levels, write):

@@ -54,6 +54,25 @@ def _require(path) -> Path:
     return path
 
 
+#: What each effect needs of its file: texture kind, and a phrase for the message.
+_NEEDS = {"envmap": ("cube", "a cube map"), "solid": ("volume", "a 3D texture"),
+          "bump": ("2d", "a 2D normal map"), "displacement": ("2d", "a 2D normal map")}
+_KIND_NAMES = {"cube": "a cube map", "volume": "a 3D texture", "2d": "a 2D texture"}
+
+
+def _check_kind(path, texture, effect: str, role: str = "asset") -> None:
+    from ..errors import ConfigError
+
+    if role == "displacement":
+        wanted, phrase = "2d", "a 2D displacement map"
+    else:
+        wanted, phrase = _NEEDS[effect]
+    if texture.kind != wanted:
+        raise ConfigError(f"{path} is {_KIND_NAMES[texture.kind]}, the {effect} effect needs {phrase}")
+    if role == "asset" and effect in ("bump", "displacement") and texture.semantic not in ("normal", "color"):
+        raise ConfigError(f"{path} is a {texture.semantic} map, the {effect} effect needs {phrase}")
+
+
 def _render_job(job: EffectJob, size):
     from ..bakers import normalmap as normalmap_baker
     from ..formats import read_texture
@@ -65,6 +84,7 @@ def _render_job(job: EffectJob, size):
     spec = job.source.get("spec")
     path = _require(job.files["asset"])
     texture = read_texture(path)
+    _check_kind(path, texture, job.type)
     if job.type == "envmap":
         levels = texture.levels
         if texture.metadata.get("cube_convention") == "openexr":
@@ -73,7 +93,7 @@ def _render_job(job: EffectJob, size):
         if spec is not None:
             pano, _ = read_image(spec.input, role="color")
             source = {"pano": pano[..., :3] if pano.shape[2] >= 3 else np.repeat(pano[..., :1], 3, 2),
-                      "latlong": spec.latlong, "yaw": float(spec.yaw)}
+                      "latlong": spec.latlong, "yaw": float(spec.yaw), "filter": spec.filter}
         result = envmap.render(size, levels, float(job.params.get("roughness", 0.0)), source)
     elif job.type == "solid":
         reference = None
@@ -97,6 +117,7 @@ def _render_job(job: EffectJob, size):
         else:
             disp_path = _require(job.files["displacement"])
             disp = read_texture(disp_path)
+            _check_kind(disp_path, disp, job.type, "displacement")
             try:
                 result = displacement.render(size, disp, texture.levels, settings, height,
                                              getattr(spec, "midlevel", None), getattr(spec, "scale", None))
@@ -105,6 +126,22 @@ def _render_job(job: EffectJob, size):
             result.assets.append(str(disp_path))
     result.assets.insert(0, str(path))
     return result
+
+
+def _image_names(jobs) -> list:
+    """``<effect>-<asset>.png`` per job (``<effect>.png`` without an asset), with an
+    index where two jobs would still share a name."""
+    import re
+
+    stems = []
+    for job in jobs:
+        asset = job.source.get("name") or (Path(job.files["asset"]).stem if "asset" in job.files else "")
+        asset = re.sub(r"[^A-Za-z0-9_.-]", "_", asset)
+        stems.append(f"{job.type}-{asset}" if asset else job.type)
+    names = []
+    for index, stem in enumerate(stems):
+        names.append(f"{stem}-{index}.png" if stems.count(stem) > 1 else f"{stem}.png")
+    return names
 
 
 def exr_cube_to_ktx(strip: np.ndarray) -> np.ndarray:
@@ -168,19 +205,24 @@ def run_preview(jobs, output_dir, size=(256, 256), check: bool = True) -> tuple:
     out = ensure_directory(output_dir)
     renderer = gl.renderer_string()
     results, entries = [], []
-    for job in jobs:
+    names = _image_names(jobs)
+    for job, name in zip(jobs, names):
         start = time.perf_counter()
         result = _render_job(job, size)
         result.seconds = time.perf_counter() - start
         image = np.rint(srgb_encode(np.clip(result.image, 0, 1)) * 255).astype(np.uint8)
-        png = out / f"{job.type}.png"
+        png = out / name
         write_image(png, image)
         results.append((result, image))
+        check = dict(result.check)
+        check.setdefault("status", "pass" if check.get("passed") else "fail")
         entries.append({"effect": job.type, "assets": result.assets, "settings": result.settings, "image": png.name,
-                        "renderer": renderer, "render_seconds": round(result.seconds, 4), **result.check})
+                        "renderer": renderer, "render_seconds": round(result.seconds, 4), **check})
     sheet = contact_sheet([(r, img) for r, img in results])
     write_image(out / "sheet.png", sheet)
-    failed = [e["effect"] for e in entries if not e["passed"]]
-    report = {"renderer": renderer, "size": list(size), "effects": entries, "passed": not failed, "failed": failed}
+    failed = [e["image"][:-4] for e in entries if e["status"] == "fail"]
+    unchecked = [e["image"][:-4] for e in entries if e["status"] == "unchecked"]
+    report = {"renderer": renderer, "size": list(size), "effects": entries, "passed": not failed, "failed": failed,
+              "unchecked": unchecked}
     write_bytes_atomic(out / "report.json", (json.dumps(report, indent=2, sort_keys=True) + "\n").encode())
     return report, (1 if failed and check else 0)

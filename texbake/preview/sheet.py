@@ -25,7 +25,7 @@ def contact_sheet(results) -> np.ndarray:
         height, width = image.shape[:2]
         asset = Path(result.assets[0]).name if result.assets else "procedural"
         settings = ", ".join(f"{k}={v}" for k, v in result.settings.items())
-        verdict = "PASS" if result.check.get("passed") else "FAIL"
+        verdict = {True: "PASS", False: "FAIL", None: "UNCHECKED"}[result.check.get("passed")]
         error = result.check.get("mean_error", float("nan"))
         colour = [0.4, 1.0, 0.4] if verdict == "PASS" else [1.0, 0.35, 0.3]
         label = _label(width, [(f"{result.name}: {asset}", [1, 1, 1]),

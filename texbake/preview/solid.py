@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_grid
+from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_grid, unchecked
 
 CUT = 0.3
 EYE, TARGET = (2.9, 1.3, 2.6), (0.0, 0.0, 0.0)
@@ -29,11 +29,12 @@ void main() { object_position = in_position; gl_Position = mvp * vec4(in_positio
 """
 _FS = VERSION + """
 uniform sampler3D volume; uniform float scale; uniform float cut; uniform int cap; uniform int grey;
+uniform float lod;
 in vec3 object_position; out vec4 colour;
 void main() {
     if (cap == 0 && object_position.x > cut) discard;
     if (cap == 1 && dot(object_position.yz, object_position.yz) > 1.0 - cut * cut) discard;
-    vec4 texel = texture(volume, object_position * scale);
+    vec4 texel = lod < 0.0 ? texture(volume, object_position * scale) : textureLod(volume, object_position * scale, lod);
     colour = vec4(grey == 1 ? texel.rrr : texel.rgb, 1.0);
 }
 """
@@ -76,14 +77,26 @@ def render(size, volume_levels, scale: float = 1.0, reference=None) -> EffectRes
     arrays["in_position"] = np.stack([np.full(len(position), CUT), position[:, 1], -position[:, 0]], -1)
     cap = gl.mesh_vao(program, arrays, triangles)
     target = gl.target(size)
-    target.begin((0.0, 0.0, 0.0, 1.0))
     ctx.disable(ctx.CULL_FACE)
     texture.use(0)
-    program["cap"] = 0
-    sphere.render()
-    program["cap"] = 1
-    cap.render()
-    image = target.read()[..., :3]
+
+    def draw(lod):
+        target.begin((0.0, 0.0, 0.0, 1.0))
+        program["lod"] = float(lod)
+        program["cap"] = 0
+        sphere.render()
+        program["cap"] = 1
+        cap.render()
+        return target.read()[..., :3]
+
+    display = draw(-1.0)
+    if reference is None:
+        texture.release()
+        return EffectResult("solid", display, unchecked("no noise spec: nothing independent of the baked volume to "
+                                                        "compare with"), {"scale": scale, "cut": CUT},
+                            seconds=time.perf_counter() - start)
+    # level 0 is what the reference models; the volume's mips are checked by its own tests
+    image = draw(0.0) if len(volume_levels) > 1 else display
     texture.release()
 
     candidates = sample_grid(size, 2)
@@ -107,22 +120,19 @@ def render(size, volume_levels, scale: float = 1.0, reference=None) -> EffectRes
     keep &= ~(on_cap & ((points[:, 1] ** 2 + points[:, 2] ** 2) > (radius - 0.03) ** 2))
     pixels, points = candidates[keep], points[keep]
     coords = points * scale
-    if reference is not None:
-        # What a correct N^3 bake returns under GL: the material function (from the
-        # spec) at the 8 voxel centres around the point, blended trilinearly.
-        expected = _trilinear(None, coords, volume_levels[0].shape[:3], reference)
-        continuous = reference(coords)
-        label = "material function at the voxel centres around the analytic surface point (noise spec)"
-    else:
-        expected = _trilinear(volume_levels[0], coords)
-        label = "baked volume, CPU trilinear (no noise spec given)"
+    # What a correct N^3 bake returns under GL: the material function (from the
+    # spec) at the 8 voxel centres around the point, blended trilinearly; a
+    # material finer than a voxel is therefore modelled as stored, not as drawn.
+    expected = _trilinear(None, coords, volume_levels[0].shape[:3], reference)
+    continuous = reference(coords)
+    label = "material function at the voxel centres around the analytic surface point (noise spec), level 0"
     expected = expected[:, :3] if expected.shape[1] >= 3 else np.repeat(expected[:, :1], 3, 1)
     rendered = at_pixels(image, pixels)
     check = compare(rendered, expected, TOLERANCE, TOLERANCE_P95, label)
-    if reference is not None:
-        continuous = continuous[:, :3] if continuous.shape[1] >= 3 else np.repeat(continuous[:, :1], 3, 1)
-        check["mean_error_vs_continuous_function"] = float(np.abs(rendered - continuous).max(axis=-1).mean())
-    return EffectResult("solid", image, check, {"scale": scale, "cut": CUT}, seconds=time.perf_counter() - start)
+    check["checked_lods"] = [0.0]
+    continuous = continuous[:, :3] if continuous.shape[1] >= 3 else np.repeat(continuous[:, :1], 3, 1)
+    check["mean_error_vs_continuous_function"] = float(np.abs(rendered - continuous).max(axis=-1).mean())
+    return EffectResult("solid", display, check, {"scale": scale, "cut": CUT}, seconds=time.perf_counter() - start)
 
 
 def _trilinear(volume, coords, shape=None, function=None):

@@ -12,3 +12,30 @@ def direction_panorama(height, width, preset="openexr"):
     uu, vv = np.meshgrid(u, v)
     x, y, z = conventions.LATLONG_UV_TO_DIR[preset](uu, vv)
     return np.stack([x, y, z], axis=-1).astype(np.float32)
+
+
+def detailed_panoramas(width=1024, seed=0):
+    """HDR panoramas as hard as real photos: texture down to the pixel, hard edges with bright
+    windows, a tiny very bright sun, and stars on black (float32, ``(width/2, width, 3)``)."""
+    rng = np.random.default_rng(seed)
+    height = width // 2
+    uu, vv = np.meshgrid((np.arange(width) + 0.5) / width, (np.arange(height) + 0.5) / height)
+    sky = np.stack([0.4 + 0.6 * (1 - vv), 0.6 + 0.5 * (1 - vv), 1.2 + 0.3 * (1 - vv)], -1)
+    foliage = rng.random((height, width))
+    for scale in (2, 4, 8):
+        coarse = rng.random((height // scale + 1, width // scale + 1))
+        foliage += np.kron(coarse, np.ones((scale, scale)))[:height, :width]
+    foliage = (foliage / 4.0) ** 3 * 4
+    texture = np.where(vv[..., None] > 0.45, foliage[..., None] * np.array([0.3, 0.5, 0.2]),
+                       sky * (0.5 + foliage[..., None] * 0.5))
+    buildings = vv > 0.35 + 0.15 * (np.floor(uu * 23) % 3) / 3
+    windows = (np.floor(uu * 400) % 4 == 0) | (np.floor(vv * 200) % 3 == 0)
+    edges = np.where(buildings[..., None], np.where(windows[..., None], 8.0, 0.05), sky)
+    sun = np.where(vv[..., None] > 0.5, np.array([0.3, 0.25, 0.2]) * (0.5 + rng.random((height, width, 1))), sky)
+    row, col = int(0.3 * height), int(0.62 * width)
+    sun[row - 1:row + 2, col - 1:col + 2] = 5e4
+    stars = np.zeros((height, width, 3))
+    lit = rng.random((height, width)) < 0.004
+    stars[lit] = rng.random((int(lit.sum()), 1)) ** 4 * 200
+    return {name: np.ascontiguousarray(p, np.float32)
+            for name, p in (("texture", texture), ("edges", edges), ("sun", sun), ("stars", stars))}

@@ -314,8 +314,8 @@ def test_a_second_bake_waits_for_the_lock_or_fails_with_no_wait(tmp_path):
 
 SLOW = """output: out
 assets:
-  a: {type: noise3d, size: 224, noise: simplex, octaves: 6, format: r32f}
-  b: {type: noise3d, size: 224, noise: simplex, octaves: 6, format: r32f, seed: 1}
+  a: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f}
+  b: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f, seed: 1}
   c: {type: noise3d, size: 8, seed: 2}
 effects:
   - {type: solid, volume: a}

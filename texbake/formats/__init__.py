@@ -144,7 +144,7 @@ def describe_file(path) -> dict:
     Raises
     ------
     FormatError
-        If the file fails validation (the CLI exits 1... 4 with the message).
+        If the file fails validation (the CLI exits 4 with the message).
     """
     from .image import check_readable
 

@@ -52,7 +52,10 @@ def temporary_path(target: Path) -> Path:
         :data:`NAME_MAX` bytes whenever the target's does (the stem is shortened).
     """
     tail = f"{TMP_MARKER}{os.getpid()}-{next(_sequence)}{target.suffix}"
-    room = NAME_MAX - 1 - len(tail.encode())
+    # the room left for the stem must not depend on the writer's pid, so every
+    # writer of one target shares one prefix (the cleanup of a target matches it)
+    widest = f"{TMP_MARKER}{'9' * 10}-{'9' * 12}{target.suffix}"
+    room = NAME_MAX - 1 - len(widest.encode())
     stem = target.stem.encode()[:room].decode(errors="ignore")
     return target.with_name(f".{stem}{tail}")
 
@@ -67,7 +70,11 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(folder) -> list:
+def _temporary_prefix(target: Path) -> str:
+    return temporary_path(target).name.split(TMP_MARKER)[0] + TMP_MARKER
+
+
+def remove_stale_temporaries(folder, target=None) -> list:
     """Delete temporaries in ``folder`` left by killed runs (their writer PID is gone).
 
     A SIGKILL cannot be cleaned up by the process that received it, so the next run
@@ -78,6 +85,8 @@ def remove_stale_temporaries(folder) -> list:
     ----------
     folder : str or os.PathLike
         An output folder.
+    target : pathlib.Path, optional
+        Only the temporaries of this output (one write need not scan for all).
 
     Returns
     -------
@@ -90,7 +99,10 @@ def remove_stale_temporaries(folder) -> list:
         names = os.listdir(folder)
     except OSError:
         return removed
+    prefix = _temporary_prefix(Path(target)) if target is not None else ""
     for name in names:
+        if not name.startswith(prefix):
+            continue
         match = _TMP_NAME.match(name)
         if not match:
             continue
@@ -160,7 +172,7 @@ def prepare_output(target, inputs=()) -> Path:
     if path.is_dir():
         raise ConfigError(f"{path}: output path is a directory, expected a file name")
     ensure_directory(path.parent)
-    remove_stale_temporaries(path.parent)
+    remove_stale_temporaries(path.parent, path)
     return path
 
 

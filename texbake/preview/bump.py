@@ -170,4 +170,5 @@ def render(size, normal_levels, settings: dict, reference_normals=None) -> Effec
     expected = np.clip(np.concatenate(expected_all), 0, None)
     check = compare(at_pixels(image, pixels), expected, TOLERANCE, TOLERANCE_P95, label)
     check["checked_lods"] = [0.0]
+    check["tolerance_covers"] = "8/16-bit or half-float storage of the normals, llvmpipe's filter weights"
     return EffectResult("bump", np.clip(display, 0, 1), check, settings_out, seconds=time.perf_counter() - start)

@@ -1,6 +1,6 @@
 """Run the preview: read baked files back, render each effect, check it, write results.
 
-Outputs in the preview directory: ``<effect>.png`` (sRGB 8-bit), ``sheet.png``
+Outputs in the preview directory: ``<effect>-<asset>.png`` (sRGB 8-bit), ``sheet.png``
 (all renders, labelled with effect, asset and verdict) and ``report.json`` (per
 effect: asset files, GL renderer, render time, pixels compared, mean/p95/max
 error, tolerances, pass/fail).

@@ -130,6 +130,7 @@ def render(size, volume_levels, scale: float = 1.0, reference=None) -> EffectRes
     rendered = at_pixels(image, pixels)
     check = compare(rendered, expected, TOLERANCE, TOLERANCE_P95, label)
     check["checked_lods"] = [0.0]
+    check["tolerance_covers"] = "8-bit (or half-float) storage of the volume, llvmpipe's filter weights, sRGB decoding"
     continuous = continuous[:, :3] if continuous.shape[1] >= 3 else np.repeat(continuous[:, :1], 3, 1)
     check["mean_error_vs_continuous_function"] = float(np.abs(rendered - continuous).max(axis=-1).mean())
     return EffectResult("solid", display, check, {"scale": scale, "cut": CUT}, seconds=time.perf_counter() - start)

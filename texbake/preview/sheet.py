@@ -27,7 +27,7 @@ def contact_sheet(results) -> np.ndarray:
         settings = ", ".join(f"{k}={v}" for k, v in result.settings.items())
         verdict = {True: "PASS", False: "FAIL", None: "UNCHECKED"}[result.check.get("passed")]
         error = result.check.get("mean_error", float("nan"))
-        colour = [0.4, 1.0, 0.4] if verdict == "PASS" else [1.0, 0.35, 0.3]
+        colour = {"PASS": [0.4, 1.0, 0.4], "UNCHECKED": [0.9, 0.85, 0.4]}.get(verdict, [1.0, 0.35, 0.3])
         label = _label(width, [(f"{result.name}: {asset}", [1, 1, 1]),
                                (f"{verdict} mean {error:.3g}  {settings}"[:60], colour)])
         tiles.append(np.concatenate([(label * 255).astype(np.uint8), image], axis=0))

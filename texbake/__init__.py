@@ -4,6 +4,6 @@ The heavy stack (numba, OpenImageIO, OpenEXR, moderngl) is imported only by the
 modules that need it, so ``import texbake`` and ``texbake --help`` stay fast.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["__version__"]

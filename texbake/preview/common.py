@@ -111,21 +111,6 @@ def sample_latlong(pano: np.ndarray, directions: np.ndarray, preset: str, yaw: f
     return out
 
 
-def sample_cube(faces: np.ndarray, directions: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of a KTX-ordered cube level (clamped within each face)."""
-    size = faces.shape[1]
-    face, s, t = conventions.direction_to_face(directions)
-    x = s * size - 0.5
-    y = t * size - 0.5
-    x0 = np.clip(np.floor(x), 0, size - 1).astype(np.int64)
-    y0 = np.clip(np.floor(y), 0, size - 1).astype(np.int64)
-    x1, y1 = np.minimum(x0 + 1, size - 1), np.minimum(y0 + 1, size - 1)
-    fx = np.clip(x - x0, 0, 1)[:, None]
-    fy = np.clip(y - y0, 0, 1)[:, None]
-    return ((1 - fy) * ((1 - fx) * faces[face, y0, x0] + fx * faces[face, y0, x1])
-            + fy * ((1 - fx) * faces[face, y1, x0] + fx * faces[face, y1, x1]))
-
-
 def sample_2d_wrap(image: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Bilinear lookup with GL_REPEAT; texel (i, j) centred at ((i+0.5)/W, (j+0.5)/H)."""
     height, width = image.shape[:2]

@@ -462,7 +462,8 @@ def read_ktx2(path) -> Texture:
 
     payload = read_file_bytes(path)
     texture = decode_ktx2(payload, path)
-    if not any(key.startswith(METADATA_PREFIX) for key in parse_ktx2(payload, path).keys):
+    # no texbake.* key decoded (the reader only adds the format's name): look for a sidecar
+    if set(texture.metadata) <= {"format"}:
         recorded = _sidecar_metadata(path, payload)
         if recorded:
             semantic = recorded.pop("semantic", texture.semantic)

@@ -95,17 +95,28 @@ def _options_to_spec(spec_name: str, options: dict):
 @click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
 @click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
+@click.option("--specular", type=click.Choice(["none", "ggx"]), default=None,
+              help="ggx: level l holds the GGX-prefiltered radiance for roughness l/(levels-1) (default none).")
+@click.option("--min-face", type=str, default=None, metavar="N", help="Smallest face of the GGX chain (default 16).")
+@click.option("--estimator", type=click.Choice(["adaptive", "sampled"]), default=None,
+              help="GGX estimator: adaptive convolution (default) or filtered importance sampling.")
+@click.option("--samples", type=str, default=None, metavar="N", help="Samples per texel of --estimator sampled (default 1024).")
+@click.option("--sh", type=click.Path(), default=None, help="Also write SH9 radiance and irradiance coefficients (.json).")
+@click.option("--irradiance", type=click.Path(), default=None, help="Also write the irradiance / pi cube (.ktx2).")
+@click.option("--irradiance-size", type=str, default=None, metavar="N", help="Face size of --irradiance (default 32).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
 @_guarded
 def cube(input, output, size, filter_, latlong, yaw, mips, format_, overflow, nonfinite, allow_aspect, max_memory,
-         ktx_metadata, zstd, as_json):
-    """Equirectangular HDR panorama INPUT -> cube map."""
+         ktx_metadata, zstd, specular, min_face, estimator, samples, sh, irradiance, irradiance_size, as_json):
+    """Equirectangular HDR panorama INPUT -> cube map (and its image-based-lighting set)."""
     from .pipeline import run_asset
 
     spec = _options_to_spec("cube", dict(input=input, size=size, filter=filter_, latlong=latlong, yaw=yaw, mips=mips,
                                          format=format_, overflow=overflow, nonfinite=nonfinite,
                                          allow_aspect=allow_aspect, max_memory=max_memory, ktx_metadata=ktx_metadata,
-                                         zstd=zstd))
+                                         zstd=zstd, specular=specular, min_face=min_face, estimator=estimator,
+                                         samples=samples, sh=sh, irradiance=irradiance,
+                                         irradiance_size=irradiance_size))
     _emit(run_asset("cube", spec, output), as_json)
 
 

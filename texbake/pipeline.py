@@ -21,27 +21,65 @@ def _stats_dict(stats) -> dict:
 
 
 def run_cube(spec, output, timer) -> dict:
-    """Read a panorama, bake a cube map, write ``output``; return the report."""
+    """Read a panorama, bake a cube map (and its IBL stages), write the outputs; return the report."""
+    import numpy as np
+
     from .bakers import cube
     from .formats import container_of, write_texture
-    from .formats.atomic import prepare_output
+    from .formats.atomic import prepare_output, write_bytes_atomic
     from .formats.image import read_image
     from .bakers.common import parse_memory
 
     container = container_of(output)
     if container not in ("ktx2", "exr"):
         raise ConfigError(f"{output}: cube maps are written as .ktx2 or .exr")
+    if spec.specular != "none" and container != "ktx2":
+        raise ConfigError(f"{output}: a GGX chain has several levels; write it as .ktx2 (EXR cube maps hold one)")
     prepare_output(output, [spec.input])
+    extra_outputs = [p for p in (spec.sh, spec.irradiance) if p]
+    for path in extra_outputs:
+        prepare_output(path, [spec.input, output])
+    if len({str(Path(p).resolve()) for p in [output] + extra_outputs}) != 1 + len(extra_outputs):
+        raise ConfigError(f"{output}: the cube, --sh and --irradiance outputs must be different files")
+    ibl = spec.specular != "none" or spec.sh or spec.irradiance
+    if ibl:
+        from .bakers import ibl as ibl_stages
+
+        # loading the kernels (compiling them on a first run) is not the bake's cost
+        with timer.stage("compile"):
+            ibl_stages.warm_up(spec.estimator if spec.specular == "ggx" else "adaptive")
     with timer.stage("read"):
         pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
         texture = cube.bake(spec, pano, layout="ktx" if container == "ktx2" else "openexr")
+    report, irradiance, sh_payload = {}, None, None
+    if ibl:
+        from .texture import Texture
+
+        result = ibl_stages.bake_ibl(texture.levels[0], spec, {"latlong": spec.latlong, "yaw": float(spec.yaw)},
+                                     __version__, timer)
+        report = result.report
+        if result.levels is not None:
+            texture.levels = result.levels
+            texture.metadata.update(specular="ggx", roughness_levels="l/(levels-1)")
+        if result.irradiance is not None:
+            irradiance = Texture("cube", [result.irradiance], semantic="color", colorspace="linear",
+                                 metadata=dict(texture.metadata, specular="none", irradiance="cosine-convolved / pi"))
+        if result.sh is not None:
+            sh_payload = (json.dumps(result.sh, indent=2) + "\n").encode()
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow=spec.overflow, ktx_metadata=spec.ktx_metadata,
                               zstd_level=spec.zstd)
+        if irradiance is not None:
+            irradiance_stats = write_texture(irradiance, spec.irradiance, spec.format, overflow=spec.overflow,
+                                             ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+            report["irradiance"]["counts"] = _stats_dict(irradiance_stats)
+        if sh_payload is not None:
+            write_bytes_atomic(spec.sh, sh_payload)
     size = texture.levels[0].shape[1]
-    return {
+    specular = f", GGX chain of {len(texture.levels)}" if spec.specular == "ggx" else ""
+    return dict(report, **{
         "size": size,
         "levels": len(texture.levels),
         "filter": spec.filter,
@@ -50,9 +88,9 @@ def run_cube(spec, output, timer) -> dict:
         "format": spec.format,
         "input": {"file": str(spec.input), "width": info["width"], "height": info["height"], "bits": info["bits"]},
         "counts": dict(counts, **_stats_dict(stats)),
-        "summary": f"cube {size}x{size} x6, {len(texture.levels)} level(s), {spec.filter}, {spec.latlong}, "
+        "summary": f"cube {size}x{size} x6, {len(texture.levels)} level(s){specular}, {spec.filter}, {spec.latlong}, "
                    f"{spec.format}, clamped {stats.clamped}, non-finite {counts['nonfinite']}",
-    }
+    })
 
 
 def run_noise3d(spec, output, timer) -> dict:

@@ -23,6 +23,9 @@ CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
 OVERFLOW_POLICIES = ("clamp", "error")
 NONFINITE_POLICIES = ("error", "zero")
 CUBE_LAYOUTS = ("ktx", "openexr")
+SPECULAR_MODELS = ("none", "ggx")
+SPECULAR_ESTIMATORS = ("adaptive", "sampled")
+MAX_SAMPLES = 1 << 20
 MAX_FACE_SIZE = 16384
 
 
@@ -58,6 +61,22 @@ class CubeSpec:
         Write texbake metadata as KTX2 keys (a ``ktx validate`` warning).
     zstd : int
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
+    specular : str
+        ``none`` (default) or ``ggx``: level l of L holds the GGX-prefiltered
+        radiance for perceptual roughness ``l / (L - 1)`` (KTX2 only).
+    min_face : int
+        Smallest face of the GGX chain (default 16).
+    estimator : str
+        GGX estimator: ``adaptive`` (default; deterministic convolution over a
+        moment pyramid) or ``sampled`` (filtered importance sampling).
+    samples : int
+        Samples per texel of the ``sampled`` estimator (default 1024).
+    sh : str
+        Write the SH9 radiance and irradiance coefficients to this JSON file.
+    irradiance : str
+        Write the irradiance / pi cube (the diffuse radiance for albedo 1) here (.ktx2).
+    irradiance_size : int
+        Face size of the irradiance cube (default 32).
     """
 
     input: str = ""
@@ -73,12 +92,20 @@ class CubeSpec:
     max_memory: str = "8G"
     ktx_metadata: bool = False
     zstd: int = 0
+    specular: str = "none"
+    min_face: int = 16
+    estimator: str = "adaptive"
+    samples: int = 1024
+    sh: str = ""
+    irradiance: str = ""
+    irradiance_size: int = 32
 
     def validate(self) -> "CubeSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
         for name, choices in (("filter", CUBE_FILTERS), ("latlong", conventions.LATLONG_PRESETS),
                               ("format", CUBE_FORMATS), ("overflow", OVERFLOW_POLICIES),
-                              ("nonfinite", NONFINITE_POLICIES)):
+                              ("nonfinite", NONFINITE_POLICIES), ("specular", SPECULAR_MODELS),
+                              ("estimator", SPECULAR_ESTIMATORS)):
             try:
                 setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
             except ValueError as exc:
@@ -99,6 +126,17 @@ class CubeSpec:
             raise ConfigError(f"yaw: expected a finite angle in degrees, got {self.yaw!r}")
         parse_memory(self.max_memory)
         check_zstd(self.zstd)
+        for name, low, high in (("min_face", 1, MAX_FACE_SIZE), ("samples", 1, MAX_SAMPLES),
+                                ("irradiance_size", 1, 1024)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise ConfigError(f"{name}: expected an integer from {low} to {high}, got {value!r}")
+        for name, suffix in (("sh", ".json"), ("irradiance", ".ktx2")):
+            value = getattr(self, name)
+            if not isinstance(value, str):
+                raise ConfigError(f"{name}: expected a file name, got {value!r}")
+            if value and not value.lower().endswith(suffix):
+                raise ConfigError(f"{name}: expected a {suffix} file, got {value!r}")
         return self
 
 
@@ -167,13 +205,19 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
     return pano, {"nonfinite": count, "negative": int((pano < 0).sum())}
 
 
-def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str) -> int:
+def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str, specular: str = "none",
+                    min_face: int = 16) -> int:
     """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering)
     and the cached per-texel tables: an 8-byte tap record for nearest and bilinear,
-    a 16-byte box and a 16-byte plan entry for area."""
+    a 16-byte box and a 16-byte plan entry for area; for ``ggx`` the chain and the
+    moment pyramid (see :func:`texbake.bakers.ibl.estimate_memory`)."""
     faces = 6 * size * size * 3
     total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
     total += 6 * size * size * (32 if filter_name == "area" else 8)
+    if specular == "ggx":
+        from .ibl import estimate_memory as ibl_memory
+
+        total += ibl_memory(size, min_face)
     return int(total + width * height * 3 * 4)
 
 
@@ -202,8 +246,10 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
         raise ConfigError(f"layout: expected one of {CUBE_LAYOUTS}, got {layout!r}")
     height, width = pano.shape[:2]
     size = matched_size(width) if spec.size == "auto" else spec.size
-    want_mips = spec.mips and layout == "ktx"
-    check_memory(estimate_memory(width, height, size, want_mips, spec.filter), parse_memory(spec.max_memory),
+    # a GGX chain replaces the box mips (the specular stage builds its own source data)
+    want_mips = spec.mips and layout == "ktx" and spec.specular == "none"
+    check_memory(estimate_memory(width, height, size, want_mips, spec.filter, spec.specular, spec.min_face),
+                 parse_memory(spec.max_memory),
                  f"a {size}x{size} cube from a {width}x{height} panorama")
     rotation = conventions.yaw_matrix(spec.yaw)
     if layout == "ktx":

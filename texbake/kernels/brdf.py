@@ -1,0 +1,83 @@
+"""The split-sum environment BRDF table (Karis 2013), with Filament's visibility.
+
+For n.v and perceptual roughness r (alpha = r^2), with Schlick's Fresnel the
+specular integral splits as ``integral f cos = F0 A + B``:
+
+    A = integral D V (n.l) 4 (v.h) (1 - Fc) ... , B = ... Fc,  Fc = (1 - v.h)^5
+
+estimated by importance sampling h from D (pdf of l: D (n.h) / (4 v.h)), so each
+sample contributes ``4 V (n.l) (v.h) / (n.h)`` times ``1 - Fc`` or ``Fc``.  V is the
+height-correlated Smith-GGX visibility, ``0.5 / (n.l sqrt(n.v^2 (1 - a2) + a2) +
+n.v sqrt(n.l^2 (1 - a2) + a2))``, a2 = alpha^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .ggx import hammersley
+
+
+@numba.njit(cache=True, inline="always")
+def smith_ggx_correlated(n_dot_v, n_dot_l, alpha2):
+    """Height-correlated Smith visibility V = G / (4 n.l n.v) (Heitz 2014; Filament)."""
+    view = n_dot_l * math.sqrt(n_dot_v * n_dot_v * (1.0 - alpha2) + alpha2)
+    light = n_dot_v * math.sqrt(n_dot_l * n_dot_l * (1.0 - alpha2) + alpha2)
+    return 0.5 / (view + light)
+
+
+@numba.njit(parallel=True, cache=True)
+def _lut(u, v, out):
+    height, width = out.shape[0], out.shape[1]
+    count = u.shape[0]
+    for j in numba.prange(height):
+        roughness = (j + 0.5) / height
+        alpha = roughness * roughness
+        alpha2 = alpha * alpha
+        for i in range(width):
+            n_dot_v = (i + 0.5) / width
+            vx = math.sqrt(1.0 - n_dot_v * n_dot_v)
+            vz = n_dot_v
+            scale = 0.0
+            bias = 0.0
+            for k in range(count):
+                cos_h = math.sqrt((1.0 - u[k]) / (1.0 + (alpha2 - 1.0) * u[k]))
+                sin_h = math.sqrt(max(0.0, 1.0 - cos_h * cos_h))
+                phi = 2.0 * math.pi * v[k]
+                hx = sin_h * math.cos(phi)
+                hz = cos_h
+                v_dot_h = vx * hx + vz * hz
+                n_dot_l = 2.0 * v_dot_h * hz - vz
+                if n_dot_l <= 0.0 or v_dot_h <= 0.0:
+                    continue
+                visibility = smith_ggx_correlated(n_dot_v, n_dot_l, alpha2)
+                term = 4.0 * visibility * n_dot_l * v_dot_h / hz
+                fresnel = (1.0 - v_dot_h) ** 5
+                scale += term * (1.0 - fresnel)
+                bias += term * fresnel
+            out[j, i, 0] = scale / count
+            out[j, i, 1] = bias / count
+
+
+def brdf_lut(size: int, samples: int) -> np.ndarray:
+    """The (A, B) table: texel (i, j) at n.v = (i + 0.5) / W, roughness = (j + 0.5) / H.
+
+    Parameters
+    ----------
+    size : int
+        Width and height.
+    samples : int
+        Hammersley points per texel.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(size, size, 2)`` float64, row j = roughness.
+    """
+    u, v = hammersley(int(samples))
+    out = np.empty((int(size), int(size), 2), np.float64)
+    _lut(u, v, out)
+    return out

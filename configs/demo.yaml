@@ -7,9 +7,11 @@ assets:
   wood:   {type: noise3d, material: wood, size: 64}
   rock:   {type: normalmap, input: ../data/rock_height.png, strength: 6.0, displacement: true,
            format: rgba8, midlevel: 0.5, scale: 0.15}
+  lut:    {type: brdf_lut}
   unused: {type: noise3d, material: wood, size: 32}
 effects:
   - {type: envmap, cube: sky, roughness: 0.3}
+  - {type: ibl, cube: sky, lut: lut, diffuse: sh}
   - {type: solid, volume: marble, scale: 1.0}
   - {type: bump, normal: rock}
   - {type: displacement, map: rock}

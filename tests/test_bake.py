@@ -76,7 +76,9 @@ def test_envmap_only_bakes_only_the_cube_without_mips_at_roughness_zero(inputs):
     assert len(read_ktx2(inputs / "out" / "sky.ktx2").levels) == 1
     scene = write_scene(inputs, FULL % "  - {type: envmap, cube: sky, roughness: 0.5}")
     assert bake(scene).returncode == 0
-    assert len(read_ktx2(inputs / "out" / "sky.ktx2").levels) == 4
+    # rough reflections read a GGX chain: an 8-face cube, below --min-face 16, gets two levels
+    assert "GGX chain added" in manifest(inputs)["assets"]["sky"]["reason"]
+    assert len(read_ktx2(inputs / "out" / "sky.ktx2").levels) == 2
 
 
 def test_displacement_only_when_an_effect_uses_it(inputs):

@@ -189,6 +189,25 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
     _emit(run_asset("normalmap", spec, output, displacement_output=displacement_out), as_json)
 
 
+@main.command("brdf-lut")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (rg16f) or .exr (rgba16f).")
+@click.option("--size", type=str, default=None, metavar="N", help="Width and height (default 128).")
+@click.option("--samples", type=str, default=None, metavar="N", help="GGX samples per texel (default 1024).")
+@click.option("--format", "format_", type=click.Choice(["rg16f", "rgba16f", "rgba32f"]), default=None,
+              help="Storage format (default rg16f; EXR files get rgba16f).")
+@click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
+@_guarded
+def brdf_lut(output, size, samples, format_, ktx_metadata, zstd, as_json):
+    """The split-sum BRDF table: (A, B) at (NdotV, roughness), for F0 A + B."""
+    from .pipeline import run_asset
+
+    spec = _options_to_spec("brdf_lut", dict(size=size, samples=samples, format=format_, ktx_metadata=ktx_metadata,
+                                             zstd=zstd))
+    _emit(run_asset("brdf_lut", spec, output), as_json)
+
+
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=True, readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")

@@ -168,6 +168,34 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
     return report
 
 
+def run_brdf_lut(spec, output, timer) -> dict:
+    """Integrate the split-sum BRDF table and write ``output``; return the report."""
+    from .bakers import brdf_lut
+    from .formats import container_of, write_texture
+    from .formats.atomic import prepare_output
+
+    container = container_of(output)
+    if container not in ("ktx2", "exr"):
+        raise ConfigError(f"{output}: the BRDF table is written as .ktx2 or .exr")
+    prepare_output(output)
+    with timer.stage("bake"):
+        texture = brdf_lut.bake(spec, container)
+    fmt = brdf_lut.storage_format(spec, container)
+    with timer.stage("write"):
+        write_texture(texture, output, fmt, ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+    table = texture.levels[0]
+    return {
+        "size": [spec.size, spec.size],
+        "samples": spec.samples,
+        "format": fmt,
+        "definition": "texel (i, j): (A, B) for NdotV = (i + 0.5) / W, perceptual roughness = (j + 0.5) / H; "
+                      "integral f_spec cos = F0 A + B (Schlick Fresnel, height-correlated Smith-GGX)",
+        "range": {"A": [float(table[..., 0].min()), float(table[..., 0].max())],
+                  "B": [float(table[..., 1].min()), float(table[..., 1].max())]},
+        "summary": f"brdf-lut {spec.size}x{spec.size}, {spec.samples} samples, {fmt}",
+    }
+
+
 def run_asset(asset_type: str, spec, output, **extra) -> dict:
     """Bake one asset to ``output`` and return its report (with per-stage timings).
 
@@ -176,7 +204,7 @@ def run_asset(asset_type: str, spec, output, **extra) -> dict:
 
     Parameters
     ----------
-    asset_type : {'cube', 'noise3d', 'normalmap'}
+    asset_type : {'cube', 'noise3d', 'normalmap', 'brdf_lut'}
         Asset type.
     spec : dataclass
         Validated Spec.
@@ -196,7 +224,8 @@ def run_asset(asset_type: str, spec, output, **extra) -> dict:
 
     timer = Timer()
     start = time.perf_counter()
-    runner = {"cube": run_cube, "noise3d": run_noise3d, "normalmap": run_normalmap}[asset_type]
+    runner = {"cube": run_cube, "noise3d": run_noise3d, "normalmap": run_normalmap,
+              "brdf_lut": run_brdf_lut}[asset_type]
     with output_transaction() as transaction:
         report = runner(spec, output, timer, **extra)
     report["output"] = str(output)
@@ -236,7 +265,9 @@ def action_key(asset_type: str, spec, inputs, outputs) -> str:
     from .bakers.common import spec_to_dict
 
     fields = spec_to_dict(spec)
-    fields.pop("input", None)
+    # where inputs and outputs live is not what is baked; their bytes and names are
+    for name in ("input", "sh", "irradiance"):
+        fields.pop(name, None)
     payload = {
         "type": asset_type,
         "spec": fields,
@@ -442,7 +473,7 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
             "scene": str(scene.path),
             "output": str(scene.output),
             "assets": assets,
-            "effects": [dict({"type": e.type, "assets": [e.asset] if e.asset else []}, **e.params)
+            "effects": [dict({"type": e.type, "assets": e.assets}, **e.params)
                         for e in scene.effects],
         }
 

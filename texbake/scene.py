@@ -20,10 +20,15 @@ defaults) plus ``type``, ``file`` (output name, default ``<output>/<name>.ktx2``
 and, for normal maps, ``displacement`` (true or a file name; default file
 ``<name>_disp.exr``).  Every error names ``file:line: field``.
 
+Cube assets also take ``sh`` and ``irradiance`` (true or a file name; defaults
+``<name>_sh.json``, ``<name>_irradiance.ktx2``); ``brdf_lut`` assets have no input.
+
 Planning: only assets an effect references are baked, with only the features
-the effects need: cube mips only when an envmap effect has roughness > 0, the
-displacement map only when a displacement effect uses it.  ``all_assets`` bakes
-everything as written.
+the effects need: a cube's GGX chain only when an ``envmap`` effect has roughness
+> 0 or an ``ibl`` effect reads it, its SH9 or irradiance cube only for the ``ibl``
+effect whose ``diffuse`` setting reads it, box mips never (no effect reads them),
+the displacement map only when a displacement effect uses it.  ``all_assets``
+bakes everything as written.
 """
 
 from __future__ import annotations
@@ -36,16 +41,20 @@ from pathlib import Path
 
 from .errors import ConfigError
 
-EFFECT_TYPES = ("envmap", "lattice", "solid", "bump", "displacement")
+EFFECT_TYPES = ("envmap", "ibl", "lattice", "solid", "bump", "displacement")
 EFFECT_KEYS = {
     "envmap": {"type", "cube", "roughness"},
+    "ibl": {"type", "cube", "lut", "diffuse"},
     "lattice": {"type", "repeat", "bar"},
     "solid": {"type", "volume", "scale"},
     "bump": {"type", "normal"},
     "displacement": {"type", "map"},
 }
-EFFECT_ASSET = {"envmap": ("cube", "cube"), "solid": ("volume", "noise3d"), "bump": ("normal", "normalmap"),
-                "displacement": ("map", "normalmap")}
+EFFECT_ASSET = {"envmap": ("cube", "cube"), "ibl": ("cube", "cube"), "solid": ("volume", "noise3d"),
+                "bump": ("normal", "normalmap"), "displacement": ("map", "normalmap")}
+#: Further assets an effect reads (key, asset type).
+EFFECT_EXTRA_ASSETS = {"ibl": (("lut", "brdf_lut"),)}
+IBL_DIFFUSE = ("sh", "cube")
 SCENE_KEYS = {"output", "assets", "effects", "preview", "allow_outside_output"}
 
 
@@ -158,6 +167,12 @@ class AssetEntry:
     displacement_file: Path | None
     inputs: list
     line: int
+    sh_file: Path | None = None
+    irradiance_file: Path | None = None
+
+    def output_default(self, diffuse: str, output: Path) -> Path:
+        """Default file of the SH9 (``diffuse='sh'``) or irradiance cube output."""
+        return output / (f"{self.name}_sh.json" if diffuse == "sh" else f"{self.name}_irradiance.ktx2")
 
 
 @dataclass
@@ -168,6 +183,12 @@ class EffectEntry:
     params: dict
     asset: str | None
     line: int
+    extra_assets: list = field(default_factory=list)
+
+    @property
+    def assets(self) -> list:
+        """Every asset the effect reads."""
+        return ([self.asset] if self.asset else []) + list(self.extra_assets)
 
 
 @dataclass
@@ -268,6 +289,7 @@ def load_scene(path) -> Scene:
             _fail(path, line, f"assets.{name}.type: expected one of {', '.join(ASSET_TYPES)}, got {asset_type!r}")
         file_value = values.pop("file", None)
         displacement = values.pop("displacement", None) if asset_type == "normalmap" else None
+        ibl_files = {key: values.pop(key, None) for key in ("sh", "irradiance")} if asset_type == "cube" else {}
         cls = spec_class(asset_type)
         names = {f.name for f in dataclasses.fields(cls)}
         for key in values:
@@ -302,8 +324,23 @@ def load_scene(path) -> Scene:
             elif displacement is not False:
                 _fail(path, node.children["displacement"].line,
                       f"assets.{name}.displacement: expected true, false or a file name")
+        extra_files = {}
+        for key, default_name in (("sh", f"{name}_sh.json"), ("irradiance", f"{name}_irradiance.ktx2")):
+            value = ibl_files.get(key)
+            if value is None or value is False:
+                extra_files[key] = None
+            elif value is True:
+                extra_files[key] = output / default_name
+            elif isinstance(value, str) and value:
+                extra_files[key] = output_file(value, node, key, name)
+                suffix = ".json" if key == "sh" else ".ktx2"
+                if extra_files[key].suffix.lower() != suffix:
+                    _fail(path, node.children[key].line, f"assets.{name}.{key}: expected a {suffix} file name, got {value!r}")
+            else:
+                _fail(path, node.children[key].line, f"assets.{name}.{key}: expected true, false or a file name")
         inputs = [Path(spec.input)] if getattr(spec, "input", "") else []
-        assets[name] = AssetEntry(name, asset_type, spec, out_file, disp_file, inputs, node.line)
+        assets[name] = AssetEntry(name, asset_type, spec, out_file, disp_file, inputs, node.line,
+                                  extra_files.get("sh"), extra_files.get("irradiance"))
 
     effects_node = root.children["effects"]
     if not isinstance(effects_node.value, list):
@@ -335,8 +372,24 @@ def load_scene(path) -> Scene:
                 _fail(path, line, f"{where}.{key}: asset {asset_name!r} is a {assets[asset_name].type}, expected a {wanted}")
             if kind == "displacement" and assets[asset_name].displacement_file is None:
                 assets[asset_name].displacement_file = assets[asset_name].file.with_name(f"{asset_name}_disp.exr")
+        extra = []
+        for key, wanted in EFFECT_EXTRA_ASSETS.get(kind, ()):
+            if key not in params:
+                _fail(path, node.line, f"{where}.{key}: missing required key (the {wanted} asset to use)")
+            other = params[key]
+            line = node.children[key].line
+            if not isinstance(other, str) or other not in assets:
+                _fail(path, line, f"{where}.{key}: no asset named {other!r}")
+            if assets[other].type != wanted:
+                _fail(path, line, f"{where}.{key}: asset {other!r} is a {assets[other].type}, expected a {wanted}")
+            extra.append(other)
         params = _validate_effect(path, node, kind, params, where)
-        effects.append(EffectEntry(kind, params, asset_name, node.line))
+        if kind == "ibl":
+            entry = assets[asset_name]
+            wanted_file = "sh_file" if params["diffuse"] == "sh" else "irradiance_file"
+            if getattr(entry, wanted_file) is None:
+                setattr(entry, wanted_file, entry.output_default(params["diffuse"], output))
+        effects.append(EffectEntry(kind, params, asset_name, node.line, extra))
     _check_distinct_outputs(path, output, assets)
 
     preview_size = (256, 256)
@@ -362,7 +415,7 @@ def _check_distinct_outputs(path, output, assets) -> None:
     reserved = {str((output / n).resolve()).casefold(): n for n in ("manifest.json", ".texbake.lock")}
     owners = {}
     for name, entry in assets.items():
-        for target in (entry.file, entry.displacement_file):
+        for target in (entry.file, entry.displacement_file, entry.sh_file, entry.irradiance_file):
             if target is None:
                 continue
             key = str(target.resolve()).casefold()
@@ -371,7 +424,7 @@ def _check_distinct_outputs(path, output, assets) -> None:
             if key in owners and owners[key] != name:
                 _fail(path, entry.line, f"assets.{name}: output {target} is also written by asset {owners[key]!r}")
             if key in owners:
-                _fail(path, entry.line, f"assets.{name}: normal map and displacement are both {target}")
+                _fail(path, entry.line, f"assets.{name}: two of its outputs are both {target}")
             owners[key] = name
 
 
@@ -417,6 +470,11 @@ def validate_effect(kind: str, params: dict, where: str = "") -> dict:
     out = dict(params)
     if kind == "envmap":
         out["roughness"] = float(_number("roughness", where, params.get("roughness", 0.0), 0.0, 1.0))
+    elif kind == "ibl":
+        diffuse = params.get("diffuse", "sh")
+        if diffuse not in IBL_DIFFUSE:
+            raise _FieldError("diffuse", f"{where}.diffuse: expected one of {', '.join(IBL_DIFFUSE)}, got {diffuse!r}")
+        out["diffuse"] = diffuse
     elif kind == "solid":
         out["scale"] = float(_number("scale", where, params.get("scale", 1.0), 1e-3, 1e3))
     elif kind == "lattice":
@@ -450,7 +508,7 @@ def plan_scene(scene: Scene, all_assets: bool = False) -> list:
     list of PlannedAsset
         In scene order.
     """
-    users = {name: [e for e in scene.effects if e.asset == name] for name in scene.assets}
+    users = {name: [e for e in scene.effects if name in e.assets] for name in scene.assets}
     planned = []
     for name, entry in scene.assets.items():
         effects = users[name]
@@ -460,21 +518,36 @@ def plan_scene(scene: Scene, all_assets: bool = False) -> list:
         spec = dataclasses.replace(entry.spec)
         notes = []
         displacement = False
+        extra_outputs = []
         if entry.type == "cube":
-            needed = any(e.type == "envmap" and e.params["roughness"] > 0 for e in effects)
-            if not all_assets and spec.mips and not needed:
+            rough = [e for e in effects if (e.type == "envmap" and e.params["roughness"] > 0) or e.type == "ibl"]
+            if rough:
+                if spec.specular != "ggx":
+                    notes.append("GGX chain added: " + ("an ibl effect reads it" if any(e.type == "ibl" for e in rough)
+                                                        else "an envmap effect has roughness > 0"))
+                spec.specular = "ggx"
+            elif spec.specular == "ggx" and not all_assets:
+                spec.specular = "none"
+                notes.append("GGX chain skipped: no effect reads roughness > 0")
+            if spec.mips and spec.specular == "none" and not all_assets:
                 spec.mips = False
-                notes.append("mips skipped: no envmap effect has roughness > 0")
-            elif not spec.mips and needed:
-                spec.mips = True
-                notes.append("mips added: an envmap effect has roughness > 0")
+                notes.append("mips skipped: no effect reads them")
+            for diffuse, attribute in (("sh", "sh_file"), ("cube", "irradiance_file")):
+                target = getattr(entry, attribute)
+                wanted = any(e.type == "ibl" and e.params["diffuse"] == diffuse for e in effects)
+                key = "sh" if diffuse == "sh" else "irradiance"
+                if target is not None and (wanted or all_assets):
+                    setattr(spec, key, str(target))
+                    extra_outputs.append(target)
+                elif target is not None:
+                    notes.append(f"{key} skipped: no ibl effect reads it")
         if entry.type == "normalmap":
             displacement = entry.displacement_file is not None and (
                 all_assets or any(e.type == "displacement" for e in effects))
             if entry.displacement_file is not None and not displacement:
                 notes.append("displacement skipped: no displacement effect uses it")
         reason = "used by " + ", ".join(sorted({e.type for e in effects})) if effects else "--all"
-        outputs = [entry.file] + ([entry.displacement_file] if displacement else [])
+        outputs = [entry.file] + ([entry.displacement_file] if displacement else []) + extra_outputs
         if entry.type == "normalmap" and entry.file.suffix.lower() == ".ktx2":
             from .formats.ktx2 import needs_sidecar, sidecar_path
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..errors import ConfigError
 
-ASSET_TYPES = ("cube", "noise3d", "normalmap")
+ASSET_TYPES = ("cube", "noise3d", "normalmap", "brdf_lut")
 
 
 def spec_class(asset_type: str):
@@ -16,7 +16,7 @@ def spec_class(asset_type: str):
 
     Parameters
     ----------
-    asset_type : {'cube', 'noise3d', 'normalmap'}
+    asset_type : {'cube', 'noise3d', 'normalmap', 'brdf_lut'}
         Asset type.
 
     Returns
@@ -40,4 +40,8 @@ def spec_class(asset_type: str):
         from .normalmap import NormalMapSpec
 
         return NormalMapSpec
+    if asset_type == "brdf_lut":
+        from .brdf_lut import BrdfLutSpec
+
+        return BrdfLutSpec
     raise ConfigError(f"type: expected one of {', '.join(ASSET_TYPES)}, got {asset_type!r}")

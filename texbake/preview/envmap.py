@@ -3,7 +3,8 @@
 The reflection vector is computed in world space, ``R = reflect(normalize(P - eye),
 N)``, then ``texture(samplerCube, R)``.  (Textbook shaders often compute it in eye
 space and look the cube up with it directly; that is only right while the camera
-has no rotation.)  ``roughness`` samples the cube's mips with ``textureLod``.
+has no rotation.)  ``roughness`` reads ``textureLod(env, R, roughness * (levels -
+1))``: a GGX chain's levels when the cube has one, else its box mips.
 
 Check: at sample pixels on the sphere and the sky, the GL colour (at LOD 0) must
 match the *source panorama* sampled at the analytic reflection (or view)
@@ -177,6 +178,38 @@ class FootprintReference:
         return value, inside
 
 
+class GgxReference(FootprintReference):
+    """What a correct GGX chain stores: level 0 as :class:`FootprintReference`, level l
+    of L the GGX integral of the source panorama for roughness ``l / (L - 1)`` at each
+    texel-centre direction (:class:`texbake.preview.lighting.PanoramaSums`)."""
+
+    def __init__(self, pano, preset, yaw, filter_name, base_size, level_count):
+        super().__init__(pano, preset, yaw, filter_name, base_size)
+        from .lighting import PanoramaSums
+
+        self.level_count = int(level_count)
+        self.sums = PanoramaSums(pano, preset, yaw)
+
+    def texels(self, n, face, col, row):
+        level = int(round(np.log2(self.base_size / n))) if n < self.base_size else 0
+        if level == 0 or self.level_count < 2:
+            return super().texels(n, face, col, row)
+        key = (face * n + row) * n + col
+        store = self.cache.setdefault(n, {})
+        wanted = np.unique(key)
+        missing = np.array([k for k in wanted.tolist() if k not in store], np.int64)
+        if missing.size:
+            f, rest = np.divmod(missing, n * n)
+            r, c = np.divmod(rest, n)
+            a, b = (2 * c + 1.0) / n - 1.0, (2 * r + 1.0) / n - 1.0
+            d = _GL_MAJOR[f] + a[:, None] * _GL_ALONG_S[f] + b[:, None] * _GL_ALONG_T[f]
+            d /= np.linalg.norm(d, axis=-1, keepdims=True)
+            alpha = (level / (self.level_count - 1)) ** 2
+            for index, value in zip(missing.tolist(), self.sums.prefiltered(d, alpha)):
+                store[index] = value
+        return np.stack([store[k] for k in key.tolist()])
+
+
 def _lookups(camera, pixels, offset=(0.0, 0.0)):
     """Analytic lookup directions at ``pixels`` (+ a sub-pixel offset): the sphere's
     reflections and the sky's view directions, and which pixels are which."""
@@ -243,9 +276,9 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
     roughness : float
         0..1, mapped to ``lod = roughness * (levels - 1)`` for the display render.
     source : dict, optional
-        ``{"pano": array, "latlong": preset, "yaw": degrees, "filter": name}``.
-        Without it there is nothing independent to compare with: the render is
-        made and the report says ``unchecked``.
+        ``{"pano": array, "latlong": preset, "yaw": degrees, "filter": name,
+        "specular": "none" | "ggx"}``.  Without it there is nothing independent to
+        compare with: the render is made and the report says ``unchecked``.
 
     Returns
     -------
@@ -285,9 +318,16 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
     if source is None:
         check = unchecked("no source panorama: nothing independent of the baked file to compare with")
     else:
-        reference = FootprintReference(source["pano"], source["latlong"], source["yaw"], source.get("filter", "area"),
-                                       cube_levels[0].shape[1])
+        ggx = source.get("specular", "none") == "ggx"
+        if ggx:
+            reference = GgxReference(source["pano"], source["latlong"], source["yaw"], source.get("filter", "area"),
+                                     cube_levels[0].shape[1], len(cube_levels))
+        else:
+            reference = FootprintReference(source["pano"], source["latlong"], source["yaw"],
+                                           source.get("filter", "area"), cube_levels[0].shape[1])
         pixels = sample_grid(size, 3)
+        # a GGX texel is a sum over the whole panorama: fewer, still well over MIN_SAMPLES
+        rough_pixels = sample_grid(size, 7) if ggx else pixels
         checks = [check_lod(draw(0.0), camera, pixels, reference, 0.0, len(cube_levels))]
         # a 1x1 level is all face edge: GL blends it across faces, so the coarsest
         # level compared is the 2x2 one
@@ -295,7 +335,7 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
         checkable = min(lod, float(coarsest))
         if checkable > 0:
             rendered = display if checkable == lod else draw(checkable)
-            checks.append(check_lod(rendered, camera, pixels, reference, checkable, len(cube_levels)))
+            checks.append(check_lod(rendered, camera, rough_pixels, reference, checkable, len(cube_levels)))
             if checkable != lod:
                 checks[-1]["note"] = f"display LOD {lod:g} reads the 1x1 level; checked at LOD {checkable:g}"
         check = dict(checks[-1])
@@ -306,8 +346,10 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
         for key in ("mean_error", "p95_error", "max_error", "pixels"):
             if key in worst:
                 check[key] = worst[key]
+        what = ("GGX-prefiltered at each level's roughness (level 0: over the texel footprints)" if ggx
+                else "over the texel footprints")
         check["reference"] = (f"source panorama ({source['latlong']} preset, yaw {source['yaw']}, "
-                              f"{source.get('filter', 'area')} filter) over the texel footprints of LOD "
+                              f"{source.get('filter', 'area')} filter) {what} of LOD "
                               + ", ".join(f"{c['lod']:g}" for c in checks))
         check["tolerance_covers"] = ("error beyond the reference's spread within a fraction of a pixel: half-float "
                                      "storage, llvmpipe's filter weights, the tessellated sphere")

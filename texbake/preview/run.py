@@ -43,6 +43,12 @@ def jobs_from_scene(scene) -> list:
             job.source = {"name": effect.asset, "spec": spec}
             if effect.type == "displacement":
                 job.files["displacement"] = entry.displacement_file
+            if effect.type == "ibl":
+                job.files["lut"] = scene.assets[effect.params["lut"]].file
+                if effect.params["diffuse"] == "sh":
+                    job.files["sh"] = entry.sh_file
+                else:
+                    job.files["irradiance"] = entry.irradiance_file
         jobs.append(job)
     return jobs
 
@@ -55,7 +61,7 @@ def _require(path) -> Path:
 
 
 #: What each effect needs of its file: texture kind, and a phrase for the message.
-_NEEDS = {"envmap": ("cube", "a cube map"), "solid": ("volume", "a 3D texture"),
+_NEEDS = {"envmap": ("cube", "a cube map"), "ibl": ("cube", "a cube map"), "solid": ("volume", "a 3D texture"),
           "bump": ("2d", "a 2D normal map"), "displacement": ("2d", "a 2D normal map")}
 _KIND_NAMES = {"cube": "a cube map", "volume": "a 3D texture", "2d": "a 2D texture"}
 
@@ -77,7 +83,7 @@ def _render_job(job: EffectJob, size):
     from ..bakers import normalmap as normalmap_baker
     from ..formats import read_texture
     from ..formats.image import read_image
-    from . import bump, displacement, envmap, lattice, solid
+    from . import bump, displacement, envmap, ibl, lattice, solid
 
     if job.type == "lattice":
         return lattice.render(size, tuple(job.params.get("repeat", (8, 8))), tuple(job.params.get("bar", (0.5, 0.5))))
@@ -93,8 +99,11 @@ def _render_job(job: EffectJob, size):
         if spec is not None:
             pano, _ = read_image(spec.input, role="color")
             source = {"pano": pano[..., :3] if pano.shape[2] >= 3 else np.repeat(pano[..., :1], 3, 2),
-                      "latlong": spec.latlong, "yaw": float(spec.yaw), "filter": spec.filter}
+                      "latlong": spec.latlong, "yaw": float(spec.yaw), "filter": spec.filter,
+                      "specular": getattr(spec, "specular", "none")}
         result = envmap.render(size, levels, float(job.params.get("roughness", 0.0)), source)
+    elif job.type == "ibl":
+        result = _render_ibl(job, size, texture, spec)
     elif job.type == "solid":
         reference = None
         if spec is not None:
@@ -125,6 +134,45 @@ def _render_job(job: EffectJob, size):
                 raise FormatError(f"{disp_path}: {exc.message}") from None
             result.assets.append(str(disp_path))
     result.assets.insert(0, str(path))
+    return result
+
+
+def _render_ibl(job, size, texture, spec):
+    from ..errors import ConfigError
+    from ..formats import read_texture
+    from ..formats.image import read_image
+    from . import ibl
+
+    lut_path = _require(job.files["lut"])
+    lut = read_texture(lut_path)
+    if lut.kind != "2d" or lut.channels < 2:
+        raise ConfigError(f"{lut_path} is not a BRDF table (a 2d texture with A and B channels)")
+    diffuse = job.params.get("diffuse", "sh")
+    sh_irradiance = irradiance_levels = None
+    extra = [str(lut_path)]
+    if diffuse == "sh":
+        sh_path = _require(job.files["sh"])
+        try:
+            document = json.loads(sh_path.read_bytes())
+            sh_irradiance = np.asarray(document["irradiance"], float)
+            if sh_irradiance.shape != (9, 3) or not np.isfinite(sh_irradiance).all():
+                raise ValueError
+        except (ValueError, KeyError, TypeError):
+            raise FormatError(f"{sh_path}: not a texbake SH9 file (expected 'irradiance': 9 x 3 finite numbers)") from None
+        extra.append(str(sh_path))
+    else:
+        irradiance_path = _require(job.files["irradiance"])
+        irradiance_texture = read_texture(irradiance_path)
+        _check_kind(irradiance_path, irradiance_texture, "ibl")
+        irradiance_levels = irradiance_texture.levels
+        extra.append(str(irradiance_path))
+    source = None
+    if spec is not None:
+        pano, _ = read_image(spec.input, role="color")
+        source = {"pano": pano[..., :3] if pano.shape[2] >= 3 else np.repeat(pano[..., :1], 3, 2),
+                  "latlong": spec.latlong, "yaw": float(spec.yaw), "filter": spec.filter}
+    result = ibl.render(size, texture.levels, lut.levels[0], diffuse, sh_irradiance, irradiance_levels, source)
+    result.assets.extend(extra)
     return result
 
 

@@ -246,3 +246,65 @@ effects:
 
     assert struct.unpack_from("<I", target.read_bytes(), 44)[0] == 2
     assert manifest(inputs)["assets"]["vol"]["files"] == [os.path.join("..", "custom", "volume.ktx2")]
+
+
+IBL = """output: out
+assets:
+  sky: {type: cube, input: sky.exr, size: 16%s}
+  lut: {type: brdf_lut, size: 8, samples: 64}
+effects:
+%s
+"""
+
+
+def test_ibl_effect_adds_the_stages_it_reads_and_only_those(inputs):
+    scene = write_scene(inputs, IBL % ("", "  - {type: ibl, cube: sky, lut: lut}"))
+    planned = {p.entry.name: p for p in plan_scene(load_scene(scene))}
+    sky = planned["sky"]
+    assert sky.spec.specular == "ggx" and "GGX chain added: an ibl effect reads it" in sky.reason
+    assert [p.name for p in sky.outputs] == ["sky.ktx2", "sky_sh.json"]
+    assert sky.spec.irradiance == ""
+    assert [p.name for p in planned["lut"].outputs] == ["lut.ktx2"]
+    scene = write_scene(inputs, IBL % (", irradiance: out/irr.ktx2, sh: true", "  - {type: ibl, cube: sky, lut: lut, diffuse: cube}"))
+    sky = {p.entry.name: p for p in plan_scene(load_scene(scene))}["sky"]
+    assert [p.name for p in sky.outputs] == ["sky.ktx2", "irr.ktx2"]
+    assert "sh skipped: no ibl effect reads it" in sky.reason
+    result = bake(scene)
+    assert result.returncode == 0, result.stderr
+    m = manifest(inputs)
+    assert m["assets"]["sky"]["specular"]["shader"] == "textureLod(env, R, roughness * (levels - 1))"
+    assert "irradiance" in m["assets"]["sky"] and "definition" in m["assets"]["lut"]
+    assert m["effects"] == [{"type": "ibl", "assets": ["sky", "lut"], "cube": "sky", "lut": "lut", "diffuse": "cube"}]
+    again = bake(scene)
+    assert "up-to-date" in again.stderr + again.stdout
+    assert manifest(inputs)["assets"]["sky"]["specular"] == m["assets"]["sky"]["specular"]
+
+
+def test_envmap_at_roughness_zero_bakes_no_ggx_chain_even_if_asked(inputs):
+    scene = write_scene(inputs, IBL % (", specular: ggx", "  - {type: envmap, cube: sky, roughness: 0.0}"))
+    sky = {p.entry.name: p for p in plan_scene(load_scene(scene))}["sky"]
+    assert sky.spec.specular == "none" and "GGX chain skipped: no effect reads roughness > 0" in sky.reason
+    dry = bake(scene, "--dry-run")
+    assert "GGX chain skipped" in dry.stdout + dry.stderr
+
+
+@pytest.mark.parametrize("effect, message", [
+    ("{type: ibl, cube: sky}", "effects[0].lut: missing required key (the brdf_lut asset to use)"),
+    ("{type: ibl, cube: sky, lut: sky}", "effects[0].lut: asset 'sky' is a cube, expected a brdf_lut"),
+    ("{type: ibl, cube: lut, lut: lut}", "effects[0].cube: asset 'lut' is a brdf_lut, expected a cube"),
+    ("{type: ibl, cube: sky, lut: lut, diffuse: ambient}", "effects[0].diffuse: expected one of sh, cube"),
+])
+def test_ibl_effect_errors_name_file_line_and_field(inputs, effect, message):
+    scene = write_scene(inputs, IBL % ("", "  - " + effect))
+    with pytest.raises(ConfigError) as error:
+        load_scene(scene)
+    assert message in error.value.message and "scene.yaml:6:" in error.value.message
+
+
+def test_ibl_output_names_stay_inside_the_output_folder(inputs):
+    scene = write_scene(inputs, IBL % (", sh: ../escape.json", "  - {type: ibl, cube: sky, lut: lut}"))
+    with pytest.raises(ConfigError, match="assets.sky.sh: .* is outside the output folder"):
+        load_scene(scene)
+    scene = write_scene(inputs, IBL % (", sh: out/sky.ktx2", "  - {type: ibl, cube: sky, lut: lut}"))
+    with pytest.raises(ConfigError, match="expected a .json file name"):
+        load_scene(scene)

@@ -290,6 +290,22 @@ def _bake_job(asset_type, spec, output, displacement_output=None):
         return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
 
 
+def _definitions(report: dict) -> dict:
+    """What the IBL outputs of an asset mean, for its manifest record."""
+    out = {}
+    specular = report.get("specular")
+    if specular:
+        out["specular"] = {k: specular[k] for k in ("model", "levels", "roughness", "shader", "texel_value",
+                                                    "estimator")}
+    if "sh" in report:
+        out["sh"] = {"basis": "real SH bands 0-2 (see the file's basis)", "ringing": report["sh"]["ringing"]}
+    if "irradiance" in report:
+        out["irradiance"] = {"definition": report["irradiance"]["definition"]}
+    if "definition" in report:
+        out["definition"] = report["definition"]
+    return out
+
+
 def load_manifest(path) -> tuple:
     """The previous manifest's assets, and what was wrong with the file if anything.
 
@@ -452,6 +468,8 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
         record["action_key"] = key
         if not force and _up_to_date(previous.get(entry.name), key, planned.outputs, scene.output):
             record.update(status="up-to-date", seconds=0.0, sha256=previous[entry.name]["sha256"])
+            record.update({k: previous[entry.name][k] for k in ("specular", "sh", "irradiance", "definition")
+                           if k in previous[entry.name]})
             entries[entry.name] = record
             progress(entry.name, "up-to-date", record["files"][0])
             continue
@@ -490,6 +508,7 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
             digests = result["report"]["sha256"]
             record.update(status="baked", seconds=round(result["report"]["timings"]["total"], 4),
                           sha256={_relative(p, scene.output): digests[str(p)] for p in planned.outputs})
+            record.update(_definitions(result["report"]))
             progress(name, "baked", f"{record['files'][0]} ({record['seconds']:.2f} s)")
         else:
             failed.append(name)

@@ -549,6 +549,8 @@ class MomentPyramid:
         spread = g2 / om[:, None]
         light_spread = np.where(valid[..., None], m2 / safe, spread[:, None, :])
         self.spread, self.light_spread = np.ascontiguousarray(spread), np.ascontiguousarray(light_spread)
+        # a node holding negative values has no energy centroid: it is split down to the base
+        self.signed = np.ascontiguousarray((low < 0.0).any(axis=1))
         self.sizes, self.offsets = sizes, offsets
         self.omega, self.centroid, self.direction, self.radius = om, centroid, gn, radius
         self.energy, self.light = np.ascontiguousarray(e), np.ascontiguousarray(light)
@@ -609,7 +611,8 @@ def _accumulate(node, count, rays, centroid, spread, light, light_spread, omega,
 
 
 @numba.njit(parallel=True, cache=True)
-def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, radius, energy, light, light_spread, alpha2,
+def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, radius, energy, light, light_spread, signed,
+                        alpha2,
                         tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
     faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
     tiles = (n + tile - 1) // tile
@@ -665,15 +668,17 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
             if nearest - rho >= 0.5 * math.pi:
                 continue
             whole = level == 0
-            if not whole and nearest - rho < 0.5 * math.pi < farthest + rho:
+            if whole or signed[node]:
+                pass
+            elif nearest - rho < 0.5 * math.pi < farthest + rho:
                 # some texel's horizon crosses the node, where w has a kink; bright
                 # nodes are split further, or a sun at grazing light would spike
                 brightness = 0.0
                 for c in range(channels):
-                    brightness += energy[node, c]
+                    brightness += abs(energy[node, c])
                 brightness /= mean_radiance * omega[node]
                 whole = 2.0 * rho * max(1.0, brightness) <= horizon_range
-            elif not whole:
+            else:
                 whole = True
                 for probe in range(4):
                     if probe == 0:
@@ -754,6 +759,6 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
     visits = np.zeros(6 * tiles * tiles, np.int64)
     _prefilter_adaptive(pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.centroid, pyramid.spread,
                         pyramid.direction, pyramid.radius, pyramid.energy, pyramid.light, pyramid.light_spread,
-                        float(alpha) ** 2, float(tolerance),
+                        pyramid.signed, float(alpha) ** 2, float(tolerance),
                         HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits)
     return out, float(visits.mean())

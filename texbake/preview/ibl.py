@@ -41,7 +41,9 @@ LOD_EXPRESSION = "roughness * float(levels - 1)"
 #: Error allowed per sample pixel beyond the reference's own spread (display units):
 #: half-float storage, the rg16f table read bilinearly, llvmpipe's filter weights.
 TOLERANCE, TOLERANCE_P95 = 0.008, 0.03
-#: Screen offset (pixels) over which the reference's spread is taken.
+#: The rough spheres alone (no spread: their radiance varies slowly across a pixel).
+ROUGH_TOLERANCE, ROUGH_TOLERANCE_P95 = 0.003, 0.012
+#: Screen offset (pixels) over which the reference's spread is taken (mirror spheres).
 SPREAD_PX = 0.35
 #: Sample pixels below this n.v are not compared (the table changes fastest there).
 MIN_N_DOT_V = 0.2
@@ -293,15 +295,25 @@ def _check(image, camera, spheres, source, base_size, level_count, diffuse, size
         low = np.where(same[:, None], np.minimum(low, value), low)
         high = np.where(same[:, None], np.maximum(high, value), high)
         inside &= same & shifted_inside
-    spread = (high - low)[inside].max(axis=-1)
-    error = np.abs(at_pixels(image, pixels[inside]) - expected[inside]).max(axis=-1)
-    excess = np.maximum(error - spread, 0.0)
-    result = compare(excess[:, None], np.zeros((len(excess), 1)), TOLERANCE, TOLERANCE_P95,
-                     "split sum from the source panorama: GGX integral per level, (A, B) by quadrature, "
-                     + ("SH9 projection of the panorama" if diffuse == "sh" else "cosine sum over the panorama"))
+    spread = (high - low).max(axis=-1)
+    error = np.abs(at_pixels(image, pixels) - expected).max(axis=-1)
+    mirror = np.array([spheres[k][1] == 0 for k in index])
+    # mirror spheres show the sky's detail: only what exceeds the reference's own spread
+    # over a fraction of a pixel counts; rough spheres are smooth, so the raw error does
+    excess = np.where(mirror, np.maximum(error - spread, 0.0), error)[inside]
+    rough = ~mirror[inside]
+    reference_text = ("split sum from the source panorama: GGX integral per level, (A, B) by quadrature, "
+                      + ("SH9 projection of the panorama" if diffuse == "sh" else "cosine sum over the panorama"))
+    result = compare(excess[:, None], np.zeros((len(excess), 1)), TOLERANCE, TOLERANCE_P95, reference_text)
+    rough_result = compare(excess[rough][:, None], np.zeros((int(rough.sum()), 1)), ROUGH_TOLERANCE,
+                           ROUGH_TOLERANCE_P95, reference_text)
+    result["rough_spheres"] = {k: rough_result.get(k) for k in ("pixels", "mean_error", "p95_error", "tolerance",
+                                                                 "tolerance_p95", "passed")}
+    if not rough_result["passed"]:
+        result.update(passed=False, status="fail")
     if error.size:
-        result["mean_raw_error"] = float(error.mean())
-        result["mean_spread"] = float(spread.mean())
+        result["mean_raw_error"] = float(error[inside].mean())
+        result["mean_spread"] = float(spread[inside][~rough].mean()) if (~rough).any() else 0.0
     result["split_sum_vs_full_brdf"] = full_brdf_gap(reference, spheres, index, normals, view)
     result["tolerance_covers"] = ("error beyond the reference's spread within a fraction of a pixel: half-float "
                                   "storage, the table's bilinear filter, llvmpipe's filter weights")

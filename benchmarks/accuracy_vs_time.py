@@ -446,6 +446,164 @@ def _normal_process() -> list:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def sunny_panorama(height, width, sun=1e5):
+    """The soft sky with a 3 x 3 pixel sun of ``sun`` above the horizon."""
+    pano = smooth_panorama(height, width)
+    row, col = int(0.3 * height), int(0.62 * width)
+    pano[row - 1:row + 2, col - 1:col + 2] = sun
+    return pano
+
+
+def _level_errors(levels, references, sizes):
+    from texbake.kernels.sphere import texel_solid_angles
+
+    errors = []
+    for level, reference in zip(levels, references):
+        omega = texel_solid_angles(level.shape[1])[None, :, :, None]
+        errors.append(weighted_relative_rms(level, reference, omega))
+    return errors
+
+
+def bench_ibl(quick: bool) -> dict:
+    """GGX chain estimators against the brute-force convolution, SH9 ringing, the BRDF table,
+    time per stage and level, and the whole process (with cmft when it is on PATH)."""
+    from texbake.bakers import brdf_lut, cube, ibl
+    from texbake.bakers.common import Timer
+    from texbake.kernels import brdf, ggx, mips
+
+    width, face, min_face = (256, 32, 4) if quick else (512, 128, 16)
+    skies = {"soft sky": smooth_panorama(width // 2, width), "tiny sun 1e5": sunny_panorama(width // 2, width)}
+    estimators, ringing = [], []
+    ibl.warm_up("sampled")
+    for sky, pano in skies.items():
+        spec = cube.CubeSpec(size=face, specular="ggx", min_face=min_face, sh="sh.json").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        sizes = ibl.chain_sizes(face, min_face)
+        roughness = ibl.level_roughness(len(sizes))
+        references = [ggx.prefilter_direct(level0, sizes[l], roughness[l] ** 2) for l in range(1, len(sizes))]
+        chain = ggx.padded_chain(mips.cube_mip_chain(level0))
+        for samples in ((16, 256, 1024) if quick else (16, 64, 256, 1024, 4096)):
+            for filtered in (True, False):
+                def sampled():
+                    return [ggx.prefilter_sampled(chain, sizes[l], roughness[l] ** 2, samples, filtered)
+                            for l in range(1, len(sizes))]
+                seconds = median_time(sampled, 1 if samples >= 1024 else 3, 0)
+                errors = _level_errors(sampled(), references, sizes)
+                estimators.append({"sky": sky, "estimator": "sampled, FIS" if filtered else "sampled",
+                                   "setting": f"{samples} samples", "seconds": seconds, "worst_level_rms": max(errors),
+                                   "level_rms": [round(e, 5) for e in errors]})
+        base = ibl.pyramid_base(face, min_face)
+        for tolerance in (0.25, 0.5, 1.0, 2.0):
+            def adaptive():
+                pyramid = ggx.MomentPyramid(level0, base)
+                return [ggx.prefilter_adaptive(pyramid, sizes[l], roughness[l] ** 2, tolerance)[0]
+                        for l in range(1, len(sizes))]
+            seconds = median_time(adaptive, 3, 1)
+            errors = _level_errors(adaptive(), references, sizes)
+            estimators.append({"sky": sky, "estimator": "adaptive" + (" (default)" if tolerance == ggx.ADAPTIVE_TOLERANCE
+                                                                       else ""),
+                               "setting": f"tolerance {tolerance}", "seconds": seconds,
+                               "worst_level_rms": max(errors), "level_rms": [round(e, 5) for e in errors]})
+        result = ibl.bake_ibl(level0, spec, {}, "bench")
+        ringing.append(dict(result.report["sh"]["ringing"], sky=sky))
+    # the split-sum table against a 64k-sample one
+    lut_size = 32 if quick else 128
+    reference = brdf.brdf_lut(lut_size, 16384 if quick else 65536)
+    lut = []
+    for samples in (64, 256, 1024, 4096):
+        spec = brdf_lut.BrdfLutSpec(size=lut_size, samples=samples).validate()
+        seconds = median_time(lambda: brdf_lut.bake(spec), 3, 1)
+        table = brdf_lut.bake(spec).levels[0]
+        lut.append({"samples": samples, "size": lut_size, "seconds": seconds,
+                    "max_abs_error": float(np.abs(table - reference).max()),
+                    "rms_error": float(np.sqrt(((table - reference) ** 2).mean())),
+                    "default": samples == brdf_lut.BrdfLutSpec().samples})
+    # time per stage and level at the issue's case, and the growth with output texels
+    stages, scaling = [], []
+    speed_width, speed_face = (512, 64) if quick else (1024, 256)
+    for sky, pano in (("soft sky", smooth_panorama(speed_width // 2, speed_width)),
+                      ("tiny sun 1e5", sunny_panorama(speed_width // 2, speed_width)),
+                      ("sharp demo sky", sharp_panorama(speed_width // 2, speed_width))):
+        spec = cube.CubeSpec(size=speed_face, specular="ggx", sh="sh.json", irradiance="irr.ktx2").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        runs = []
+        for _ in range(3):
+            timer = Timer()
+            result = ibl.bake_ibl(level0, spec, {}, "bench", timer)
+            runs.append((timer.stages, result.report["specular"]["per_level"]))
+        stage = {k: float(np.median([r[0][k] for r in runs])) for k in runs[0][0]}
+        per_level = {entry["face"]: float(np.median([r[1][i]["seconds"] for r in runs]))
+                     for i, entry in enumerate(runs[0][1]) if entry["level"] > 0}
+        stages.append({"sky": sky, "case": f"{speed_width}x{speed_width // 2} -> {speed_face} faces, chain to 16, "
+                                            "SH9 and a 32 irradiance cube",
+                       "kernel_seconds": sum(stage.values()), "stages": stage, "per_level": per_level})
+    for size in ((32, 64) if quick else (64, 128, 256, 512)):
+        pano = sharp_panorama(2 * size * 2, 4 * size * 2) if not quick else sharp_panorama(size * 2, size * 4)
+        spec = cube.CubeSpec(size=size, specular="ggx").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        pyramid = ggx.MomentPyramid(level0, ibl.pyramid_base(size, 16))
+        for level, alpha in ((1, (1 / (len(ibl.chain_sizes(size, 16)) - 1)) ** 2), (2, None)):
+            if alpha is None:
+                continue
+            out_size = size >> level
+            seconds = median_time(lambda: ggx.prefilter_adaptive(pyramid, out_size, alpha), 3, 1)
+            visits = ggx.prefilter_adaptive(pyramid, out_size, alpha)[1]
+            scaling.append({"face": size, "level": f"1 ({out_size} faces, alpha {alpha:.4g})", "seconds": seconds,
+                            "ns_per_output_texel": seconds / (6 * out_size ** 2) * 1e9,
+                            "nodes_per_tile": visits})
+    return {"estimators": estimators, "ringing": ringing, "lut": lut, "stages": stages, "scaling": scaling,
+            "process": [] if quick else _ibl_process(sharp_panorama(512, 1024))}
+
+
+def _ibl_process(pano) -> list:
+    """Whole processes at 256 faces: texbake warm and first run (empty kernel cache), cmft if on PATH."""
+    import OpenEXR
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        src = folder / "pano.exr"
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "env.ktx2"), "--size",
+                   "256", "--specular", "ggx", "--sh", str(folder / "sh.json"), "--irradiance",
+                   str(folder / "irr.ktx2")]
+        rows = []
+        cold = dict(os.environ, NUMBA_CACHE_DIR=str(folder / "numba-cache"))
+        start = time.perf_counter()
+        subprocess.run(command, check=True, capture_output=True, env=cold)
+        first = time.perf_counter() - start
+        cases = {"texbake cube --specular ggx --sh --irradiance, 1024x512 -> 256 (warm cache)": command}
+        cmft = shutil.which("cmft")
+        if cmft:
+            import OpenImageIO as oiio
+
+            tga = folder / "pano.hdr"
+            out = oiio.ImageOutput.create(str(tga))
+            out.open(str(tga), oiio.ImageSpec(pano.shape[1], pano.shape[0], 3, "float"))
+            out.write_image(np.ascontiguousarray(pano, np.float32))
+            out.close()
+            cases["cmft --filter radiance, 256 faces, 9 levels, 2 threads (CPU)"] = [
+                cmft, "--input", str(tga), "--filter", "radiance", "--srcFaceSize", "256", "--dstFaceSize", "256",
+                "--excludeBase", "false", "--mipCount", "9", "--glossScale", "10", "--glossBias", "1",
+                "--lightingModel", "blinnbrdf", "--numCpuProcessingThreads", "2", "--useOpenCL", "false",
+                "--inputGammaNumerator", "1.0", "--inputGammaDenominator", "1.0", "--outputGammaNumerator", "1.0",
+                "--outputGammaDenominator", "1.0", "--outputNum", "1", "--output0", str(folder / "cmft"),
+                "--output0params", "ktx,rgba16f,cubemap"]
+        functions = {name: (lambda c=c: subprocess.run(c, check=True, capture_output=True)) for name, c in cases.items()}
+        medians = interleaved_medians(functions, 3)
+        for name, seconds in medians.items():
+            rows.append({"case": name, "seconds": seconds})
+        rows.append({"case": "texbake, same, first run (kernels compiled into an empty cache)", "seconds": first})
+        if cmft:
+            ratio = medians[next(n for n in medians if n.startswith("cmft"))] / medians[next(iter(cases))]
+            rows[0]["cmft_over_texbake"] = ratio
+        else:
+            rows.append({"case": "cmft", "seconds": None, "note": "not on PATH (build it from its public source)"})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def bench_preview(quick: bool) -> dict:
     from texbake.errors import PreviewUnavailableError
     from texbake.pipeline import bake_scene
@@ -530,8 +688,38 @@ def write_report(results: dict, folder: Path) -> None:
         for row in results["cube"]["speed"]:
             if "stages" in row:
                 parts.append(f"- {row['case']}: " + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items()))
-    parts += ["", f"Peers: {results['cube']['peers']}", "",
-              "## noise3d", "",
+    parts += ["", f"Peers: {results['cube']['peers']}", ""]
+    if "ibl" in results:
+        ibl = results["ibl"]
+        parts += ["## Image-based lighting", "",
+                  "GGX chain estimators against the brute-force convolution (every level-0 texel, exact solid "
+                  "angles) on the rough levels; error is the worst level's solid-angle weighted relative RMS, time "
+                  "all rough levels together.", "",
+                  _table(ibl["estimators"], [("sky", "sky"), ("estimator", "estimator"), ("setting", "setting"),
+                                             ("seconds", "seconds"), ("worst level rel RMS", "worst_level_rms"),
+                                             ("per level", "level_rms")]),
+                  "", "SH9 irradiance against the exact convolution (16 x 16 cube texels):", "",
+                  _table(ibl["ringing"], [("sky", "sky"), ("max error / max", "max_abs_error_relative_to_max"),
+                                          ("rel RMS", "rms_relative_error"), ("min SH irradiance", "min_sh_irradiance"),
+                                          ("negative texels", "negative_texels")]),
+                  "", "BRDF table against a 64k-sample table:", "",
+                  _table(ibl["lut"], [("samples", "samples"), ("size", "size"), ("seconds", "seconds"),
+                                      ("max abs error", "max_abs_error"), ("RMS error", "rms_error"),
+                                      ("default", "default")]),
+                  "", "Kernel time per stage (median of 3):", ""]
+        for row in ibl["stages"]:
+            parts.append(f"- {row['sky']}, {row['case']}: {row['kernel_seconds']:.3f} s: "
+                         + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items())
+                         + "; per level: " + ", ".join(f"{k} faces {v:.3f} s" for k, v in row["per_level"].items()))
+        parts += ["", "Growth with output texels (sharpest rough level, adaptive estimator):", "",
+                  _table(ibl["scaling"], [("source face", "face"), ("level", "level"), ("seconds", "seconds"),
+                                          ("ns / output texel", "ns_per_output_texel"),
+                                          ("nodes / tile", "nodes_per_tile")])]
+        if ibl["process"]:
+            parts += ["", _table(ibl["process"], [("whole process", "case"), ("seconds", "seconds"),
+                                                  ("cmft / texbake", "cmft_over_texbake"), ("note", "note")])]
+        parts.append("")
+    parts += ["## noise3d", "",
               _table(results["noise"]["octaves"], [("noise", "noise"), ("octaves", "octaves"),
                                                    ("ns / sample / octave", "ns_per_sample"), ("seconds", "seconds"),
                                                    ("max |f32 - f64| accumulation", "float32_vs_float64_max")]),
@@ -618,6 +806,16 @@ def summary_table(results: dict) -> str:
             elif "vs_bilinear" in row:
                 value += f" ({row['vs_bilinear']:.3g}x bilinear)"
             lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {value} |")
+    for row in results.get("ibl", {}).get("estimators", []):
+        if "default" in row["estimator"]:
+            lines.append(f"| GGX chain, {row['sky']}, adaptive (default), all rough levels | worst level rel RMS "
+                         f"{row['worst_level_rms']:.3g} | {row['seconds']:.3g} s |")
+    for row in results.get("ibl", {}).get("stages", []):
+        lines.append(f"| IBL kernels, {row['sky']}: {row['case']} | | {row['kernel_seconds']:.3g} s |")
+    for row in results.get("ibl", {}).get("process", []):
+        if row.get("seconds") is not None:
+            extra = f" (cmft {row['cmft_over_texbake']:.3g}x slower)" if "cmft_over_texbake" in row else ""
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s{extra} |")
     for row in results["noise"]["throughput"]:
         value = f"{row['msamples_per_s']:.3g} M samples/s" if "msamples_per_s" in row else f"{row['ms']:.3g} ms"
         lines.append(f"| noise3d: {row['case']} | | {value} |")
@@ -645,8 +843,8 @@ def update_readme(results: dict, readme: Path) -> None:
 def run(quick: bool = False, output=None) -> dict:
     """Run every section and write the report; returns the results."""
     results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
-    for name, section in (("cube", bench_cube), ("noise", bench_noise), ("normalmap", bench_normalmap),
-                          ("preview", bench_preview)):
+    for name, section in (("cube", bench_cube), ("ibl", bench_ibl), ("noise", bench_noise),
+                          ("normalmap", bench_normalmap), ("preview", bench_preview)):
         start = time.perf_counter()
         results[name] = section(quick)
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)

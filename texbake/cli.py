@@ -192,7 +192,7 @@ def normalmap(height, output, kernel, strength, height_range, world_size, conven
 @main.command("brdf-lut")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (rg16f) or .exr (rgba16f).")
 @click.option("--size", type=str, default=None, metavar="N", help="Width and height (default 128).")
-@click.option("--samples", type=str, default=None, metavar="N", help="GGX samples per texel (default 1024).")
+@click.option("--samples", type=str, default=None, metavar="N", help="GGX samples per texel (default 4096).")
 @click.option("--format", "format_", type=click.Choice(["rg16f", "rgba16f", "rgba32f"]), default=None,
               help="Storage format (default rg16f; EXR files get rgba16f).")
 @click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")

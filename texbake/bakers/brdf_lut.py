@@ -30,7 +30,7 @@ class BrdfLutSpec:
     size : int
         Width and height (default 128).
     samples : int
-        GGX importance samples per texel (default 1024; see the bench for the error).
+        GGX importance samples per texel (default 4096: max error 0.013 against 64k samples; see the bench).
     format : str
         ``rg16f`` (default; EXR files get ``rgba16f`` with B = 0, A = 1), ``rgba16f``
         or ``rgba32f``.
@@ -41,7 +41,7 @@ class BrdfLutSpec:
     """
 
     size: int = 128
-    samples: int = 1024
+    samples: int = 4096
     format: str = "rg16f"
     ktx_metadata: bool = False
     zstd: int = 0

@@ -200,10 +200,12 @@ def test_validation_errors_name_file_line_and_field(inputs, text, message):
 
 def test_bundled_demo_and_per_effect_scenes_validate():
     demo = load_scene(REPO / "configs" / "demo.yaml")
-    assert {e.type for e in demo.effects} == {"envmap", "lattice", "solid", "bump", "displacement"}
+    assert {e.type for e in demo.effects} == {"envmap", "ibl", "lattice", "solid", "bump", "displacement"}
     for name in ("envmap", "lattice", "solid", "bump", "displacement"):
         scene = load_scene(REPO / "configs" / f"{name}.yaml")
         assert [e.type for e in scene.effects] == [name]
+    ibl = load_scene(REPO / "configs" / "ibl.yaml")
+    assert [(e.type, e.params["diffuse"]) for e in ibl.effects] == [("ibl", "sh"), ("ibl", "cube")]
 
 
 def test_progress_redraws_only_on_a_tty_and_quiet_is_silent(inputs):

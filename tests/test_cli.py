@@ -54,10 +54,35 @@ def test_missing_input_is_one_line_exit_4(tmp_path):
     assert not out.exists()
 
 
-def test_bad_option_value_is_exit_3(tmp_path):
+def test_enumerations_are_click_choices_and_bad_values_are_usage_errors(tmp_path):
+    # a value outside an enumeration is a usage error (exit 2) naming the choices; the
+    # same value in a scene is a configuration error naming file:line and the field
     result = run("cube", "x.exr", "-o", str(tmp_path / "o.ktx2"), "--filter", "lanczos")
-    assert result.returncode == EXIT_CONFIG
-    assert "filter: expected one of nearest, bilinear, area, got 'lanczos'" in result.stderr
+    assert result.returncode == 2
+    assert "'lanczos' is not one of 'nearest', 'bilinear', 'area'" in result.stderr
+    kernel = run("normalmap", "h.png", "-o", str(tmp_path / "n.png"), "--kernel", "laplace")
+    assert kernel.returncode == 2 and "'laplace' is not one of 'central', 'sobel', 'scharr', 'prewitt'" in kernel.stderr
+    assert not (tmp_path / "n.png").exists()
+    number = run("cube", "x.exr", "-o", str(tmp_path / "o.ktx2"), "--size", "big")
+    assert number.returncode == EXIT_CONFIG
+    assert "size: expected a positive integer face size or auto, got 'big'" in number.stderr
+
+
+def test_options_come_from_the_spec_fields_with_defaults_and_metavars():
+    import dataclasses
+
+    from texbake.bakers import spec_class
+
+    for command, asset_type in (("cube", "cube"), ("noise3d", "noise3d"), ("normalmap", "normalmap"),
+                                ("brdf-lut", "brdf_lut")):
+        text = run(command, "--help").stdout
+        for spec_field in dataclasses.fields(spec_class(asset_type)):
+            if not spec_field.metadata.get("cli", True):
+                continue
+            assert "--" + spec_field.name.replace("_", "-") in text, (command, spec_field.name)
+    cube_help = " ".join(run("cube", "--help").stdout.split())
+    assert "--filter [nearest|bilinear|area] Resampling filter. [default: area]" in cube_help
+    assert "--yaw DEG" in cube_help and "--max-memory BYTES" in cube_help and "--zstd LEVEL" in cube_help
 
 
 def test_json_report_on_stdout_and_inspect(tmp_path):

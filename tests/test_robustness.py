@@ -94,8 +94,6 @@ CASES = [
     ("normal missing", lambda r, o: ["normalmap", str(r / "nope.png"), "-o", o + ".png"], EXIT_IO, r"nope\.png: input file does not exist"),
     ("normal inf", lambda r, o: ["normalmap", str(r / "inf_height.exr"), "-o", o + ".png"], EXIT_IO,
      r"inf_height\.exr: height map holds 1 NaN/Inf value\(s\), first at pixel \(x=2, y=1\)"),
-    ("normal kernel", lambda r, o: ["normalmap", str(r / "height.png"), "-o", o + ".png", "--kernel", "laplace"], EXIT_CONFIG,
-     r"kernel: expected one of central, sobel, scharr, prewitt"),
     ("inspect missing", lambda r, o: ["inspect", str(r / "nope.ktx2")], EXIT_IO, r"nope\.ktx2: input file does not exist"),
     ("bake missing scene", lambda r, o: ["bake", str(r / "nope.yaml")], EXIT_CONFIG, r"nope\.yaml: scene file does not exist"),
     ("preview nothing", lambda r, o: ["preview", "-o", o], EXIT_CONFIG, r"preview: give a scene file or at least one"),

@@ -61,7 +61,42 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Commands(click.Group):
+    """The command table; the baker commands load their Specs (and numpy) only when used.
+
+    Their options are generated from the Spec fields (:mod:`texbake.cli_bakers`), so
+    ``texbake --help`` lists them from the short help below without importing them.
+    """
+
+    LAZY = {"cube": "HDR panorama -> cube map, GGX chain, SH9, irradiance.",
+            "noise3d": "Tileable 3D Perlin/simplex noise, wood or marble.",
+            "normalmap": "Height field -> normal map (and displacement map).",
+            "brdf-lut": "The split-sum BRDF table (A, B) for F0 A + B."}
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
+
+    def get_command(self, ctx, name):
+        if name in self.LAZY and name not in self.commands:
+            from . import cli_bakers
+
+            self.add_command(getattr(cli_bakers, name.replace("-", "_")), name)
+        return super().get_command(ctx, name)
+
+    def format_commands(self, ctx, formatter):
+        rows = []
+        for name in self.list_commands(ctx):
+            if name in self.LAZY and name not in self.commands:
+                rows.append((name, self.LAZY[name]))
+            else:
+                command = self.get_command(ctx, name)
+                if command is not None and not command.hidden:
+                    rows.append((name, command.get_short_help_str(formatter.width - 6 - max(map(len, self.LAZY)))))
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="texbake")
 @click.option("--debug", is_flag=True, help="Show tracebacks for errors.")
 def main(debug: bool) -> None:
@@ -71,141 +106,6 @@ def main(debug: bool) -> None:
     2 usage error, 3 configuration error, 4 input/output error.
     """
     _State.debug = debug
-
-
-def _options_to_spec(spec_name: str, options: dict):
-    from .bakers.common import spec_from_mapping
-    from .bakers import spec_class
-
-    return spec_from_mapping(spec_class(spec_name), options)
-
-
-@main.command()
-@click.argument("input", type=click.Path(dir_okay=True, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (cube, mips) or .exr (envmap=cube).")
-@click.option("--size", type=str, default=None, help="Face size N (default: power of two nearest W/pi).")
-@click.option("--filter", "filter_", type=str, default=None, help="nearest | bilinear | area (default area).")
-@click.option("--latlong", type=str, default=None, help="Lat-long preset: openexr (default) | gltf | cmft.")
-@click.option("--yaw", type=str, default=None, help="Turn the environment about +Y by DEG degrees.")
-@click.option("--mips/--no-mips", default=None, help="Full seamless mip chain (KTX2 only; default on).")
-@click.option("--format", "format_", type=str, default=None, help="rgba16f (default) | rgba32f | rgb9e5 | b10g11r11.")
-@click.option("--overflow", type=str, default=None, help="clamp (default, counted) | error for out-of-range values.")
-@click.option("--nonfinite", type=str, default=None, help="error (default) | zero for NaN/Inf input pixels.")
-@click.option("--allow-aspect", is_flag=True, default=None, help="Accept a panorama that is not 2:1.")
-@click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
-@click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
-@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
-@click.option("--specular", type=click.Choice(["none", "ggx"]), default=None,
-              help="ggx: level l holds the GGX-prefiltered radiance for roughness l/(levels-1) (default none).")
-@click.option("--min-face", type=str, default=None, metavar="N", help="Smallest face of the GGX chain (default 16).")
-@click.option("--estimator", type=click.Choice(["adaptive", "sampled"]), default=None,
-              help="GGX estimator: adaptive convolution (default) or filtered importance sampling.")
-@click.option("--samples", type=str, default=None, metavar="N", help="Samples per texel of --estimator sampled (default 1024).")
-@click.option("--sh", type=click.Path(), default=None, help="Also write SH9 radiance and irradiance coefficients (.json).")
-@click.option("--irradiance", type=click.Path(), default=None, help="Also write the irradiance / pi cube (.ktx2).")
-@click.option("--irradiance-size", type=str, default=None, metavar="N", help="Face size of --irradiance (default 32).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
-@_guarded
-def cube(input, output, size, filter_, latlong, yaw, mips, format_, overflow, nonfinite, allow_aspect, max_memory,
-         ktx_metadata, zstd, specular, min_face, estimator, samples, sh, irradiance, irradiance_size, as_json):
-    """Equirectangular HDR panorama INPUT -> cube map (and its image-based-lighting set)."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("cube", dict(input=input, size=size, filter=filter_, latlong=latlong, yaw=yaw, mips=mips,
-                                         format=format_, overflow=overflow, nonfinite=nonfinite,
-                                         allow_aspect=allow_aspect, max_memory=max_memory, ktx_metadata=ktx_metadata,
-                                         zstd=zstd, specular=specular, min_face=min_face, estimator=estimator,
-                                         samples=samples, sh=sh, irradiance=irradiance,
-                                         irradiance_size=irradiance_size))
-    _emit(run_asset("cube", spec, output), as_json)
-
-
-@main.command()
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (3D texture) or .exr (slice stack).")
-@click.option("--noise", type=str, default=None, help="perlin (default) | simplex.")
-@click.option("--size", type=str, default=None, help="N or X,Y,Z voxels (default 64).")
-@click.option("--period", type=str, default=None, help="Lattice cells per tile, P or PX,PY,PZ (default 4).")
-@click.option("--fractal", type=str, default=None, help="none | fbm (default) | turbulence | ridged.")
-@click.option("--octaves", type=str, default=None, help="Octave count (default 4).")
-@click.option("--lacunarity", type=str, default=None, help="Integer frequency ratio between octaves (default 2).")
-@click.option("--gain", type=str, default=None, help="Amplitude ratio between octaves (default 0.5).")
-@click.option("--seed", type=str, default=None, help="Any 64-bit integer (default 0).")
-@click.option("--offset", type=str, default=None, help="Integer lattice offset X,Y,Z (default 0,0,0).")
-@click.option("--material", type=str, default=None, help="raw (default) | wood | marble.")
-@click.option("--format", "format_", type=str, default=None, help="r8|r16|r16f|r32f|rgba8|rgba8-srgb|rgba16f.")
-@click.option("--mips/--no-mips", default=None, help="Wrap-around 3D mip chain (KTX2 only; default off).")
-@click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
-@click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2.")
-@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
-@_guarded
-def noise3d(output, noise, size, period, fractal, octaves, lacunarity, gain, seed, offset, material, format_, mips,
-            max_memory, ktx_metadata, zstd, as_json):
-    """Tileable 3D Perlin/simplex noise volume, or wood/marble built from it."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("noise3d", dict(noise=noise, size=size, period=period, fractal=fractal, octaves=octaves,
-                                            lacunarity=lacunarity, gain=gain, seed=seed, offset=offset,
-                                            material=material, format=format_, mips=mips, max_memory=max_memory,
-                                            ktx_metadata=ktx_metadata, zstd=zstd))
-    _emit(run_asset("noise3d", spec, output), as_json)
-
-
-@main.command()
-@click.argument("height", type=click.Path(dir_okay=True, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .png (8/16-bit), .exr or .ktx2.")
-@click.option("--kernel", type=str, default=None, help="central | sobel (default) | scharr | prewitt.")
-@click.option("--strength", type=str, default=None, help="Height units per texel (default 1).")
-@click.option("--height-range", type=str, default=None, help="World units of height value 1.0 (with --world-size).")
-@click.option("--world-size", type=str, default=None, help="World units the texture spans (with --height-range).")
-@click.option("--convention", type=str, default=None, help="opengl (default, +Y up) | directx (+Y down).")
-@click.option("--wrap/--clamp", default=None, help="Tileable borders (default) or clamped.")
-@click.option("--invert", is_flag=True, default=None, help="The input is depth, not height.")
-@click.option("--format", "format_", type=str, default=None, help="rgba8 (default) | rgba16 | rgba16f | rgba32f | rg8 | rg16f.")
-@click.option("--mips/--no-mips", default=None, help="Renormalised mip chain (KTX2 only; default off).")
-@click.option("--mip-length-alpha", is_flag=True, default=None, help="Keep |average normal| in alpha (Toksvig).")
-@click.option("--displacement", "displacement_out", type=click.Path(), default=None, help="Also write the displacement map here.")
-@click.option("--midlevel", type=str, default=None, help="Height that does not move (default 0.5).")
-@click.option("--scale", type=str, default=None, help="Displacement scale (default 1).")
-@click.option("--disp-format", type=str, default=None, help="r16f (default) | r32f | r16.")
-@click.option("--overflow", type=str, default=None, help="clamp (default) | error for displacement beyond the format's range.")
-@click.option("--max-memory", type=str, default=None, help="Memory budget, e.g. 8G (default).")
-@click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2.")
-@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
-@_guarded
-def normalmap(height, output, kernel, strength, height_range, world_size, convention, wrap, invert, format_, mips,
-              mip_length_alpha, displacement_out, midlevel, scale, disp_format, overflow, max_memory, ktx_metadata, zstd,
-              as_json):
-    """Height field HEIGHT -> tangent-space normal map (and displacement map)."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("normalmap", dict(input=height, kernel=kernel, strength=strength,
-                                              height_range=height_range, world_size=world_size,
-                                              convention=convention, wrap=wrap, invert=invert, format=format_,
-                                              mips=mips, mip_length_alpha=mip_length_alpha, midlevel=midlevel,
-                                              scale=scale, disp_format=disp_format, overflow=overflow,
-                                              max_memory=max_memory, ktx_metadata=ktx_metadata, zstd=zstd))
-    _emit(run_asset("normalmap", spec, output, displacement_output=displacement_out), as_json)
-
-
-@main.command("brdf-lut")
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (rg16f) or .exr (rgba16f).")
-@click.option("--size", type=str, default=None, metavar="N", help="Width and height (default 128).")
-@click.option("--samples", type=str, default=None, metavar="N", help="GGX samples per texel (default 4096).")
-@click.option("--format", "format_", type=click.Choice(["rg16f", "rgba16f", "rgba32f"]), default=None,
-              help="Storage format (default rg16f; EXR files get rgba16f).")
-@click.option("--ktx-metadata", is_flag=True, default=None, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
-@click.option("--zstd", type=str, default=None, help="Zstandard supercompression level for KTX2 (1-22; default none).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
-@_guarded
-def brdf_lut(output, size, samples, format_, ktx_metadata, zstd, as_json):
-    """The split-sum BRDF table: (A, B) at (NdotV, roughness), for F0 A + B."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("brdf_lut", dict(size=size, samples=samples, format=format_, ktx_metadata=ktx_metadata,
-                                             zstd=zstd))
-    _emit(run_asset("brdf_lut", spec, output), as_json)
 
 
 @main.command()

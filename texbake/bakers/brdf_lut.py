@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..texture import Texture
-from .common import check_zstd
+from .common import check_zstd, option
 
 LUT_FORMATS = ("rg16f", "rgba16f", "rgba32f")
 MAX_LUT_SIZE = 4096
@@ -40,11 +40,11 @@ class BrdfLutSpec:
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
-    size: int = 128
-    samples: int = 4096
-    format: str = "rg16f"
-    ktx_metadata: bool = False
-    zstd: int = 0
+    size: int = option(128, help="Width and height.", metavar="N")
+    samples: int = option(4096, help="GGX samples per texel.", metavar="N")
+    format: str = option("rg16f", help="Storage format (EXR files get rgba16f for rg16f).", choices=LUT_FORMATS)
+    ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+    zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
 
     def validate(self) -> "BrdfLutSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""

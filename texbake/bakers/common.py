@@ -15,6 +15,44 @@ import numpy as np
 
 from ..errors import ConfigError
 
+
+def option(default=dataclasses.MISSING, *, help: str, metavar: str | None = None, choices=None, cli: bool = True,
+           path: bool = False, default_text: str | None = None, default_factory=dataclasses.MISSING):
+    """A Spec field with what the CLI, ``--help`` and the docs say about it.
+
+    One declaration gives the YAML key, the CLI flag (``--`` + the name with ``-``
+    for ``_``), the Python API keyword and the default, so they cannot drift.
+
+    Parameters
+    ----------
+    default : object
+        The default value.
+    help : str
+        One line for ``--help``.
+    metavar : str, optional
+        Placeholder for the value in ``--help`` (``N``, ``DEG``, ``BYTES``).
+    choices : tuple of str, optional
+        The allowed values (a ``click.Choice`` on the command line).
+    cli : bool
+        False for YAML-only fields (lists and mappings).
+    path : bool
+        The value is a file name.
+    default_text : str, optional
+        How ``--help`` shows the default, when ``repr`` would not say it well.
+    default_factory : callable, optional
+        For mutable defaults.
+
+    Returns
+    -------
+    dataclasses.Field
+    """
+    metadata = {"help": help, "metavar": metavar, "choices": choices, "cli": cli, "path": path,
+                "default_text": default_text}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
 def parse_triple(value, field: str, kind=int):
     """Parse ``N`` or ``X,Y,Z`` (string, number or sequence) into three values.
 

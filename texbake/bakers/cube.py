@@ -16,7 +16,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_zstd, check_memory, first_nonfinite, parse_memory
+from .common import check_zstd, check_memory, first_nonfinite, option, parse_memory
 
 CUBE_FILTERS = ("nearest", "bilinear", "area")
 CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
@@ -79,26 +79,31 @@ class CubeSpec:
         Face size of the irradiance cube (default 32).
     """
 
-    input: str = ""
-    size: object = "auto"
-    filter: str = "area"
-    latlong: str = "openexr"
-    yaw: float = 0.0
-    mips: bool = True
-    format: str = "rgba16f"
-    overflow: str = "clamp"
-    nonfinite: str = "error"
-    allow_aspect: bool = False
-    max_memory: str = "8G"
-    ktx_metadata: bool = False
-    zstd: int = 0
-    specular: str = "none"
-    min_face: int = 16
-    estimator: str = "adaptive"
-    samples: int = 1024
-    sh: str = ""
-    irradiance: str = ""
-    irradiance_size: int = 32
+    input: str = option("", help="Panorama file (any format OpenImageIO reads).", cli=False)
+    size: object = option("auto", help="Face size N, or auto: the power of two nearest W/pi.", metavar="N|auto")
+    filter: str = option("area", help="Resampling filter.", choices=CUBE_FILTERS)
+    latlong: str = option("openexr", help="Lat-long preset of the panorama.", choices=conventions.LATLONG_PRESETS)
+    yaw: float = option(0.0, help="Turn the environment about +Y by DEG degrees.", metavar="DEG")
+    mips: bool = option(True, help="Full seamless mip chain (KTX2 only).")
+    format: str = option("rgba16f", help="Storage format.", choices=CUBE_FORMATS)
+    overflow: str = option("clamp", help="Values beyond the format: clamp (counted) or error.", choices=OVERFLOW_POLICIES)
+    nonfinite: str = option("error", help="NaN/Inf input pixels: error, or zero to replace them.",
+                            choices=NONFINITE_POLICIES)
+    allow_aspect: bool = option(False, help="Accept a panorama that is not 2:1.")
+    max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
+    ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+    zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
+    specular: str = option("none", help="ggx: level l holds the GGX-prefiltered radiance for roughness l/(levels-1).",
+                           choices=SPECULAR_MODELS)
+    min_face: int = option(16, help="Smallest face of the GGX chain.", metavar="N")
+    estimator: str = option("adaptive", help="GGX estimator: adaptive convolution, or filtered importance sampling.",
+                            choices=SPECULAR_ESTIMATORS)
+    samples: int = option(1024, help="Samples per texel of --estimator sampled.", metavar="N")
+    sh: str = option("", help="Also write SH9 radiance and irradiance coefficients to this .json file.", path=True,
+                     default_text="none")
+    irradiance: str = option("", help="Also write the irradiance / pi cube to this .ktx2 file.", path=True,
+                             default_text="none")
+    irradiance_size: int = option(32, help="Face size of the irradiance cube.", metavar="N")
 
     def validate(self) -> "CubeSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""

@@ -25,7 +25,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError
 from ..texture import Texture
-from .common import check_zstd, check_memory, parse_memory, parse_triple
+from .common import check_zstd, check_memory, option, parse_memory, parse_triple
 
 NOISE_KINDS = ("perlin", "simplex")
 NOISE_FRACTALS = ("none", "fbm", "turbulence", "ridged")
@@ -81,25 +81,28 @@ class Noise3DSpec:
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
-    noise: str = "perlin"
-    size: object = 64
-    period: object = 4
-    fractal: str = "fbm"
-    octaves: int = 4
-    lacunarity: int = 2
-    gain: float = 0.5
-    seed: int = 0
-    offset: object = 0
-    material: str = "raw"
-    format: str = ""
-    mips: bool = False
-    ramp: object = None
-    rings: float = 6.0
-    stripes: object = field(default_factory=lambda: [2, 1, 0])
-    distortion: float = 0.0
-    max_memory: str = "8G"
-    ktx_metadata: bool = False
-    zstd: int = 0
+    noise: str = option("perlin", help="Noise basis.", choices=NOISE_KINDS)
+    size: object = option(64, help="Voxels: N or X,Y,Z.", metavar="N|X,Y,Z")
+    period: object = option(4, help="Lattice cells per tile: P or PX,PY,PZ.", metavar="P|X,Y,Z")
+    fractal: str = option("fbm", help="Octave sum.", choices=NOISE_FRACTALS)
+    octaves: int = option(4, help="Octave count.", metavar="N")
+    lacunarity: int = option(2, help="Integer frequency ratio between octaves.", metavar="N")
+    gain: float = option(0.5, help="Amplitude ratio between octaves.", metavar="X")
+    seed: int = option(0, help="Any 64-bit integer.", metavar="N")
+    offset: object = option(0, help="Integer lattice offset X,Y,Z.", metavar="X,Y,Z")
+    material: str = option("raw", help="raw noise, or a solid texture built from it.", choices=MATERIALS)
+    format: str = option("", help="Storage format.", choices=NOISE_FORMATS,
+                         default_text="r8 for raw, rgba8-srgb for materials")
+    mips: bool = option(False, help="Wrap-around 3D mip chain (KTX2 only).")
+    ramp: object = option(None, help="Colour ramp [[position, [r, g, b]], ...] in linear RGB.", cli=False)
+    rings: float = option(6.0, help="Wood: rings from the axis to the tile edge.", metavar="X")
+    stripes: object = option(help="Marble: integer wave vector, cycles per tile.", cli=False,
+                             default_factory=lambda: [2, 1, 0])
+    distortion: float = option(0.0, help="Noise amplitude inside the material's phase (0 = material default).",
+                               metavar="X")
+    max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
+    ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+    zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
 
     def validate(self) -> "Noise3DSpec":
         """Check and normalise every field; ConfigError ``field: ...`` on the first bad one."""

@@ -32,7 +32,7 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_zstd, check_memory, first_nonfinite, parse_memory
+from .common import check_zstd, check_memory, first_nonfinite, option, parse_memory
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -82,24 +82,28 @@ class NormalMapSpec:
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
     """
 
-    input: str = ""
-    kernel: str = "sobel"
-    strength: float = 1.0
-    height_range: float = 0.0
-    world_size: float = 0.0
-    convention: str = "opengl"
-    wrap: bool = True
-    invert: bool = False
-    format: str = "rgba8"
-    mips: bool = False
-    mip_length_alpha: bool = False
-    midlevel: float = 0.5
-    scale: float = 1.0
-    disp_format: str = "r16f"
-    overflow: str = "clamp"
-    max_memory: str = "8G"
-    ktx_metadata: bool = False
-    zstd: int = 0
+    input: str = option("", help="Height image.", cli=False)
+    kernel: str = option("sobel", help="Gradient kernel.", choices=NORMAL_KERNELS)
+    strength: float = option(1.0, help="Height units per texel (ignored when world units are given).", metavar="X")
+    height_range: float = option(0.0, help="World units of height value 1.0 (with --world-size).", metavar="X",
+                                 default_text="unset")
+    world_size: float = option(0.0, help="World units the texture spans (with --height-range).", metavar="X",
+                               default_text="unset")
+    convention: str = option("opengl", help="Normal-map frame: opengl (+Y up the image) or directx (+Y down).",
+                             choices=tuple(conventions.NORMAL_CONVENTIONS))
+    wrap: bool = option(True, help="Tileable borders (off: clamped).")
+    invert: bool = option(False, help="The input is depth, not height.")
+    format: str = option("rgba8", help="Normal map storage format.", choices=NORMAL_FORMATS)
+    mips: bool = option(False, help="Renormalised mip chain (KTX2 only).")
+    mip_length_alpha: bool = option(False, help="Keep |average normal| in alpha (Toksvig).")
+    midlevel: float = option(0.5, help="Height that does not move.", metavar="X")
+    scale: float = option(1.0, help="Displacement scale.", metavar="X")
+    disp_format: str = option("r16f", help="Displacement storage format.", choices=DISP_FORMATS)
+    overflow: str = option("clamp", help="Displacement beyond the format's range: clamp (counted) or error.",
+                           choices=("clamp", "error"))
+    max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
+    ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
+    zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
 
     def validate(self) -> "NormalMapSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""

@@ -218,13 +218,15 @@ def _fail(path, line, message):
     raise ConfigError(f"{path}:{line}: {message}")
 
 
-def load_scene(path) -> Scene:
+def load_scene(path, base=None) -> Scene:
     """Load and validate a scene file.
 
     Parameters
     ----------
     path : str or os.PathLike
         The YAML file.
+    base : path-like, optional
+        Folder that relative paths resolve against (default: the file's folder).
 
     Returns
     -------
@@ -248,7 +250,7 @@ def load_scene(path) -> Scene:
     for required in ("output", "assets", "effects"):
         if required not in root.value:
             _fail(path, root.line, f"{required}: missing required key")
-    base = path.parent
+    base = Path(base) if base is not None else path.parent
 
     def resolve(value) -> Path:
         return Path(os.path.normpath(base / value))

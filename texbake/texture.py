@@ -81,6 +81,9 @@ class Texture:
     allow_nonfinite : bool
         Permit NaN/Inf in the levels.  Off by default: no NaN or Inf reaches an
         output unless the user asked for it.
+    storage : str, optional
+        The storage format the baker chose (what ``texbake.write`` uses by default);
+        not written into files.
 
     Raises
     ------
@@ -95,6 +98,7 @@ class Texture:
     colorspace: str = "linear"
     metadata: dict = field(default_factory=dict)
     allow_nonfinite: bool = False
+    storage: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -126,6 +130,52 @@ class Texture:
             if not self.allow_nonfinite and not np.isfinite(level).all():
                 count = int((~np.isfinite(level)).sum())
                 raise BakeError(f"mip level {index} holds {count} NaN/Inf values")
+
+    def __repr__(self) -> str:
+        width, height, depth = self.extent
+        size = f"{width}x{height}x{depth}" if self.kind == "volume" else f"{width}x{height}"
+        return (f"Texture(kind={self.kind!r}, size={size}, levels={len(self.levels)}, channels={self.channels}, "
+                f"semantic={self.semantic!r}, colorspace={self.colorspace!r})")
+
+    def to_numpy(self, level: int = 0) -> np.ndarray:
+        """A copy of one mip level as float32, in the layout of the module docstring.
+
+        Parameters
+        ----------
+        level : int
+            Mip level (0 is the largest).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return self.levels[level].copy()
+
+    @classmethod
+    def from_numpy(cls, levels, kind: str | None = None, semantic: str = "color", colorspace: str = "linear",
+                   metadata: dict | None = None) -> "Texture":
+        """A Texture from one array or a list of mip levels (validated like any other).
+
+        Parameters
+        ----------
+        levels : numpy.ndarray or list of numpy.ndarray
+            Level 0, or all levels, shaped as the module docstring says.
+        kind : {'2d', 'cube', 'volume'}, optional
+            Default: ``2d`` for 3-D arrays, ``cube`` for ``(6, N, N, C)``, else ``volume``.
+        semantic, colorspace, metadata
+            As the constructor.
+
+        Returns
+        -------
+        Texture
+        """
+        if isinstance(levels, np.ndarray):
+            levels = [levels]
+        base = np.asarray(levels[0])
+        if kind is None:
+            kind = "2d" if base.ndim == 3 else ("cube" if base.ndim == 4 and base.shape[0] == 6
+                                                and base.shape[1] == base.shape[2] else "volume")
+        return cls(kind, list(levels), semantic=semantic, colorspace=colorspace, metadata=dict(metadata or {}))
 
     @property
     def channels(self) -> int:

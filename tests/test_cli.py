@@ -121,3 +121,37 @@ def test_zstd_option_writes_supercompressed_ktx2_with_identical_pixels(tmp_path)
     assert all(np.array_equal(x, y) for x, y in zip(a.levels, b.levels))
     bad = run("noise3d", "-o", str(tmp_path / "c.ktx2"), "--zstd", "40")
     assert bad.returncode == EXIT_CONFIG and "zstd: expected a Zstandard level from 1 to 22" in bad.stderr
+
+
+def _run_on_a_terminal(argv, env):
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    process = subprocess.Popen([sys.executable, "-m", "texbake.cli", *argv], stdin=slave, stdout=slave, stderr=slave,
+                               env=env)
+    process.wait()
+    os.close(slave)
+    output = b""
+    try:
+        while chunk := os.read(master, 4096):
+            output += chunk
+    except OSError:
+        pass
+    os.close(master)
+    return process.returncode, output.decode()
+
+
+def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
+    import os
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    argv = ["brdf-lut", "-o", str(tmp_path / "lut.ktx2"), "--size", "4", "--samples", "4"]
+    code, first = _run_on_a_terminal(argv, env)
+    assert code == 0
+    assert "texbake: compiling kernels for first use, about 2 s (cached for later runs)" in first
+    code, second = _run_on_a_terminal(argv, env)
+    assert code == 0 and "compiling kernels" not in second
+    piped = subprocess.run([sys.executable, "-m", "texbake.cli", *argv], capture_output=True, text=True,
+                           env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "other")))
+    assert piped.returncode == 0 and "compiling kernels" not in piped.stderr

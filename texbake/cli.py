@@ -61,6 +61,17 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
+def announce_compile(modules) -> None:
+    """On a terminal, say before a first-run compile that it is coming and about how long."""
+    if not sys.stderr.isatty():
+        return
+    from .kernels import first_use_notice
+
+    notice = first_use_notice(modules)
+    if notice:
+        click.echo(notice, err=True)
+
+
 class _Commands(click.Group):
     """The command table; the baker commands load their Specs (and numpy) only when used.
 
@@ -157,6 +168,10 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
         else:
             click.echo(line, err=True)
 
+    if not dry_run:
+        from .kernels import asset_kernels
+
+        announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
     manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
                                 progress=progress, wait=not no_wait, notify=lambda line: click.echo(line, err=True))
     if dry_run:

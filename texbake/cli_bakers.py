@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import click
 
-from .cli import _emit, _guarded
+from .cli import _emit, _guarded, announce_compile
 
 
 def spec_options(asset_type: str):
@@ -80,6 +80,9 @@ def cube(input, output, as_json, **options):
     from .pipeline import run_asset
 
     spec = _options_to_spec("cube", dict(options, input=input))
+    from .kernels import asset_kernels
+
+    announce_compile(asset_kernels("cube", spec))
     _emit(run_asset("cube", spec, output), as_json)
 
 
@@ -93,6 +96,9 @@ def noise3d(output, as_json, **options):
     from .pipeline import run_asset
 
     spec = _options_to_spec("noise3d", options)
+    from .kernels import asset_kernels
+
+    announce_compile(asset_kernels("noise3d", spec))
     _emit(run_asset("noise3d", spec, output), as_json)
 
 
@@ -109,6 +115,9 @@ def normalmap(height, output, displacement_out, as_json, **options):
     from .pipeline import run_asset
 
     spec = _options_to_spec("normalmap", dict(options, input=height))
+    from .kernels import asset_kernels
+
+    announce_compile(asset_kernels("normalmap", spec))
     _emit(run_asset("normalmap", spec, output, displacement_output=displacement_out), as_json)
 
 
@@ -122,4 +131,7 @@ def brdf_lut(output, as_json, **options):
     from .pipeline import run_asset
 
     spec = _options_to_spec("brdf_lut", options)
+    from .kernels import asset_kernels
+
+    announce_compile(asset_kernels("brdf_lut", spec))
     _emit(run_asset("brdf_lut", spec, output), as_json)

@@ -11,3 +11,71 @@ os.environ.setdefault(
     "NUMBA_CACHE_DIR",
     os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "texbake", "numba"),
 )
+
+
+#: Rough first-run compile time per kernel module on a 2-core machine (seconds).
+COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3}
+#: The kernel modules each asset type compiles.
+ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
+                 "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
+
+
+def asset_kernels(asset_type: str, spec=None) -> tuple:
+    """Kernel modules a bake of ``asset_type`` (with ``spec``'s stages) runs."""
+    modules = ASSET_KERNELS.get(asset_type, ())
+    if asset_type == "cube" and spec is not None and (spec.specular != "none" or spec.sh or spec.irradiance):
+        modules = modules + ("ggx",)
+    return modules
+
+
+def _probe():
+    """Stands in for a kernel when asking numba's cache locators where a module's cache is."""
+
+
+def cold_modules(names) -> list:
+    """The kernel modules among ``names`` whose compiled code is not in numba's cache.
+
+    A module is warm when its cache folder holds an index written after the source
+    was last changed (numba recompiles when the source's stamp differs).
+
+    Parameters
+    ----------
+    names : iterable of str
+        Module names in this package (``resample``, ``ggx``, ...).
+
+    Returns
+    -------
+    list of str
+    """
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent
+    cold = []
+    for name in names:
+        source = folder / f"{name}.py"
+        try:
+            from numba.core import caching
+
+            locator = None
+            for kind in ("UserProvidedCacheLocator", "_UserProvidedCacheLocator", "InTreeCacheLocator",
+                         "_InTreeCacheLocator"):
+                if hasattr(caching, kind):
+                    locator = getattr(caching, kind).from_function(_probe, str(source))
+                    if locator is not None:
+                        break
+            cache = Path(locator.get_cache_path())
+        except Exception:  # numba's layout changed: say nothing rather than guess
+            continue
+        stamp = source.stat().st_mtime
+        if not any(index.stat().st_mtime >= stamp for index in cache.glob(f"{name}.*.nbi")):
+            cold.append(name)
+    return cold
+
+
+def first_use_notice(names) -> str | None:
+    """One line announcing a first-run compile of ``names``, or None when all are cached."""
+    cold = cold_modules(names)
+    if not cold:
+        return None
+    seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)
+    return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

@@ -160,6 +160,33 @@ def test_one_failing_asset_does_not_stop_the_others(inputs):
     assert "asset sky:" in result.stderr
 
 
+def test_a_missing_input_is_exit_4_in_a_scene_as_on_the_command_line(inputs):
+    from texbake.errors import InputError
+
+    scene = write_scene(inputs, "output: out\nassets:\n  a: {type: cube, input: nope.exr}\neffects: []\n")
+    with pytest.raises(InputError, match=r"scene\.yaml:3: assets\.a\.input: file .*nope\.exr does not exist"):
+        load_scene(scene)
+    result = bake(scene)
+    assert result.returncode == 4 and result.stderr.count("\n") == 1
+    cli = subprocess.run([sys.executable, "-m", "texbake.cli", "cube", str(inputs / "nope.exr"), "-o",
+                          str(inputs / "c.ktx2")], capture_output=True, text=True)
+    assert cli.returncode == 4
+
+
+def test_scene_errors_name_the_yaml_key_as_well_as_the_flag(inputs):
+    import OpenEXR
+
+    pano = np.ones((16, 32, 3), np.float32)
+    pano[3, 4] = np.nan
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": pano}).write(str(inputs / "nan.exr"))
+    scene = write_scene(inputs, "output: out\nassets:\n  a: {type: cube, input: nan.exr, size: 4}\n"
+                                "effects:\n  - {type: envmap, cube: a}\n")
+    result = bake(scene)
+    assert result.returncode == 1
+    assert "set nonfinite to zero (--nonfinite zero)" in result.stderr + result.stdout
+
+
 @pytest.mark.parametrize(
     "text,message",
     [
@@ -180,8 +207,6 @@ def test_one_failing_asset_does_not_stop_the_others(inputs):
          r"scene\.yaml:5: effects\[0\]\.cube: no asset named 'b'"),
         ("output: out\nassets:\n  a: {type: noise3d}\neffects:\n  - {type: envmap, cube: a}\n",
          r"scene\.yaml:5: effects\[0\]\.cube: asset 'a' is a noise3d, expected a cube"),
-        ("output: out\nassets:\n  a: {type: cube, input: nope.exr}\neffects: []\n",
-         r"scene\.yaml:3: assets\.a\.input: file .*nope\.exr does not exist"),
         ("output: out\nassets: {}\neffects:\n  - {type: lattice, bar: [0.5, 2]}\n",
          r"scene\.yaml:4: effects\[0\]\.bar: expected a number from 0\.01 to 1\.0, got 2"),
         ("output: out\nassets: {}\neffects:\n  - {type: glow}\n", r"scene\.yaml:4: effects\[0\]\.type: expected one of"),
@@ -310,3 +335,23 @@ def test_ibl_output_names_stay_inside_the_output_folder(inputs):
     scene = write_scene(inputs, IBL % (", sh: out/sky.ktx2", "  - {type: ibl, cube: sky, lut: lut}"))
     with pytest.raises(ConfigError, match="expected a .json file name"):
         load_scene(scene)
+
+
+def test_verbose_says_why_each_asset_bakes_and_which_folders_it_creates(inputs):
+    text = "output: out/deep\nassets:\n  sky: {type: cube, input: sky.exr, size: %d}\neffects:\n  - {type: envmap, cube: sky}\n"
+    scene = write_scene(inputs, text % 8)
+    first = bake(scene, "-v")
+    assert first.returncode == 0, first.stderr
+    assert f"creating output folder {inputs / 'out' / 'deep'}" in first.stderr
+    assert "sky bakes: not baked before" in first.stderr
+    scene = write_scene(inputs, text % 16)
+    assert "sky bakes: setting size: 8 -> 16" in bake(scene, "-v").stderr
+    import OpenEXR
+
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": np.full((16, 32, 3), 0.3, np.float32)}).write(str(inputs / "sky.exr"))
+    assert "sky bakes: input sky.exr changed" in bake(scene, "-v").stderr
+    (inputs / "out" / "deep" / "sky.ktx2").unlink()
+    assert "sky bakes: output sky.ktx2 is missing" in bake(scene, "-v").stderr
+    quiet = bake(scene)
+    assert "bakes:" not in quiet.stderr

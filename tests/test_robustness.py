@@ -81,7 +81,7 @@ CASES = [
     ("size negative", lambda r, o: ["cube", str(r / "pano.exr"), "-o", o, "--size", "-8"], EXIT_CONFIG, r"size: expected a positive integer"),
     ("size non-integer", lambda r, o: ["cube", str(r / "pano.exr"), "-o", o, "--size", "2.5"], EXIT_CONFIG, r"size: expected a positive integer"),
     ("size over budget", lambda r, o: ["cube", str(r / "pano.exr"), "-o", o, "--size", "16000"], EXIT_CONFIG,
-     r"size: a 16000x16000 cube .* needs about \d+\.\d+ GiB, above the memory budget of 8\.00 GiB; raise --max-memory"),
+     r"size: a 16000x16000 cube .* needs about \d+\.\d+ GiB, above the memory budget of 8\.00 GiB; raise max_memory \(--max-memory\)"),
     ("output is input", lambda r, o: ["cube", str(r / "pano.exr"), "-o", str(r / "pano.exr")], EXIT_CONFIG,
      r"pano\.exr: output path is the input file"),
     ("output dir not writable", lambda r, o: ["cube", str(r / "pano.exr"), "-o", str(r / "not_a_dir" / "c.ktx2")],

@@ -48,6 +48,12 @@ def _guarded(func):
         except KeyboardInterrupt:
             click.echo("texbake: interrupted; outputs already written are kept, nothing half-written", err=True)
             sys.exit(130)
+        except BrokenPipeError:
+            # the reader of stdout went away (``| head``): not an error of texbake's
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(0)
         except Exception as exc:  # every failure becomes one line and an exit code
             _fail(exc)
 
@@ -173,7 +179,8 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
 
         announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
     manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
-                                progress=progress, wait=not no_wait, notify=lambda line: click.echo(line, err=True))
+                                progress=progress, wait=not no_wait, notify=lambda line: click.echo(line, err=True),
+                                explain=(lambda line: click.echo(line, err=True)) if verbose else None)
     if dry_run:
         if as_json:
             click.echo(json.dumps(manifest, indent=2, sort_keys=True))

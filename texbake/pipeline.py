@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -20,6 +21,12 @@ def _stats_dict(stats) -> dict:
     return {"clamped": stats.clamped, "negative_clamped": stats.negative}
 
 
+def _clamp_text(stats) -> str:
+    """The summary's count of values the format could not hold, negatives included."""
+    text = f"clamped {stats.clamped}"
+    return text + f" and {stats.negative} negative" if stats.negative else text
+
+
 def run_cube(spec, output, timer) -> dict:
     """Read a panorama, bake a cube map (and its IBL stages), write the outputs; return the report."""
     import numpy as np
@@ -30,9 +37,7 @@ def run_cube(spec, output, timer) -> dict:
     from .formats.image import read_image
     from .bakers.common import parse_memory
 
-    container = container_of(output)
-    if container not in ("ktx2", "exr"):
-        raise ConfigError(f"{output}: cube maps are written as .ktx2 or .exr")
+    container = container_of(output, ("ktx2", "exr"))
     if spec.specular != "none" and container != "ktx2":
         raise ConfigError(f"{output}: a GGX chain has several levels; write it as .ktx2 (EXR cube maps hold one)")
     prepare_output(output, [spec.input])
@@ -89,7 +94,7 @@ def run_cube(spec, output, timer) -> dict:
         "input": {"file": str(spec.input), "width": info["width"], "height": info["height"], "bits": info["bits"]},
         "counts": dict(counts, **_stats_dict(stats)),
         "summary": f"cube {size}x{size} x6, {len(texture.levels)} level(s){specular}, {spec.filter}, {spec.latlong}, "
-                   f"{spec.format}, clamped {stats.clamped}, non-finite {counts['nonfinite']}",
+                   f"{spec.format}, {_clamp_text(stats)}, non-finite {counts['nonfinite']}",
     })
 
 
@@ -99,20 +104,23 @@ def run_noise3d(spec, output, timer) -> dict:
     from .formats import container_of, write_texture
     from .formats.atomic import prepare_output
 
-    if container_of(output) not in ("ktx2", "exr"):
-        raise ConfigError(f"{output}: volumes are written as .ktx2 or .exr")
+    container = container_of(output, ("ktx2", "exr"))
+    if spec.mips and container != "ktx2":
+        raise ConfigError(f"{output}: mips: an EXR slice stack holds one level; write .ktx2 for a mip chain")
     prepare_output(output)
+    fmt = noise3d.output_format(spec, container)
+    # the stored values depend on the format (UNORM formats are normalised): fix it first
+    spec = dataclasses.replace(spec, format=fmt)
     with timer.stage("bake"):
         texture, facts = noise3d.bake(spec)
     with timer.stage("write"):
-        stats = write_texture(texture, output, noise3d.output_format(spec), ktx_metadata=spec.ktx_metadata,
-                              zstd_level=spec.zstd)
+        stats = write_texture(texture, output, fmt, ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
     width, height, depth = texture.extent
     return dict(
         facts,
         size=[width, height, depth],
         levels=len(texture.levels),
-        format=noise3d.output_format(spec),
+        format=fmt,
         counts=_stats_dict(stats),
         summary=f"noise3d {width}x{height}x{depth} {spec.noise} {spec.fractal} {spec.material}, "
                 f"{len(texture.levels)} level(s), range [{facts['min']:.4f}, {facts['max']:.4f}]",
@@ -127,11 +135,12 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
     from .formats.image import read_image
     from .bakers.common import parse_memory
 
-    container_of(output)
+    if spec.mips and container_of(output) != "ktx2":
+        raise ConfigError(f"{output}: mips: PNG, TIFF and EXR outputs hold one level; write .ktx2 for a mip chain")
     prepare_output(output, [spec.input])
     if displacement_output:
         if container_of(displacement_output) == "image" and spec.disp_format != "r16":
-            raise ConfigError(f"{displacement_output}: PNG/TIFF displacement needs --disp-format r16")
+            raise ConfigError(f"{displacement_output}: PNG/TIFF displacement needs disp_format r16 (--disp-format r16)")
         prepare_output(displacement_output, [spec.input, output])
         if Path(displacement_output).resolve() == Path(output).resolve():
             raise ConfigError(f"{displacement_output}: displacement output must differ from the normal map output")
@@ -174,9 +183,7 @@ def run_brdf_lut(spec, output, timer) -> dict:
     from .formats import container_of, write_texture
     from .formats.atomic import prepare_output
 
-    container = container_of(output)
-    if container not in ("ktx2", "exr"):
-        raise ConfigError(f"{output}: the BRDF table is written as .ktx2 or .exr")
+    container = container_of(output, ("ktx2", "exr"))
     prepare_output(output)
     with timer.stage("bake"):
         texture = brdf_lut.bake(spec, container)
@@ -243,8 +250,8 @@ def file_digest(path) -> str:
     return digest.hexdigest()
 
 
-def action_key(asset_type: str, spec, inputs, outputs) -> str:
-    """Cache key: spec after defaults and planning, input contents, outputs, version.
+def action_key_parts(asset_type: str, spec, inputs, outputs) -> dict:
+    """What an asset's cache key hashes: the planned spec, input contents, output names, version.
 
     Parameters
     ----------
@@ -259,8 +266,8 @@ def action_key(asset_type: str, spec, inputs, outputs) -> str:
 
     Returns
     -------
-    str
-        Hex SHA-256.
+    dict
+        JSON-ready; recorded in the manifest so a later run can say what changed.
     """
     from .bakers.common import spec_to_dict
 
@@ -268,14 +275,53 @@ def action_key(asset_type: str, spec, inputs, outputs) -> str:
     # where inputs and outputs live is not what is baked; their bytes and names are
     for name in ("input", "sh", "irradiance"):
         fields.pop(name, None)
-    payload = {
+    return {
         "type": asset_type,
         "spec": fields,
-        "inputs": [file_digest(p) for p in inputs],
+        "inputs": {Path(p).name: file_digest(p) for p in inputs},
         "outputs": [Path(p).name for p in outputs],
         "texbake": __version__,
     }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def action_key(asset_type: str, spec, inputs, outputs) -> str:
+    """Cache key: SHA-256 of :func:`action_key_parts` (see there)."""
+    parts = action_key_parts(asset_type, spec, inputs, outputs)
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _rebake_reason(previous, parts: dict, outputs, root, force: bool) -> str:
+    """Why an asset bakes: what differs from the run its manifest record describes."""
+    if force:
+        return "--force"
+    if not isinstance(previous, dict):
+        return "not baked before"
+    if previous.get("status") == "failed":
+        return "failed last time"
+    before = previous.get("key")
+    if isinstance(before, dict):
+        changes = []
+        old_spec, new_spec = before.get("spec", {}), parts["spec"]
+        for name in sorted(set(old_spec) | set(new_spec)):
+            if old_spec.get(name) != new_spec.get(name):
+                changes.append(f"setting {name}: {old_spec.get(name)!r} -> {new_spec.get(name)!r}")
+        for name, digest in parts["inputs"].items():
+            if before.get("inputs", {}).get(name) != digest:
+                changes.append(f"input {name} changed")
+        if before.get("outputs") != parts["outputs"]:
+            changes.append(f"outputs {before.get('outputs')} -> {parts['outputs']}")
+        if before.get("texbake") != parts["texbake"]:
+            changes.append(f"texbake {before.get('texbake')} -> {parts['texbake']}")
+        if changes:
+            return "; ".join(changes)
+    recorded = previous.get("sha256") if isinstance(previous.get("sha256"), dict) else {}
+    for out in outputs:
+        p = Path(out)
+        if not p.is_file():
+            return f"output {p.name} is missing"
+        if recorded.get(_relative(p, root)) != file_digest(p):
+            return f"output {p.name} differs from what was written"
+    return "its cache key changed"
 
 
 def _bake_job(asset_type, spec, output, displacement_output=None):
@@ -398,7 +444,7 @@ def output_lock(folder, *, wait: bool = True, notify=None):
 
 
 def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
-               progress=None, wait: bool = True, notify=None) -> tuple:
+               progress=None, wait: bool = True, notify=None, explain=None) -> tuple:
     """Bake what a scene's effects need; skip what is up to date; write the manifest.
 
     The run holds the output folder's lock (:func:`output_lock`), removes
@@ -423,6 +469,9 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         Wait for another run holding the output folder (else fail).
     notify : callable, optional
         Called with one line for warnings (a damaged manifest, a busy lock).
+    explain : callable, optional
+        Called with one line per decision worth knowing with ``-v``: why each asset
+        bakes (which setting, input or output changed), output folders created.
 
     Returns
     -------
@@ -436,12 +485,16 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
 
     plan = plan_scene(scene, all_assets=all_assets)
     if dry_run:
-        return _bake_plan(scene, plan, jobs=jobs, dry_run=True, force=force, progress=progress, notify=notify)
+        return _bake_plan(scene, plan, jobs=jobs, dry_run=True, force=force, progress=progress, notify=notify,
+                          explain=explain)
+    if explain and not scene.output.exists():
+        explain(f"texbake: creating output folder {scene.output}")
     with output_lock(scene.output, wait=wait, notify=notify):
-        return _bake_plan(scene, plan, jobs=jobs, dry_run=False, force=force, progress=progress, notify=notify)
+        return _bake_plan(scene, plan, jobs=jobs, dry_run=False, force=force, progress=progress, notify=notify,
+                          explain=explain)
 
 
-def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
+def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=None) -> tuple:
     from .formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
     progress = progress or (lambda *args: None)
@@ -451,7 +504,9 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
         notify(f"texbake: warning: {problem}; treating it as absent, every asset re-bakes")
     if not dry_run:
         folders = {scene.output} | {Path(p).parent for planned in plan for p in planned.outputs}
-        for folder in folders:
+        for folder in sorted(folders):
+            if explain and not folder.exists():
+                explain(f"texbake: creating output folder {folder}")
             remove_stale_temporaries(folder)
     entries = {}
     todo = {}
@@ -464,8 +519,10 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
             entries[entry.name] = record
             progress(entry.name, "skipped", planned.reason)
             continue
-        key = action_key(entry.type, planned.spec, entry.inputs, planned.outputs)
+        parts = action_key_parts(entry.type, planned.spec, entry.inputs, planned.outputs)
+        key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
         record["action_key"] = key
+        record["key"] = parts
         if not force and _up_to_date(previous.get(entry.name), key, planned.outputs, scene.output):
             record.update(status="up-to-date", seconds=0.0, sha256=previous[entry.name]["sha256"])
             record.update({k: previous[entry.name][k] for k in ("specular", "sh", "irradiance", "definition")
@@ -474,6 +531,9 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify) -> tuple:
             progress(entry.name, "up-to-date", record["files"][0])
             continue
         record["status"] = "would bake" if dry_run else "pending"
+        record["why"] = _rebake_reason(previous.get(entry.name), parts, planned.outputs, scene.output, force)
+        if explain:
+            explain(f"texbake: {entry.name} bakes: {record['why']}")
         entries[entry.name] = record
         todo[entry.name] = planned
 

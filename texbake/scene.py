@@ -304,9 +304,13 @@ def load_scene(path, base=None) -> Scene:
                 _fail(path, node.children["input"].line, f"assets.{name}.input: expected a file path")
             input_path = resolve(values["input"])
             if not input_path.is_file():
-                _fail(path, node.children["input"].line,
-                      f"assets.{name}.input: file {input_path} does not exist" if not input_path.exists()
-                      else f"assets.{name}.input: {input_path} is not a file")
+                # a missing input is an input error (exit 4), on the command line and in a scene alike
+                from .errors import InputError
+
+                line = node.children["input"].line
+                raise InputError(f"{path}:{line}: assets.{name}.input: file {input_path} does not exist"
+                                 if not input_path.exists() else f"{path}:{line}: assets.{name}.input: {input_path} "
+                                                                  "is not a file")
             values["input"] = str(input_path)
         elif asset_type in ("cube", "normalmap"):
             _fail(path, node.line, f"assets.{name}.input: missing required key")
@@ -543,6 +547,11 @@ def plan_scene(scene: Scene, all_assets: bool = False) -> list:
                     extra_outputs.append(target)
                 elif target is not None:
                     notes.append(f"{key} skipped: no ibl effect reads it")
+        if entry.type == "noise3d" and not spec.format:
+            from .bakers.noise3d import output_format
+            from .formats import container_of
+
+            spec.format = output_format(spec, container_of(entry.file))
         if entry.type == "normalmap":
             displacement = entry.displacement_file is not None and (
                 all_assets or any(e.type == "displacement" for e in effects))

@@ -201,7 +201,7 @@ def check_memory(estimate: int, budget: int, what: str) -> None:
     if estimate > budget:
         raise ConfigError(
             f"size: {what} needs about {estimate / 2**30:.2f} GiB, above the memory budget of "
-            f"{budget / 2**30:.2f} GiB; raise --max-memory to allow it"
+            f"{budget / 2**30:.2f} GiB; raise max_memory (--max-memory) to allow it"
         )
 
 

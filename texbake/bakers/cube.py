@@ -191,7 +191,7 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
         raise InputError(f"{source}: panorama is {width}x{height}; need at least 4x2 pixels")
     if width != 2 * height and not spec.allow_aspect:
         raise InputError(
-            f"{source}: panorama is {width}x{height}, expected a 2:1 lat-long image (use --allow-aspect to accept it)"
+            f"{source}: panorama is {width}x{height}, expected a 2:1 lat-long image (set allow_aspect, --allow-aspect, to accept it)"
         )
     channels = pixels.shape[2]
     if channels >= 3:
@@ -199,12 +199,13 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
     else:
         pano = np.repeat(pixels[..., :1], 3, axis=2)
     pano = np.ascontiguousarray(pano, dtype=np.float32)
-    count, first = first_nonfinite(pano)
+    # counted in the channels the file has, not in the three a grey panorama is spread to
+    count, first = first_nonfinite(np.ascontiguousarray(pixels[..., :min(channels, 3)]))
     if count:
         if spec.nonfinite == "error":
             raise InputError(
                 f"{source}: {count} NaN/Inf value(s), first at pixel (x={first[0]}, y={first[1]}); "
-                "use --nonfinite zero to replace them with 0"
+                "set nonfinite to zero (--nonfinite zero) to replace them with 0"
             )
         pano = np.where(np.isfinite(pano), pano, 0.0).astype(np.float32)
     return pano, {"nonfinite": count, "negative": int((pano < 0).sum())}

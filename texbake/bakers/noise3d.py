@@ -92,7 +92,7 @@ class Noise3DSpec:
     offset: object = option(0, help="Integer lattice offset X,Y,Z.", metavar="X,Y,Z")
     material: str = option("raw", help="raw noise, or a solid texture built from it.", choices=MATERIALS)
     format: str = option("", help="Storage format.", choices=NOISE_FORMATS,
-                         default_text="r8 for raw, rgba8-srgb for materials")
+                         default_text="KTX2: r8 raw, rgba8-srgb materials; EXR: r16f, rgba16f")
     mips: bool = option(False, help="Wrap-around 3D mip chain (KTX2 only).")
     ramp: object = option(None, help="Colour ramp [[position, [r, g, b]], ...] in linear RGB.", cli=False)
     rings: float = option(6.0, help="Wood: rings from the axis to the tile edge.", metavar="X")
@@ -174,10 +174,13 @@ def _validate_ramp(ramp):
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-def output_format(spec: Noise3DSpec) -> str:
-    """The storage format: the spec's, or ``r8`` (raw) / ``rgba8-srgb`` (materials)."""
+def output_format(spec: Noise3DSpec, container: str = "ktx2") -> str:
+    """The storage format: the spec's, else one the container holds: ``r8`` (raw) or
+    ``rgba8-srgb`` (materials) in KTX2, ``r16f`` / ``rgba16f`` in EXR."""
     if spec.format:
         return spec.format
+    if container == "exr":
+        return "r16f" if spec.material == "raw" else "rgba16f"
     return "r8" if spec.material == "raw" else "rgba8-srgb"
 
 

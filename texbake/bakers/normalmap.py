@@ -243,7 +243,7 @@ def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> tuple[Texture,
     if clamped:
         if spec.overflow == "error":
             raise ConfigError(f"scale: {clamped} displacement value(s) beyond float32's range +-{FLOAT32_MAX:.6g} "
-                              f"(largest {np.abs(stored).max():.6g}); lower --scale or use --overflow clamp")
+                              f"(largest {np.abs(stored).max():.6g}); lower scale (--scale) or set overflow to clamp (--overflow clamp)")
         stored = np.clip(stored, -FLOAT32_MAX, FLOAT32_MAX)
     metadata = {
         "midlevel": repr(float(spec.midlevel)),

@@ -19,13 +19,18 @@ IMAGE_EXTENSIONS = (".png", ".tif", ".tiff")
 OUTPUT_EXTENSIONS = KTX2_EXTENSIONS + EXR_EXTENSIONS + IMAGE_EXTENSIONS
 
 
-def container_of(path) -> str:
+_EXTENSIONS_OF = {"ktx2": KTX2_EXTENSIONS, "exr": EXR_EXTENSIONS, "image": IMAGE_EXTENSIONS}
+
+
+def container_of(path, allowed=("ktx2", "exr", "image")) -> str:
     """Container name (``ktx2``, ``exr`` or ``image``) for an output path.
 
     Parameters
     ----------
     path : str or os.PathLike
         Output file name.
+    allowed : tuple of str
+        The containers this output may be (the message lists only their extensions).
 
     Returns
     -------
@@ -34,16 +39,14 @@ def container_of(path) -> str:
     Raises
     ------
     ConfigError
-        If the extension is not one texbake writes.
+        If the extension is not one of the allowed containers'.
     """
     suffix = Path(path).suffix.lower()
-    if suffix in KTX2_EXTENSIONS:
-        return "ktx2"
-    if suffix in EXR_EXTENSIONS:
-        return "exr"
-    if suffix in IMAGE_EXTENSIONS:
-        return "image"
-    raise ConfigError(f"{path}: output extension must be one of {', '.join(OUTPUT_EXTENSIONS)}")
+    for name in allowed:
+        if suffix in _EXTENSIONS_OF[name]:
+            return name
+    extensions = [e for name in allowed for e in _EXTENSIONS_OF[name]]
+    raise ConfigError(f"{path}: output extension must be one of {', '.join(extensions)}")
 
 
 def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", zstd_level: int = 0,
@@ -81,7 +84,8 @@ def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", z
         from .exr import write_exr
 
         if fmt.encoding != "sfloat":
-            raise ConfigError(f"{path}: EXR stores half or float; format {fmt.name} needs .ktx2 or .png")
+            where = ".ktx2 or .png" if texture.kind == "2d" else ".ktx2"
+            raise ConfigError(f"{path}: EXR stores half or float; format {fmt.name} needs {where}")
         return write_exr(texture, path, pixel_type="half" if fmt.type_size == 2 else "float", overflow=overflow)
     from .image import write_image
 
@@ -166,6 +170,19 @@ def describe_file(path) -> dict:
     }
     if texture.kind == "cube":
         summary["faces"] = 6
+    if container == "image":
+        from .image import read_image
+
+        # min/max as stored (0..1 of the integer range), in the colour space they are stored in;
+        # the linear values a colour read gives are listed beside them
+        stored, info = read_image(path, role="data")
+        source = str(info.get("source_colorspace") or "linear")
+        summary["colorspace"] = "srgb" if "srgb" in source.lower() else source
+        summary["bits"] = info.get("bits")
+        summary["min"], summary["max"] = float(stored.min()), float(stored.max())
+        if texture.semantic == "color" and summary["colorspace"] != "linear":
+            summary["decoded"] = {"colorspace": "linear", "min": float(texture.levels[0].min()),
+                                  "max": float(texture.levels[0].max())}
     if container == "ktx2":
         from .image import read_file_bytes
         from .ktx2 import parse_ktx2

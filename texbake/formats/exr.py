@@ -102,7 +102,7 @@ def write_exr(texture: Texture, path, *, pixel_type: str = "half", compression: 
         stats.clamped = int(over.sum())
         if stats.clamped and overflow == "error":
             raise ConfigError(
-                f"{stats.clamped} value(s) exceed the half-float range +-65504; use --overflow clamp or float EXR"
+                f"{stats.clamped} value(s) exceed the half-float range +-65504; set overflow to clamp (--overflow clamp) or use a float format"
             )
         image = np.clip(image, -HALF_MAX, HALF_MAX).astype(np.float16)
     header = {

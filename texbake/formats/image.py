@@ -165,7 +165,7 @@ def read_image(path, role: str = "color", max_bytes: int | None = None):
         if max_bytes is not None and decoded > max_bytes:
             raise ConfigError(f"max_memory: decoding {p} ({spec.width}x{spec.height}x{spec.nchannels}) needs about "
                               f"{decoded / 2**30:.2f} GiB, above the memory budget of {max_bytes / 2**30:.2f} GiB; "
-                              "raise --max-memory to allow it")
+                              "raise max_memory (--max-memory) to allow it")
         pixels = _read_pixels(inp, spec.nchannels, "float")
         error = oiio_error(inp)
         if pixels is None or error:

@@ -251,7 +251,7 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
             if overflow == "error":
                 raise ConfigError(
                     f"{stats.clamped} value(s) exceed the half-float range +-65504 of {fmt.name} "
-                    f"(largest {np.abs(values).max():.6g}); use --overflow clamp or a 32-bit format"
+                    f"(largest {np.abs(values).max():.6g}); set overflow to clamp (--overflow clamp) or use a 32-bit format"
                 )
             values = np.clip(values, -HALF_MAX, HALF_MAX)
         # Pad straight into the output: one allocation, and float32 -> float16 rounds once,
@@ -266,7 +266,7 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
     if stats.clamped and overflow == "error":
         raise ConfigError(
             f"{stats.clamped} value(s) exceed the range of {fmt.name} (largest {x.max():.6g}); "
-            "use --overflow clamp or rgba16f/rgba32f"
+            "set overflow to clamp (--overflow clamp) or use rgba16f/rgba32f"
         )
     x = np.clip(x, 0.0, limit)
     if fmt.name == "rgb9e5":

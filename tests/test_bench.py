@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "accuracy_vs_time.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "texbake" / "bench.py"
 
 
 @pytest.fixture(scope="module")
@@ -71,3 +71,26 @@ def test_bench_quick_writes_parseable_outputs(tmp_path):
     text = (tmp_path / "accuracy-vs-time.md").read_text()
     assert text.startswith("# What accuracy costs in time") and "| texbake area |" in text
     assert (tmp_path / "accuracy-vs-time.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_bench_writes_into_the_working_folder_never_into_the_checkout(tmp_path):
+    import hashlib
+
+    repo = Path(__file__).resolve().parents[1]
+    watched = [repo / "README.md", *sorted((repo / "docs").glob("*"))]
+    before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in watched}
+    result = subprocess.run([sys.executable, "-m", "texbake.cli", "bench", "--quick"], capture_output=True, text=True,
+                            timeout=300, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "texbake-bench" / "accuracy-vs-time.md").is_file()
+    assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in watched} == before
+    assert "quick smoke run" in (tmp_path / "texbake-bench" / "accuracy-vs-time.md").read_text()
+
+
+def test_update_docs_needs_a_source_checkout(bench, monkeypatch):
+    from texbake.errors import ConfigError
+
+    monkeypatch.setattr(bench, "source_checkout", lambda: None)
+    with pytest.raises(ConfigError, match="--update-docs: texbake is not running from a source checkout"):
+        bench.run(quick=True, update_docs=True)

@@ -278,24 +278,19 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
 
 
 @main.command()
-@click.option("--quick", is_flag=True, help="Small sizes, no whole-process peer runs (about a minute).")
-@click.option("-o", "--output", "output_dir", type=click.Path(), default=None, help="Output folder (default docs/).")
+@click.option("--quick", is_flag=True, help="Small sizes: a smoke run (its times do not rank the methods).")
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default="texbake-bench", show_default=True,
+              help="Where the report goes.")
+@click.option("--update-docs", is_flag=True, help="Write docs/ and the README summary in the source checkout "
+                                                  "(maintainers) instead of --output-dir.")
 @_guarded
-def bench(quick, output_dir):
+def bench(quick, output_dir, update_docs):
     """Measure error and time of every quality setting, peers side by side."""
-    import importlib.util
-    from pathlib import Path
+    from . import bench as bench_module
 
-    from .errors import ConfigError
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "accuracy_vs_time.py"
-    if not script.is_file():
-        raise ConfigError(f"{script}: texbake bench runs from a source checkout (benchmarks/ not found)")
-    spec = importlib.util.spec_from_file_location("texbake_accuracy_vs_time", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    module.run(quick, output_dir)
-    click.echo(f"texbake: bench -> {output_dir or script.parents[1] / 'docs'}", err=True)
+    bench_module.run(quick, output_dir, update_docs)
+    where = bench_module.source_checkout() / "docs" if update_docs else output_dir
+    click.echo(f"texbake: bench -> {where}", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,956 @@
+"""What accuracy costs in time: every quality setting's measured error and time, peers side by side.
+
+Run as ``texbake bench [--quick] [-o DIR] [--update-docs]`` (or
+``python benchmarks/accuracy_vs_time.py``, a wrapper).  Writes ``accuracy-vs-time.md``
+(tables), ``accuracy-vs-time.png`` (error vs time) and ``accuracy-vs-time.json`` into
+DIR, default ``./texbake-bench/``; never into the source tree unless
+``--update-docs`` asks for ``docs/`` and the README's summary (maintainers, from a
+checkout).  Times are medians of several runs after a warm-up
+(numba compilation is excluded and reported separately where it matters).
+
+References
+----------
+cube      the texel means of the panorama (piecewise constant, as stored) over
+          each texel's footprint, converged by nearest-sampling an S-times finer
+          cube and averaging it down by solid angle; errors are solid-angle
+          weighted relative RMS and max relative to the largest reference value.
+noise3d   float32 vs float64 accumulation of the same octaves.
+normalmap the analytic normal of the noise-free height field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def weighted_relative_rms(values, reference, weights) -> float:
+    """sqrt(sum w (x - r)^2) / sqrt(sum w r^2), weights broadcast over channels."""
+    values, reference = np.asarray(values, float), np.asarray(reference, float)
+    w = np.broadcast_to(np.asarray(weights, float), values.shape)
+    return float(np.sqrt((w * (values - reference) ** 2).sum()) / np.sqrt((w * reference**2).sum()))
+
+
+def relative_max(values, reference) -> float:
+    """max |x - r| / max |r|."""
+    return float(np.abs(np.asarray(values, float) - reference).max() / np.abs(reference).max())
+
+
+def angle_errors_degrees(normals, truth) -> np.ndarray:
+    """Per-pixel angle between unit vector fields, degrees."""
+    a = np.asarray(normals, float)
+    b = np.asarray(truth, float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def median_time(function, repeats: int = 3, warmup: int = 1) -> float:
+    """Median wall time of ``function()`` over ``repeats`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def interleaved_medians(functions: dict, repeats: int) -> dict:
+    """Median wall time of each ``functions[name]()``, the cases taking turns in every round
+    (after one warm-up round), so slow drifts of a shared machine hit all of them alike."""
+    for function in functions.values():
+        function()
+    times = {name: [] for name in functions}
+    for _ in range(repeats):
+        for name, function in functions.items():
+            start = time.perf_counter()
+            function()
+            times[name].append(time.perf_counter() - start)
+    return {name: float(np.median(values)) for name, values in times.items()}
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _peer(name):
+    try:
+        return importlib.import_module(name), None
+    except Exception as exc:  # a peer that fails to import is reported, not dropped
+        return None, f"missing ({type(exc).__name__}: {str(exc).splitlines()[0][:80] if str(exc) else ''})"
+
+
+def _machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+            "platform": platform.platform()}
+
+
+def _direction_grid(height, width):
+    from texbake import conventions
+
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    uu, vv = np.meshgrid(u, v)
+    return np.stack(conventions.openexr_uv_to_dir(uu, vv), -1)
+
+
+def smooth_panorama(height, width):
+    d = _direction_grid(height, width)
+    f = 2.0 + d[..., 0] + 0.5 * d[..., 1] ** 2 - 0.7 * d[..., 2] + 0.3 * np.sin(3 * d[..., 0] + 2 * d[..., 2])
+    return np.stack([f, 0.8 * f, 1.2 * f], -1).astype(np.float32)
+
+
+def sharp_panorama(height, width):
+    """A sky with a sun of 2000 and landmarks, plus a lat-long checker."""
+    from texbake.demo import sky
+
+    pano = sky(height, width).astype(np.float64)
+    rows, cols = np.meshgrid(np.arange(height) * 8 // height, np.arange(width) * 16 // width, indexing="ij")
+    pano *= np.where((rows + cols) % 2 == 0, 1.0, 0.35)[..., None]
+    return pano.astype(np.float32)
+
+
+def _bake_faces(pano, size, filter_name, preset="openexr", out=None):
+    from texbake import conventions
+    from texbake.kernels import resample, sphere
+
+    return resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], np.eye(3), conventions.FACE_MAJOR,
+                                   conventions.FACE_U, conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size,
+                                   filter_name, out=out)
+
+
+def cube_reference(pano, size, supersample, preset="openexr"):
+    """Converged texel means: nearest at size*S, then solid-angle box down S times."""
+    from texbake.kernels import mips
+
+    fine = _bake_faces(pano, size * supersample, "nearest", preset)
+    levels = mips.cube_mip_chain(fine, int(supersample).bit_length())
+    return levels[-1].astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def bench_cube(quick: bool) -> dict:
+    from texbake.formats.ktx2 import encode_ktx2
+    from texbake.formats.pixels import FORMATS, decode, encode
+    from texbake.kernels import sphere
+    from texbake.texture import Texture
+
+    width = 256 if quick else 1024
+    height = width // 2
+    supersample = 4 if quick else 8
+    sizes = {"W/8": width // 8, "W/4": width // 4, "W/pi": int(round(width / np.pi))}
+    rows = []
+    py360, py360_missing = _peer("py360convert")
+    for pano_name, pano in (("smooth", smooth_panorama(height, width)), ("sharp", sharp_panorama(height, width))):
+        for label, size in sizes.items():
+            reference = cube_reference(pano, size, supersample)
+            omega = sphere.texel_solid_angles(size)[None, :, :, None]
+            for filter_name in ("nearest", "bilinear", "area"):
+                faces = _bake_faces(pano, size, filter_name)
+                seconds = median_time(lambda: _bake_faces(pano, size, filter_name), 3 if quick else 5)
+                rows.append({"panorama": pano_name, "size": f"{size} ({label})", "method": f"texbake {filter_name}",
+                             "seconds": seconds, "rel_rms": weighted_relative_rms(faces, reference, omega),
+                             "rel_max": relative_max(faces, reference)})
+            if py360 is not None:
+                # py360convert's faces map to KTX order directly under the cmft preset (R L U D F B);
+                # the cmft copy of the panorama is the same environment, so the reference is shared.
+                ref_cmft = reference
+
+                def e2c():
+                    return py360.e2c(_to_cmft(pano), face_w=size, mode="bilinear", cube_format="dict")
+
+                peer = e2c()
+                faces = np.stack([peer[k] for k in ("R", "L", "U", "D", "F", "B")])
+                rows.append({"panorama": pano_name, "size": f"{size} ({label})", "method": "py360convert e2c bilinear",
+                             "seconds": median_time(e2c, 3 if quick else 5),
+                             "rel_rms": weighted_relative_rms(faces, ref_cmft, omega),
+                             "rel_max": relative_max(faces, ref_cmft)})
+    # storage formats: quantisation error of the area-filtered cube, and bytes
+    pano = sharp_panorama(height, width)
+    faces = _bake_faces(pano, sizes["W/4"], "area")
+    format_rows = []
+    omega = sphere.texel_solid_angles(sizes["W/4"])[None, :, :, None]
+    for name in ("rgba32f", "rgba16f", "b10g11r11", "rgb9e5"):
+        fmt = FORMATS[name]
+        data, _ = encode(faces, fmt)
+        back = decode(data, fmt)[..., :3]
+        payload, _ = encode_ktx2(Texture("cube", [faces]), name)
+        format_rows.append({"format": name, "rel_rms": weighted_relative_rms(back, faces, omega),
+                            "rel_max": relative_max(back, faces), "bytes": len(payload)})
+    speed = [] if quick else bench_cube_speed()
+    return {"accuracy": rows, "formats": format_rows, "speed": speed,
+            "peers": {"py360convert": py360_missing or "installed"}}
+
+
+def _to_cmft(pano):
+    """The same environment as an openexr-preset panorama, stored under the cmft preset."""
+    # openexr: u = 1/2 - lon/2pi; cmft: u = 1/2 + lon/2pi (lon = atan2(x, z)): mirror columns.
+    return np.ascontiguousarray(pano[:, ::-1])
+
+
+def bench_cube_speed() -> list:
+    """4096 x 2048 RGB float -> 6 x 1024^2, texbake vs py360convert, plus the whole CLI."""
+    from texbake.kernels import resample
+
+    rng = np.random.default_rng(1)
+    pano = sharp_panorama(2048, 4096)
+    noise = rng.random((2048, 4096, 3), dtype=np.float32)
+    rows = []
+    resample._TABLES.clear()
+    start = time.perf_counter()
+    _bake_faces(pano, 1024, "bilinear")
+    rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
+    # A fresh 75 MB output costs from 0.01 s to far more on a VM whose free pages are not yet
+    # backed by the host; the reused-buffer row shows the kernel alone.
+    buffer = np.empty((6, 1024, 1024, 3), np.float32)
+    cases = {
+        "bilinear": lambda: _bake_faces(pano, 1024, "bilinear"),
+        "bilinear_reused": lambda: _bake_faces(pano, 1024, "bilinear", out=buffer),
+        "area": lambda: _bake_faces(pano, 1024, "area"),
+        "area_noise": lambda: _bake_faces(noise, 1024, "area"),
+    }
+    py360, missing = _peer("py360convert")
+    if py360 is not None:
+        cases["py360"] = lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list")
+    # interleaved, so every case sees the same machine state (this VM drifts by 2x over minutes)
+    seconds = interleaved_medians(cases, 7)
+    bilinear, bilinear_reused, area = seconds["bilinear"], seconds["bilinear_reused"], seconds["area"]
+    rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
+    rows.append({"case": "texbake bilinear (tables cached, output buffer reused)", "seconds": bilinear_reused})
+    rows.append({"case": "texbake area, natural sky", "seconds": area, "vs_bilinear": area / bilinear})
+    rows.append({"case": "texbake area, white noise", "seconds": seconds["area_noise"],
+                 "vs_bilinear": seconds["area_noise"] / bilinear})
+    if py360 is None:
+        rows.append({"case": "py360convert e2c bilinear", "seconds": None, "note": missing})
+    else:
+        peer = seconds["py360"]
+        rows.append({"case": "py360convert e2c bilinear", "seconds": peer, "texbake_bilinear_speedup": peer / bilinear,
+                     "texbake_area_speedup": peer / area})
+        rows.append({"case": "py360convert e2c bilinear vs texbake bilinear with its output buffer reused",
+                     "seconds": peer, "texbake_bilinear_speedup": peer / bilinear_reused})
+    rows.extend(_cli_cube_process(pano))
+    return rows
+
+
+_PEAK_OF_CHILD = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+                  "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+
+
+def _peak_memory_mib(command) -> float:
+    """Peak resident memory of one run of ``command``; RUSAGE_CHILDREN of this process would
+    be the largest of every child so far, so a fresh interpreter runs it alone."""
+    result = subprocess.run([sys.executable, "-c", _PEAK_OF_CHILD, *command], check=True, capture_output=True,
+                            text=True)
+    return int(result.stdout) / 1024
+
+
+def _cli_cube_process(pano) -> list:
+    import OpenEXR
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        src = folder / "pano.exr"
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        rows = []
+        for filter_name in ("bilinear", "area"):
+            command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "c.ktx2"),
+                       "--size", "1024", "--filter", filter_name, "--json"]
+            subprocess.run(command, check=True, capture_output=True)  # warm the numba cache
+            times, reports = [], []
+            for _ in range(3):
+                start = time.perf_counter()
+                result = subprocess.run(command, check=True, capture_output=True, text=True)
+                times.append(time.perf_counter() - start)
+                reports.append(json.loads(result.stdout)["timings"])
+            peak = _peak_memory_mib(command)
+            stages = {k: float(np.median([r[k] for r in reports])) for k in reports[0]}
+            rows.append({"case": f"CLI: read 4096x2048 EXR, {filter_name}, write KTX2 with mips",
+                         "seconds": float(np.median(times)), "stages": stages, "peak_memory_mib": peak})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def bench_noise(quick: bool) -> dict:
+    from texbake.bakers.noise3d import Noise3DSpec, field_values
+
+    size = 32 if quick else 64
+    octave_list = (1, 2, 4) if quick else (1, 2, 4, 6, 8)
+    rows = []
+    for kind in ("perlin", "simplex"):
+        for octaves in octave_list:
+            spec = Noise3DSpec(noise=kind, size=size, period=4, octaves=octaves,
+                               fractal="fbm" if octaves > 1 else "none").validate()
+            seconds = median_time(lambda: field_values(spec), 3)
+            acc64 = field_values(spec)
+            acc32 = np.zeros(acc64.shape, np.float32)
+            previous = np.zeros_like(acc64)
+            for o in range(1, octaves + 1):
+                partial = field_values(Noise3DSpec(noise=kind, size=size, period=4, octaves=o,
+                                                   fractal="fbm" if octaves > 1 else "none").validate())
+                acc32 += (partial - previous).astype(np.float32)
+                previous = partial
+            rows.append({"noise": kind, "octaves": octaves, "ns_per_sample": seconds / size**3 / octaves * 1e9,
+                         "seconds": seconds, "float32_vs_float64_max": float(np.abs(acc32 - acc64).max())})
+    big = 64 if quick else 256
+    throughput = []
+    import numba
+
+    for kind in ("perlin", "simplex"):
+        spec = Noise3DSpec(noise=kind, size=big, period=8, fractal="none").validate()
+        for threads in (1, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(threads)
+            seconds = median_time(lambda: field_values(spec), 3)
+            throughput.append({"case": f"texbake {kind} tileable, {big}^3, {threads} thread(s)",
+                               "msamples_per_s": big**3 / seconds / 1e6})
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    fbm = Noise3DSpec(size=128, period=4, octaves=4, fractal="fbm").validate()
+    throughput.append({"case": "texbake perlin fBm 4 octaves 128^3 (ms)", "ms": median_time(lambda: field_values(fbm), 3) * 1e3})
+    volume = field_values(Noise3DSpec(size=size, period=4).validate())
+    start = time.perf_counter()
+    for axis in range(3):
+        v = np.moveaxis(volume, axis, 0)
+        np.abs(np.diff(v, axis=0)).mean(axis=(1, 2))
+        np.abs(v[0] - v[-1]).mean()
+    tiling_check = time.perf_counter() - start
+    peers = {}
+    fnl, missing = _peer("pyfastnoiselite.pyfastnoiselite")
+    axis = np.arange(big, dtype=np.float32) * 8 / big
+    if fnl is None:
+        peers["pyfastnoiselite"] = missing
+    else:
+        noise = fnl.FastNoiseLite(1)
+        noise.noise_type = fnl.NoiseType.NoiseType_Perlin
+        noise.frequency = 1.0
+        coords = np.stack([g.ravel() for g in np.meshgrid(axis, axis, axis, indexing="ij")]).astype(np.float32)
+        seconds = median_time(lambda: noise.gen_from_coords(coords), 3)
+        throughput.append({"case": f"pyfastnoiselite perlin (not tileable), {big}^3, 1 thread",
+                           "msamples_per_s": big**3 / seconds / 1e6})
+        peers["pyfastnoiselite"] = "installed"
+    opensimplex, missing = _peer("opensimplex")
+    if opensimplex is None:
+        peers["opensimplex"] = missing
+    else:
+        opensimplex.seed(1)
+        small = axis[: big // 2].astype(np.float64)
+        seconds = median_time(lambda: opensimplex.noise3array(small, small, small), 2)
+        throughput.append({"case": f"opensimplex noise3array (not tileable), {big // 2}^3",
+                           "msamples_per_s": (big // 2) ** 3 / seconds / 1e6})
+        peers["opensimplex"] = "installed"
+    simd, missing = _peer("pyfastnoisesimd")
+    peers["pyfastnoisesimd"] = missing or "installed"
+    if not quick:
+        folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+        try:
+            command = [sys.executable, "-m", "texbake.cli", "noise3d", "-o", str(folder / "n.ktx2"), "--size", "256",
+                       "--period", "8", "--octaves", "4", "--format", "r8"]
+            subprocess.run(command, check=True, capture_output=True)
+            seconds = median_time(lambda: subprocess.run(command, check=True, capture_output=True), 3, 0)
+            throughput.append({"case": "CLI: texbake noise3d 256^3 fBm 4 octaves -> r8 KTX2 (whole process, ms)",
+                               "ms": seconds * 1e3})
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+    return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers}
+
+
+def bench_normalmap(quick: bool) -> dict:
+    from texbake.kernels import gradient, mips
+
+    size = 256 if quick else 1024
+    y, x = np.mgrid[0:size, 0:size].astype(np.float64)
+    w = 2 * np.pi / size
+    amplitude = 0.02
+    h = amplitude * np.sin(w * 4 * x) * np.cos(w * 3 * y)
+    dh_dx = amplitude * w * 4 * np.cos(w * 4 * x) * np.cos(w * 3 * y)
+    dh_drow = -amplitude * w * 3 * np.sin(w * 4 * x) * np.sin(w * 3 * y)
+    strength = 60.0
+    truth = np.stack([-strength * dh_dx, strength * dh_drow, np.ones_like(h)], -1)  # OpenGL frame
+    rng = np.random.default_rng(3)
+    noisy = h + rng.normal(0, amplitude * 0.002, h.shape)
+    lo, hi = noisy.min(), noisy.max()
+    inputs = {"float": noisy, "16-bit": np.rint((noisy - lo) / (hi - lo) * 65535) / 65535 * (hi - lo) + lo,
+              "8-bit": np.rint((noisy - lo) / (hi - lo) * 255) / 255 * (hi - lo) + lo}
+    rows = []
+    for name, height in inputs.items():
+        for kernel in gradient.KERNELS:
+            n = gradient.height_to_normals(height, kernel, strength, "opengl", True)
+            seconds = median_time(lambda: gradient.height_to_normals(height, kernel, strength, "opengl", True), 3)
+            errors = angle_errors_degrees(n, truth)
+            rows.append({"input": name, "kernel": kernel, "mean_deg": float(errors.mean()),
+                         "p99_deg": float(np.quantile(errors, 0.99)), "seconds": seconds})
+    n = gradient.height_to_normals(inputs["float"], "sobel", strength, "opengl", True)
+    mip_seconds = median_time(lambda: mips.normal_mip_chain(n), 3)
+    big = 1024 if quick else 4096
+    field = rng.random((big, big))
+    kernel_4k = median_time(lambda: gradient.height_to_normals(field, "sobel", 1.0, "opengl", True), 3)
+    return {"accuracy": rows, "mip_chain_seconds": mip_seconds, "size": size,
+            "kernel_seconds": {f"{big}^2 sobel": kernel_4k}, "process": [] if quick else _normal_process()}
+
+
+def _normal_process() -> list:
+    from texbake.formats.image import write_image
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        # a realistic height field: the demo rock (16-bit, tileable) repeated to 2048^2
+        from texbake.demo import rock
+
+        height = np.tile(np.rint(rock() * 65535).astype(np.uint16), (8, 8))
+        src = folder / "h.png"
+        write_image(src, height[..., None])
+        rows = []
+        ours = [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.png")]
+        subprocess.run(ours, check=True, capture_output=True)
+        texbake_seconds = median_time(lambda: subprocess.run(ours, check=True, capture_output=True), 3, 0)
+        rows.append({"case": "texbake normalmap 2048^2 16-bit PNG (tiled demo rock) -> rgba8 PNG (whole process)",
+                     "seconds": texbake_seconds})
+        nvcompress = shutil.which("nvcompress")
+        if nvcompress is None:
+            rows.append({"case": "nvcompress -tonormal", "seconds": None,
+                         "note": "missing (Debian package libnvtt-bin)"})
+        else:
+            theirs = [nvcompress, "-tonormal", "-rgb", "-nomips", "-nocuda", str(src), str(folder / "n.dds")]
+            seconds = median_time(lambda: subprocess.run(theirs, check=True, capture_output=True), 3, 0)
+            rows.append({"case": "nvcompress -tonormal -rgb -nomips -nocuda (whole process)", "seconds": seconds,
+                         "texbake_speedup": seconds / texbake_seconds})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def sunny_panorama(height, width, sun=1e5):
+    """The soft sky with a 3 x 3 pixel sun of ``sun`` above the horizon."""
+    pano = smooth_panorama(height, width)
+    row, col = int(0.3 * height), int(0.62 * width)
+    pano[row - 1:row + 2, col - 1:col + 2] = sun
+    return pano
+
+
+def _level_errors(levels, references, sizes):
+    from texbake.kernels.sphere import texel_solid_angles
+
+    errors = []
+    for level, reference in zip(levels, references):
+        omega = texel_solid_angles(level.shape[1])[None, :, :, None]
+        errors.append(weighted_relative_rms(level, reference, omega))
+    return errors
+
+
+def bench_ibl(quick: bool) -> dict:
+    """GGX chain estimators against the brute-force convolution, SH9 ringing, the BRDF table,
+    time per stage and level, and the whole process (with cmft when it is on PATH)."""
+    from texbake.bakers import brdf_lut, cube, ibl
+    from texbake.bakers.common import Timer
+    from texbake.kernels import brdf, ggx, mips
+
+    width, face, min_face = (256, 32, 4) if quick else (512, 128, 16)
+    skies = {"soft sky": smooth_panorama(width // 2, width), "tiny sun 1e5": sunny_panorama(width // 2, width)}
+    estimators, ringing = [], []
+    ibl.warm_up("sampled")
+    for sky, pano in skies.items():
+        spec = cube.CubeSpec(size=face, specular="ggx", min_face=min_face, sh="sh.json").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        sizes = ibl.chain_sizes(face, min_face)
+        roughness = ibl.level_roughness(len(sizes))
+        references = [ggx.prefilter_direct(level0, sizes[l], roughness[l] ** 2) for l in range(1, len(sizes))]
+        chain = ggx.padded_chain(mips.cube_mip_chain(level0))
+        for samples in ((16, 256, 1024) if quick else (16, 64, 256, 1024, 4096)):
+            for filtered in (True, False):
+                def sampled():
+                    return [ggx.prefilter_sampled(chain, sizes[l], roughness[l] ** 2, samples, filtered)
+                            for l in range(1, len(sizes))]
+                seconds = median_time(sampled, 1 if samples >= 1024 else 3, 0)
+                errors = _level_errors(sampled(), references, sizes)
+                estimators.append({"sky": sky, "estimator": "sampled, FIS" if filtered else "sampled",
+                                   "setting": f"{samples} samples", "seconds": seconds, "worst_level_rms": max(errors),
+                                   "level_rms": [round(e, 5) for e in errors]})
+        base = ibl.pyramid_base(face, min_face)
+        for tolerance in (0.25, 0.5, 1.0, 2.0):
+            def adaptive():
+                pyramid = ggx.MomentPyramid(level0, base)
+                return [ggx.prefilter_adaptive(pyramid, sizes[l], roughness[l] ** 2, tolerance)[0]
+                        for l in range(1, len(sizes))]
+            seconds = median_time(adaptive, 3, 1)
+            errors = _level_errors(adaptive(), references, sizes)
+            estimators.append({"sky": sky, "estimator": "adaptive" + (" (default)" if tolerance == ggx.ADAPTIVE_TOLERANCE
+                                                                       else ""),
+                               "setting": f"tolerance {tolerance}", "seconds": seconds,
+                               "worst_level_rms": max(errors), "level_rms": [round(e, 5) for e in errors]})
+        result = ibl.bake_ibl(level0, spec, {}, "bench")
+        ringing.append(dict(result.report["sh"]["ringing"], sky=sky))
+    # the split-sum table against a 64k-sample one
+    lut_size = 32 if quick else 128
+    reference = brdf.brdf_lut(lut_size, 16384 if quick else 65536)
+    lut = []
+    for samples in (64, 256, 1024, 4096):
+        spec = brdf_lut.BrdfLutSpec(size=lut_size, samples=samples).validate()
+        seconds = median_time(lambda: brdf_lut.bake(spec), 3, 1)
+        table = brdf_lut.bake(spec).levels[0]
+        lut.append({"samples": samples, "size": lut_size, "seconds": seconds,
+                    "max_abs_error": float(np.abs(table - reference).max()),
+                    "rms_error": float(np.sqrt(((table - reference) ** 2).mean())),
+                    "default": samples == brdf_lut.BrdfLutSpec().samples})
+    # time per stage and level at the issue's case, and the growth with output texels
+    stages, scaling = [], []
+    speed_width, speed_face = (512, 64) if quick else (1024, 256)
+    for sky, pano in (("soft sky", smooth_panorama(speed_width // 2, speed_width)),
+                      ("tiny sun 1e5", sunny_panorama(speed_width // 2, speed_width)),
+                      ("sharp demo sky", sharp_panorama(speed_width // 2, speed_width))):
+        spec = cube.CubeSpec(size=speed_face, specular="ggx", sh="sh.json", irradiance="irr.ktx2").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        runs = []
+        for _ in range(3):
+            timer = Timer()
+            result = ibl.bake_ibl(level0, spec, {}, "bench", timer)
+            runs.append((timer.stages, result.report["specular"]["per_level"]))
+        stage = {k: float(np.median([r[0][k] for r in runs])) for k in runs[0][0]}
+        per_level = {entry["face"]: float(np.median([r[1][i]["seconds"] for r in runs]))
+                     for i, entry in enumerate(runs[0][1]) if entry["level"] > 0}
+        stages.append({"sky": sky, "case": f"{speed_width}x{speed_width // 2} -> {speed_face} faces, chain to 16, "
+                                            "SH9 and a 32 irradiance cube",
+                       "kernel_seconds": sum(stage.values()), "stages": stage, "per_level": per_level})
+    for size in ((32, 64) if quick else (64, 128, 256, 512)):
+        pano = sharp_panorama(2 * size * 2, 4 * size * 2) if not quick else sharp_panorama(size * 2, size * 4)
+        spec = cube.CubeSpec(size=size, specular="ggx").validate()
+        level0 = cube.bake(spec, pano).levels[0]
+        pyramid = ggx.MomentPyramid(level0, ibl.pyramid_base(size, 16))
+        for level, alpha in ((1, (1 / (len(ibl.chain_sizes(size, 16)) - 1)) ** 2), (2, None)):
+            if alpha is None:
+                continue
+            out_size = size >> level
+            seconds = median_time(lambda: ggx.prefilter_adaptive(pyramid, out_size, alpha), 3, 1)
+            visits = ggx.prefilter_adaptive(pyramid, out_size, alpha)[1]
+            scaling.append({"face": size, "level": f"1 ({out_size} faces, alpha {alpha:.4g})", "seconds": seconds,
+                            "ns_per_output_texel": seconds / (6 * out_size ** 2) * 1e9,
+                            "nodes_per_tile": visits})
+    return {"estimators": estimators, "ringing": ringing, "lut": lut, "stages": stages, "scaling": scaling,
+            "process": [] if quick else _ibl_process(sharp_panorama(512, 1024))}
+
+
+def _ibl_process(pano) -> list:
+    """Whole processes at 256 faces: texbake warm and first run (empty kernel cache), cmft if on PATH."""
+    import OpenEXR
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        src = folder / "pano.exr"
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "env.ktx2"), "--size",
+                   "256", "--specular", "ggx", "--sh", str(folder / "sh.json"), "--irradiance",
+                   str(folder / "irr.ktx2")]
+        rows = []
+        cold = dict(os.environ, NUMBA_CACHE_DIR=str(folder / "numba-cache"))
+        start = time.perf_counter()
+        subprocess.run(command, check=True, capture_output=True, env=cold)
+        first = time.perf_counter() - start
+        cases = {"texbake cube --specular ggx --sh --irradiance, 1024x512 -> 256 (warm cache)": command}
+        cmft = shutil.which("cmft")
+        if cmft:
+            import OpenImageIO as oiio
+
+            tga = folder / "pano.hdr"
+            out = oiio.ImageOutput.create(str(tga))
+            out.open(str(tga), oiio.ImageSpec(pano.shape[1], pano.shape[0], 3, "float"))
+            out.write_image(np.ascontiguousarray(pano, np.float32))
+            out.close()
+            cases["cmft --filter radiance, 256 faces, 9 levels, 2 threads (CPU)"] = [
+                cmft, "--input", str(tga), "--filter", "radiance", "--srcFaceSize", "256", "--dstFaceSize", "256",
+                "--excludeBase", "false", "--mipCount", "9", "--glossScale", "10", "--glossBias", "1",
+                "--lightingModel", "blinnbrdf", "--numCpuProcessingThreads", "2", "--useOpenCL", "false",
+                "--inputGammaNumerator", "1.0", "--inputGammaDenominator", "1.0", "--outputGammaNumerator", "1.0",
+                "--outputGammaDenominator", "1.0", "--outputNum", "1", "--output0", str(folder / "cmft"),
+                "--output0params", "ktx,rgba16f,cubemap"]
+        functions = {name: (lambda c=c: subprocess.run(c, check=True, capture_output=True)) for name, c in cases.items()}
+        medians = interleaved_medians(functions, 3)
+        for name, seconds in medians.items():
+            rows.append({"case": name, "seconds": seconds})
+        rows.append({"case": "texbake, same, first run (kernels compiled into an empty cache)", "seconds": first})
+        if cmft:
+            ratio = medians[next(n for n in medians if n.startswith("cmft"))] / medians[next(iter(cases))]
+            rows[0]["cmft_over_texbake"] = ratio
+        else:
+            rows.append({"case": "cmft", "seconds": None, "note": "not on PATH (build it from its public source)"})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+#: The demo scene's assets and effects, on inputs the bench writes itself (so it runs
+#: from an installed package, without the checkout's configs/ and data/).
+DEMO_SCENE = """output: {folder}
+assets:
+  sky:    {{type: cube, input: demo_sky.exr, size: 128, filter: area}}
+  marble: {{type: noise3d, noise: perlin, material: marble, size: 64, period: 4, fractal: turbulence}}
+  rock:   {{type: normalmap, input: rock_height.png, strength: 6.0, displacement: true, format: rgba8,
+           midlevel: 0.5, scale: 0.15}}
+  lut:    {{type: brdf_lut}}
+effects:
+  - {{type: envmap, cube: sky, roughness: 0.3}}
+  - {{type: ibl, cube: sky, lut: lut, diffuse: sh}}
+  - {{type: solid, volume: marble, scale: 1.0}}
+  - {{type: bump, normal: rock}}
+  - {{type: displacement, map: rock}}
+  - {{type: lattice, repeat: [8, 8], bar: [0.5, 0.5]}}
+"""
+
+
+def bench_preview(quick: bool) -> dict:
+    """Render time of every effect of the demo scene."""
+    import OpenEXR
+
+    from texbake.demo import rock, sky
+    from texbake.errors import PreviewUnavailableError
+    from texbake.formats.image import write_image
+    from texbake.pipeline import bake_scene
+    from texbake.preview.run import _render_job, jobs_from_scene
+    from texbake.scene import load_scene
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": sky().astype(np.float16)}).write(str(folder / "demo_sky.exr"))
+        write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
+        scene_path = folder / "demo.yaml"
+        scene_path.write_text(DEMO_SCENE.format(folder=folder / "out"))
+        scene = load_scene(scene_path)
+        bake_scene(scene)
+        size = (64, 64) if quick else (256, 256)
+        rows = []
+        try:
+            for job in jobs_from_scene(scene):
+                _render_job(job, size)
+                seconds = median_time(lambda: _render_job(job, size), 3, 0)
+                rows.append({"effect": job.type, "size": f"{size[0]}x{size[1]}", "seconds": seconds})
+        except PreviewUnavailableError as exc:
+            return {"renders": [], "note": str(exc)}
+        from texbake.preview import gl
+
+        return {"renders": rows, "renderer": gl.renderer_string()}
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _fmt(value, digits=3):
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def _table(rows, columns):
+    lines = ["| " + " | ".join(title for title, _ in columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(row.get(key)) for _, key in columns) + " |")
+    return "\n".join(lines)
+
+
+def write_report(results: dict, folder: Path) -> None:
+    """Markdown tables, the JSON, and the error-vs-time plot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "accuracy-vs-time.json").write_text(json.dumps(results, indent=2, sort_keys=True, default=str) + "\n")
+    m = results["machine"]
+    parts = [
+        "# What accuracy costs in time",
+        "",
+        f"Generated by `texbake bench{' --quick' if results['quick'] else ''}` "
+        f"on {m['cpu']} ({m['cores']} cores, numba threads {m['numba_threads']}), "
+        f"Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}. Times are medians after warm-up.",
+        "",
+        ("**This is a quick smoke run**: sizes are too small for the times to rank the methods (most cases take "
+         "milliseconds, mostly overhead); run `texbake bench` without `--quick` for figures." if results["quick"]
+         else "Full run."),
+        "",
+        "## Cube maps: error against a converged reference",
+        "",
+        "Reference: texel means of the panorama over each footprint (nearest-sampled at "
+        f"{results['cube_supersample']}x the face size, averaged down by solid angle). "
+        "rel RMS is solid-angle weighted; rel max is relative to the largest reference value.",
+        "",
+        _table(results["cube"]["accuracy"], [("panorama", "panorama"), ("face size", "size"), ("method", "method"),
+                                             ("seconds", "seconds"), ("rel RMS", "rel_rms"), ("rel max", "rel_max")]),
+        "",
+        "### Storage formats (area-filtered sharp panorama, face W/4)",
+        "",
+        _table(results["cube"]["formats"], [("format", "format"), ("rel RMS", "rel_rms"), ("rel max", "rel_max"),
+                                            ("KTX2 bytes", "bytes")]),
+    ]
+    if results["cube"]["speed"]:
+        parts += ["", "### Speed: 4096x2048 RGB float -> 6 x 1024^2", "",
+                  _table(results["cube"]["speed"], [("case", "case"), ("seconds", "seconds"),
+                                                    ("area / bilinear", "vs_bilinear"),
+                                                    ("py360convert / texbake bilinear", "texbake_bilinear_speedup"),
+                                                    ("peak MiB", "peak_memory_mib")])]
+        for row in results["cube"]["speed"]:
+            if "stages" in row:
+                parts.append(f"- {row['case']}: " + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items()))
+    parts += ["", f"Peers: {results['cube']['peers']}", ""]
+    if "ibl" in results:
+        ibl = results["ibl"]
+        parts += ["## Image-based lighting", "",
+                  "GGX chain estimators against the brute-force convolution (every level-0 texel, exact solid "
+                  "angles) on the rough levels; error is the worst level's solid-angle weighted relative RMS, time "
+                  "all rough levels together.", "",
+                  _table(ibl["estimators"], [("sky", "sky"), ("estimator", "estimator"), ("setting", "setting"),
+                                             ("seconds", "seconds"), ("worst level rel RMS", "worst_level_rms"),
+                                             ("per level", "level_rms")]),
+                  "", "SH9 irradiance against the exact convolution (16 x 16 cube texels):", "",
+                  _table(ibl["ringing"], [("sky", "sky"), ("max error / max", "max_abs_error_relative_to_max"),
+                                          ("rel RMS", "rms_relative_error"), ("min SH irradiance", "min_sh_irradiance"),
+                                          ("negative texels", "negative_texels")]),
+                  "", "BRDF table against a 64k-sample table:", "",
+                  _table(ibl["lut"], [("samples", "samples"), ("size", "size"), ("seconds", "seconds"),
+                                      ("max abs error", "max_abs_error"), ("RMS error", "rms_error"),
+                                      ("default", "default")]),
+                  "", "Kernel time per stage (median of 3):", ""]
+        for row in ibl["stages"]:
+            parts.append(f"- {row['sky']}, {row['case']}: {row['kernel_seconds']:.3f} s: "
+                         + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items())
+                         + "; per level: " + ", ".join(f"{k} faces {v:.3f} s" for k, v in row["per_level"].items()))
+        parts += ["", "Growth with output texels (sharpest rough level, adaptive estimator):", "",
+                  _table(ibl["scaling"], [("source face", "face"), ("level", "level"), ("seconds", "seconds"),
+                                          ("ns / output texel", "ns_per_output_texel"),
+                                          ("nodes / tile", "nodes_per_tile")])]
+        if ibl["process"]:
+            parts += ["", _table(ibl["process"], [("whole process", "case"), ("seconds", "seconds"),
+                                                  ("cmft / texbake", "cmft_over_texbake"), ("note", "note")])]
+        parts.append("")
+    parts += ["## noise3d", "",
+              _table(results["noise"]["octaves"], [("noise", "noise"), ("octaves", "octaves"),
+                                                   ("ns / sample / octave", "ns_per_sample"), ("seconds", "seconds"),
+                                                   ("max |f32 - f64| accumulation", "float32_vs_float64_max")]),
+              "",
+              _table(results["noise"]["throughput"], [("case", "case"), ("M samples/s", "msamples_per_s"),
+                                                      ("ms", "ms")]),
+              "",
+              f"Tiling check (mean |step| of every slice, 3 axes): {results['noise']['tiling_check_seconds'] * 1e3:.2f} ms. "
+              f"Peers: {results['noise']['peers']}",
+              "",
+              "## normalmap: angular error against the analytic normal", "",
+              f"Height {results['normalmap']['size']}^2, sin x cos field plus noise of 0.2% of its amplitude, "
+              "strength 60 (slopes up to ~30 deg).",
+              "",
+              _table(results["normalmap"]["accuracy"], [("input", "input"), ("kernel", "kernel"),
+                                                        ("mean deg", "mean_deg"), ("p99 deg", "p99_deg"),
+                                                        ("seconds", "seconds")]),
+              "",
+              f"Renormalised mip chain: {results['normalmap']['mip_chain_seconds'] * 1e3:.1f} ms. Kernel: "
+              + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in results["normalmap"]["kernel_seconds"].items())]
+    if results["normalmap"]["process"]:
+        parts += ["", _table(results["normalmap"]["process"], [("case", "case"), ("seconds", "seconds"),
+                                                               ("nvcompress / texbake", "texbake_speedup"),
+                                                               ("note", "note")])]
+    parts += ["", "## preview (llvmpipe)", "",
+              _table(results["preview"].get("renders", []), [("effect", "effect"), ("size", "size"),
+                                                             ("seconds", "seconds")]),
+              "", f"Renderer: {results['preview'].get('renderer', results['preview'].get('note'))}", "",
+              "![error vs time](accuracy-vs-time.png)", ""]
+    (folder / "accuracy-vs-time.md").write_text("\n".join(parts))
+    _plot(results, folder / "accuracy-vs-time.png")
+
+
+def _plot(results, path):
+    """Error against time: each point labelled, each method's trade-off a line across sizes."""
+    try:
+        import matplotlib
+    except ImportError:
+        from texbake.errors import ConfigError
+
+        raise ConfigError("the accuracy-vs-time plot needs matplotlib: pip install -e '.[bench]'") from None
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = 3 if results.get("ibl") else 2
+    figure, axes = plt.subplots(1, panels, figsize=(6.2 * panels, 5.0))
+    smoke = " (quick smoke run: times not comparable)" if results["quick"] else ""
+    # cube: one line per method and panorama across face sizes
+    styles = {"texbake nearest": ("s", "tab:orange"), "texbake bilinear": ("o", "tab:blue"),
+              "texbake area": ("^", "tab:green"), "py360convert e2c bilinear": ("x", "tab:red")}
+    for panorama, dash in (("smooth", ":"), ("sharp", "-")):
+        for method, (marker, colour) in styles.items():
+            rows = [r for r in results["cube"]["accuracy"] if r["method"] == method and r["panorama"] == panorama]
+            if not rows:
+                continue
+            rows.sort(key=lambda r: r["seconds"])
+            axes[0].plot([r["seconds"] for r in rows], [r["rel_rms"] for r in rows], dash, marker=marker,
+                         color=colour, label=f"{method}, {panorama}")
+            for r in rows:
+                axes[0].annotate(r["size"].split(" ")[0], (r["seconds"], r["rel_rms"]), fontsize=6,
+                                 xytext=(3, 3), textcoords="offset points")
+    axes[0].set(xscale="log", yscale="log", xlabel="seconds", ylabel="relative RMS error",
+                title="cube map by face size" + smoke)
+    axes[0].legend(fontsize=6, ncol=2)
+    # normal maps cost the same whatever the kernel: error by kernel and input depth, no time axis
+    kernels = ["central", "sobel", "scharr", "prewitt"]
+    inputs = ["float", "16-bit", "8-bit"]
+    width = 0.25
+    for offset, name in enumerate(inputs):
+        values = []
+        for kernel in kernels:
+            match = [r["mean_deg"] for r in results["normalmap"]["accuracy"] if r["kernel"] == kernel
+                     and r["input"] == name]
+            values.append(match[0] if match else np.nan)
+        positions = np.arange(len(kernels)) + (offset - 1) * width
+        axes[1].bar(positions, values, width, label=f"{name} input")
+    axes[1].set_xticks(np.arange(len(kernels)), kernels)
+    axes[1].set(ylabel="mean angular error (deg)", title="normal map kernels (each about the same time)")
+    axes[1].legend(fontsize=7)
+    if panels == 3:
+        colours = {"adaptive": "tab:green", "sampled, FIS": "tab:blue", "sampled": "tab:red"}
+        for sky, marker in (("soft sky", "o"), ("tiny sun 1e5", "^")):
+            for estimator, colour in colours.items():
+                rows = [r for r in results["ibl"]["estimators"] if r["sky"] == sky
+                        and r["estimator"].replace(" (default)", "") == estimator]
+                if not rows:
+                    continue
+                rows.sort(key=lambda r: r["seconds"])
+                axes[2].plot([r["seconds"] for r in rows], [r["worst_level_rms"] for r in rows],
+                             "-" if sky == "tiny sun 1e5" else ":", marker=marker, color=colour,
+                             label=f"{estimator}, {sky}")
+                for r in rows:
+                    axes[2].annotate(r["setting"].replace(" samples", "").replace("tolerance ", "tol "),
+                                     (r["seconds"], r["worst_level_rms"]), fontsize=6, xytext=(3, 3),
+                                     textcoords="offset points")
+        axes[2].set(xscale="log", yscale="log", xlabel="seconds (all rough levels)",
+                    ylabel="worst level relative RMS", title="GGX chain estimators" + smoke)
+        axes[2].legend(fontsize=6)
+    for axis in axes:
+        axis.tick_params(labelsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def summary_table(results: dict) -> str:
+    """The README's summary: one line per headline measurement, with the machine."""
+    m = results["machine"]
+    lines = [f"Measured by `texbake bench` on {m['cpu']}, {m['cores']} cores, numba {m['numba']} "
+             f"({'quick' if results['quick'] else 'full'} run).", "",
+             "| what | error | time |", "|---|---|---|"]
+    for row in results["cube"]["accuracy"]:
+        if "W/4" in row["size"] and row["panorama"] == "sharp":
+            lines.append(f"| cube {row['method']}, sharp panorama, face {row['size']} | rel RMS {row['rel_rms']:.3g} "
+                         f"| {row['seconds'] * 1e3:.3g} ms |")
+    for row in results["cube"]["speed"]:
+        if row.get("seconds") is not None and "CLI" not in row["case"]:
+            value = f"{row['seconds']:.3g} s"
+            if "texbake_bilinear_speedup" in row:
+                value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
+            elif "vs_bilinear" in row:
+                value += f" ({row['vs_bilinear']:.3g}x bilinear)"
+            lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {value} |")
+    for row in results.get("ibl", {}).get("estimators", []):
+        if "default" in row["estimator"]:
+            lines.append(f"| GGX chain, {row['sky']}, adaptive (default), all rough levels | worst level rel RMS "
+                         f"{row['worst_level_rms']:.3g} | {row['seconds']:.3g} s |")
+    for row in results.get("ibl", {}).get("stages", []):
+        lines.append(f"| IBL kernels, {row['sky']}: {row['case']} | | {row['kernel_seconds']:.3g} s |")
+    for row in results.get("ibl", {}).get("process", []):
+        if row.get("seconds") is not None:
+            extra = f" (cmft {row['cmft_over_texbake']:.3g}x slower)" if "cmft_over_texbake" in row else ""
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s{extra} |")
+    for row in results["noise"]["throughput"]:
+        value = f"{row['msamples_per_s']:.3g} M samples/s" if "msamples_per_s" in row else f"{row['ms']:.3g} ms"
+        lines.append(f"| noise3d: {row['case']} | | {value} |")
+    for row in results["normalmap"]["accuracy"]:
+        if row["kernel"] in ("central", "sobel"):
+            lines.append(f"| normalmap {row['kernel']}, {row['input']} input | mean {row['mean_deg']:.3g} deg, "
+                         f"p99 {row['p99_deg']:.3g} deg | {row['seconds'] * 1e3:.3g} ms |")
+    for row in results["normalmap"]["process"]:
+        if row.get("seconds") is not None:
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
+    return "\n".join(lines)
+
+
+def update_readme(results: dict, readme: Path) -> None:
+    """Replace the block after ``<!-- bench-summary -->`` (up to the plot) with the summary."""
+    text = readme.read_text()
+    marker = "<!-- bench-summary -->"
+    if marker not in text:
+        return
+    head, tail = text.split(marker, 1)
+    rest = tail[tail.index("![error vs time]"):] if "![error vs time]" in tail else tail
+    readme.write_text(head + marker + "\n\n" + summary_table(results) + "\n\n" + rest)
+
+
+def source_checkout():
+    """The source tree texbake runs from, or None when it is an installed package."""
+    repo = Path(__file__).resolve().parents[1]
+    return repo if (repo / "README.md").is_file() and (repo / "docs").is_dir() else None
+
+
+def run(quick: bool = False, output=None, update_docs: bool = False) -> dict:
+    """Run every section and write the report; returns the results.
+
+    Parameters
+    ----------
+    quick : bool
+        Small sizes (a smoke run: its times do not rank the methods).
+    output : path-like, optional
+        Report folder, default ``./texbake-bench``.
+    update_docs : bool
+        Write ``docs/`` and the README's summary in the source checkout instead.
+    """
+    from texbake.errors import ConfigError
+
+    repo = source_checkout()
+    if update_docs and repo is None:
+        raise ConfigError("--update-docs: texbake is not running from a source checkout (no README.md and docs/)")
+    results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
+    for name, section in (("cube", bench_cube), ("ibl", bench_ibl), ("noise", bench_noise),
+                          ("normalmap", bench_normalmap), ("preview", bench_preview)):
+        start = time.perf_counter()
+        results[name] = section(quick)
+        print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    folder = repo / "docs" if update_docs else Path(output or "texbake-bench")
+    write_report(results, folder)
+    if update_docs:
+        update_readme(results, repo / "README.md")
+    return results
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes, no whole-process peers (a smoke run)")
+    parser.add_argument("-o", "--output", help="output folder (default ./texbake-bench)")
+    parser.add_argument("--update-docs", action="store_true", help="write docs/ and the README summary (maintainers)")
+    args = parser.parse_args(argv)
+    run(args.quick, args.output, args.update_docs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

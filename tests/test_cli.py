@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,3 +156,51 @@ def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
     piped = subprocess.run([sys.executable, "-m", "texbake.cli", *argv], capture_output=True, text=True,
                            env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "other")))
     assert piped.returncode == 0 and "compiling kernels" not in piped.stderr
+
+
+def test_new_user_defects_stay_fixed(tmp_path):
+    import OpenEXR
+
+    from texbake.formats import read_texture
+
+    repo = Path(__file__).resolve().parents[1]
+    rock = repo / "data" / "rock_height.png"
+    # 1. --mips where the container holds one level is refused, not reported as written
+    refused = run("normalmap", str(rock), "-o", str(tmp_path / "n.png"), "--mips")
+    assert refused.returncode == 3 and "write .ktx2 for a mip chain" in refused.stderr
+    assert not (tmp_path / "n.png").exists()
+    assert run("noise3d", "-o", str(tmp_path / "v.exr"), "--size", "4", "--mips").returncode == 3
+    # 2. an EXR volume gets a format EXR holds by default; the advice names what works
+    made = run("noise3d", "-o", str(tmp_path / "v.exr"), "--size", "4", "--json")
+    assert made.returncode == 0, made.stderr
+    assert json.loads(made.stdout)["format"] == "r16f" and read_texture(tmp_path / "v.exr").kind == "volume"
+    wrong = run("noise3d", "-o", str(tmp_path / "w.exr"), "--size", "4", "--format", "r8")
+    assert "format r8 needs .ktx2" in wrong.stderr and ".png" not in wrong.stderr
+    # 3. inspect shows a plain 8-bit PNG as stored, in sRGB, and states the decoding
+    from texbake.formats.image import write_image
+
+    write_image(tmp_path / "grey.png", np.full((4, 4, 3), 128, np.uint8))
+    summary = json.loads(run("inspect", str(tmp_path / "grey.png"), "--json").stdout)
+    assert summary["colorspace"] == "srgb" and summary["max"] == pytest.approx(128 / 255)
+    assert summary["decoded"]["colorspace"] == "linear"
+    assert summary["decoded"]["max"] == pytest.approx(((128 / 255 + 0.055) / 1.055) ** 2.4, rel=1e-4)
+    # 6. only the cube's containers are listed; one NaN in a grey panorama is one value
+    dds = run("cube", str(tmp_path / "x.exr"), "-o", str(tmp_path / "x.dds"))
+    assert "output extension must be one of .ktx2, .exr" in dds.stderr
+    grey = np.full((8, 16), 0.5, np.float32)
+    grey[2, 3] = np.nan
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"Y": grey}).write(str(tmp_path / "grey.exr"))
+    nan = run("cube", str(tmp_path / "grey.exr"), "-o", str(tmp_path / "c.ktx2"))
+    assert nan.returncode == 4 and "1 NaN/Inf value(s), first at pixel (x=3, y=2)" in nan.stderr
+    assert "set nonfinite to zero (--nonfinite zero)" in nan.stderr
+    # 6. the summary counts negative values clamped, as the JSON does
+    negative = np.full((8, 16, 3), 0.5, np.float32)
+    negative[1, 1] = -2.0
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": negative}).write(str(tmp_path / "neg.exr"))
+    cube = run("cube", str(tmp_path / "neg.exr"), "-o", str(tmp_path / "n.ktx2"), "--size", "4", "--filter",
+               "nearest", "--format", "b10g11r11", "--json")
+    counts = json.loads(cube.stdout)["counts"]
+    if counts["negative_clamped"]:
+        assert f"and {counts['negative_clamped']} negative" in cube.stderr

@@ -411,7 +411,15 @@ def bench_normalmap(quick: bool) -> dict:
     big = 1024 if quick else 4096
     field = rng.random((big, big))
     kernel_4k = median_time(lambda: gradient.height_to_normals(field, "sobel", 1.0, "opengl", True), 3)
-    return {"accuracy": rows, "mip_chain_seconds": mip_seconds, "size": size,
+    # the kernels cost about the same at one size; what a user meets is how that grows
+    throughput = []
+    for side in ((128, 256, 512) if quick else (256, 512, 1024, 2048, 4096)):
+        square = rng.random((side, side))
+        for kernel in ("central", "sobel"):
+            seconds = median_time(lambda: gradient.height_to_normals(square, kernel, 1.0, "opengl", True), 3)
+            throughput.append({"size": side, "kernel": kernel, "seconds": seconds,
+                               "mpixels_per_s": side * side / seconds / 1e6})
+    return {"accuracy": rows, "mip_chain_seconds": mip_seconds, "size": size, "throughput": throughput,
             "kernel_seconds": {f"{big}^2 sobel": kernel_4k}, "process": [] if quick else _normal_process()}
 
 
@@ -766,6 +774,11 @@ def write_report(results: dict, folder: Path) -> None:
                                                         ("mean deg", "mean_deg"), ("p99 deg", "p99_deg"),
                                                         ("seconds", "seconds")]),
               "",
+              "Throughput by size:", "",
+              _table(results["normalmap"].get("throughput", []), [("side", "size"), ("kernel", "kernel"),
+                                                                  ("seconds", "seconds"),
+                                                                  ("M pixels / s", "mpixels_per_s")]),
+              "",
               f"Renormalised mip chain: {results['normalmap']['mip_chain_seconds'] * 1e3:.1f} ms. Kernel: "
               + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in results["normalmap"]["kernel_seconds"].items())]
     if results["normalmap"]["process"]:
@@ -793,9 +806,12 @@ def _plot(results, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = 3 if results.get("ibl") else 2
-    figure, axes = plt.subplots(1, panels, figsize=(6.2 * panels, 5.0))
-    smoke = " (quick smoke run: times not comparable)" if results["quick"] else ""
+    panels = 4 if results.get("ibl") else 3
+    figure, axes = plt.subplots(1, panels, figsize=(5.6 * panels, 5.0))
+    smoke = ""
+    if results["quick"]:
+        figure.suptitle("quick smoke run: sizes too small for the times to rank the methods", fontsize=10,
+                        color="tab:red")
     # cube: one line per method and panorama across face sizes
     styles = {"texbake nearest": ("s", "tab:orange"), "texbake bilinear": ("o", "tab:blue"),
               "texbake area": ("^", "tab:green"), "py360convert e2c bilinear": ("x", "tab:red")}
@@ -828,7 +844,13 @@ def _plot(results, path):
     axes[1].set_xticks(np.arange(len(kernels)), kernels)
     axes[1].set(ylabel="mean angular error (deg)", title="normal map kernels (each about the same time)")
     axes[1].legend(fontsize=7)
-    if panels == 3:
+    for kernel, marker in (("central", "o"), ("sobel", "s")):
+        rows = [r for r in results["normalmap"].get("throughput", []) if r["kernel"] == kernel]
+        axes[2].plot([r["size"] for r in rows], [r["mpixels_per_s"] for r in rows], marker=marker, label=kernel)
+    axes[2].set(xscale="log", xlabel="height field side (pixels)", ylabel="M pixels / s",
+                title="normal map throughput by size" + smoke)
+    axes[2].legend(fontsize=7)
+    if panels == 4:
         colours = {"adaptive": "tab:green", "sampled, FIS": "tab:blue", "sampled": "tab:red"}
         for sky, marker in (("soft sky", "o"), ("tiny sun 1e5", "^")):
             for estimator, colour in colours.items():
@@ -837,18 +859,19 @@ def _plot(results, path):
                 if not rows:
                     continue
                 rows.sort(key=lambda r: r["seconds"])
-                axes[2].plot([r["seconds"] for r in rows], [r["worst_level_rms"] for r in rows],
+                axes[3].plot([r["seconds"] for r in rows], [r["worst_level_rms"] for r in rows],
                              "-" if sky == "tiny sun 1e5" else ":", marker=marker, color=colour,
                              label=f"{estimator}, {sky}")
                 for r in rows:
-                    axes[2].annotate(r["setting"].replace(" samples", "").replace("tolerance ", "tol "),
+                    axes[3].annotate(r["setting"].replace(" samples", "").replace("tolerance ", "tol "),
                                      (r["seconds"], r["worst_level_rms"]), fontsize=6, xytext=(3, 3),
                                      textcoords="offset points")
-        axes[2].set(xscale="log", yscale="log", xlabel="seconds (all rough levels)",
+        axes[3].set(xscale="log", yscale="log", xlabel="seconds (all rough levels)",
                     ylabel="worst level relative RMS", title="GGX chain estimators" + smoke)
-        axes[2].legend(fontsize=6)
+        axes[3].legend(fontsize=6)
     for axis in axes:
         axis.tick_params(labelsize=7)
+        axis.title.set_fontsize(9)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)

@@ -17,6 +17,7 @@ import dataclasses
 import tempfile
 from pathlib import Path
 
+from .bakers.ibl import CubeSet as IblSet
 from .errors import ConfigError
 
 __all__ = ["cube", "cube_ibl", "noise3d", "normalmap", "displacement", "brdf_lut", "read", "write", "bake",
@@ -81,28 +82,6 @@ def cube(panorama, *, colorspace: str | None = None, **options):
     return cube_ibl(panorama, colorspace=colorspace, **options).cube
 
 
-@dataclasses.dataclass
-class IblSet:
-    """What :func:`cube_ibl` bakes.
-
-    Attributes
-    ----------
-    cube : Texture
-        The cube map (GGX chain with ``specular='ggx'``).
-    sh : dict or None
-        The SH9 document (what ``--sh`` writes as JSON).
-    irradiance : Texture or None
-        The irradiance / pi cube.
-    report : dict
-        Definitions, per-level estimator and seconds, SH9 ringing.
-    """
-
-    cube: object
-    sh: dict | None
-    irradiance: object | None
-    report: dict
-
-
 def cube_ibl(panorama, *, colorspace: str | None = None, sh: bool = False, irradiance: bool = False, **options):
     """A cube map and the image-based-lighting set engines read from it.
 
@@ -122,10 +101,11 @@ def cube_ibl(panorama, *, colorspace: str | None = None, sh: bool = False, irrad
     Returns
     -------
     IblSet
+        :class:`texbake.bakers.ibl.CubeSet`: ``cube``, ``sh``, ``irradiance``, ``report``.
     """
     from . import __version__
     from .bakers import cube as cube_baker
-    from .texture import Texture
+    from .bakers import ibl
 
     for key, value in (("sh", sh), ("irradiance", irradiance)):
         if not isinstance(value, bool):
@@ -134,26 +114,7 @@ def cube_ibl(panorama, *, colorspace: str | None = None, sh: bool = False, irrad
     spec = _spec("cube", options, input=options.get("input", ""))
     pixels, name = _pixels(panorama, colorspace, "color", "panorama", spec.max_memory)
     pano, _ = cube_baker.prepare_panorama(pixels, spec, name)
-    texture = cube_baker.bake(spec, pano)
-    report, sh_document, irradiance_texture = {}, None, None
-    wanted = dataclasses.replace(spec, sh="sh.json" if sh else "", irradiance="irradiance.ktx2" if irradiance else "")
-    if spec.specular != "none" or sh or irradiance:
-        from .bakers import ibl
-
-        result = ibl.bake_ibl(texture.levels[0], wanted, {"latlong": spec.latlong, "yaw": float(spec.yaw)},
-                              __version__)
-        report = result.report
-        if result.levels is not None:
-            texture.levels = result.levels
-            texture.metadata.update(specular="ggx", roughness_levels="l/(levels-1)")
-        sh_document = result.sh
-        if result.irradiance is not None:
-            irradiance_texture = Texture("cube", [result.irradiance], semantic="color", colorspace="linear",
-                                         metadata=dict(texture.metadata, specular="none",
-                                                       irradiance="cosine-convolved / pi"))
-            irradiance_texture.storage = spec.format
-    texture.storage = spec.format
-    return IblSet(texture, sh_document, irradiance_texture, report)
+    return ibl.bake_cube_set(spec, pano, __version__, sh=sh, irradiance=irradiance)
 
 
 def noise3d(**options):
@@ -177,11 +138,19 @@ def noise3d(**options):
     return texture
 
 
-def _height(height, colorspace, spec):
+def _from_height(height, colorspace, options, displacement: bool):
     from .bakers import normalmap as normal_baker
 
+    spec = _spec("normalmap", options, input=options.get("input", ""))
     pixels, name = _pixels(height, colorspace, "data", "height", spec.max_memory)
-    return normal_baker.prepare_height(pixels, spec, name)
+    field = normal_baker.prepare_height(pixels, spec, name)
+    if displacement:
+        texture, _ = normal_baker.bake_displacement(spec, field)
+        texture.storage = spec.disp_format
+    else:
+        texture, _ = normal_baker.bake(spec, field)
+        texture.storage = spec.format
+    return texture
 
 
 def normalmap(height, *, colorspace: str | None = None, **options):
@@ -200,12 +169,7 @@ def normalmap(height, *, colorspace: str | None = None, **options):
     -------
     Texture
     """
-    from .bakers import normalmap as normal_baker
-
-    spec = _spec("normalmap", options, input=options.get("input", ""))
-    texture, _ = normal_baker.bake(spec, _height(height, colorspace, spec))
-    texture.storage = spec.format
-    return texture
+    return _from_height(height, colorspace, options, displacement=False)
 
 
 def displacement(height, *, colorspace: str | None = None, **options):
@@ -224,12 +188,7 @@ def displacement(height, *, colorspace: str | None = None, **options):
     -------
     Texture
     """
-    from .bakers import normalmap as normal_baker
-
-    spec = _spec("normalmap", options, input=options.get("input", ""))
-    texture, _ = normal_baker.bake_displacement(spec, _height(height, colorspace, spec))
-    texture.storage = spec.disp_format
-    return texture
+    return _from_height(height, colorspace, options, displacement=True)
 
 
 def brdf_lut(**options):

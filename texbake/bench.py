@@ -263,6 +263,14 @@ _PEAK_OF_CHILD = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:]
                   "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
 
 
+def _write_half_exr(path, pano) -> None:
+    """A panorama as the half-float RGB EXR a user would hand the CLI."""
+    import OpenEXR
+
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": np.asarray(pano).astype(np.float16)}).write(str(path))
+
+
 def _peak_memory_mib(command) -> float:
     """Peak resident memory of one run of ``command``; RUSAGE_CHILDREN of this process would
     be the largest of every child so far, so a fresh interpreter runs it alone."""
@@ -272,13 +280,10 @@ def _peak_memory_mib(command) -> float:
 
 
 def _cli_cube_process(pano) -> list:
-    import OpenEXR
-
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
         src = folder / "pano.exr"
-        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        _write_half_exr(src, pano)
         rows = []
         for filter_name in ("bilinear", "area"):
             command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "c.ktx2"),
@@ -565,13 +570,10 @@ def bench_ibl(quick: bool) -> dict:
 
 def _ibl_process(pano) -> list:
     """Whole processes at 256 faces: texbake warm and first run (empty kernel cache), cmft if on PATH."""
-    import OpenEXR
-
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
         src = folder / "pano.exr"
-        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                     {"RGB": pano.astype(np.float16)}).write(str(src))
+        _write_half_exr(src, pano)
         command = [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "env.ktx2"), "--size",
                    "256", "--specular", "ggx", "--sh", str(folder / "sh.json"), "--irradiance",
                    str(folder / "irr.ktx2")]
@@ -633,8 +635,6 @@ effects:
 
 def bench_preview(quick: bool) -> dict:
     """Render time of every effect of the demo scene."""
-    import OpenEXR
-
     from texbake.demo import rock, sky
     from texbake.errors import PreviewUnavailableError
     from texbake.formats.image import write_image
@@ -644,8 +644,7 @@ def bench_preview(quick: bool) -> dict:
 
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
-        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                     {"RGB": sky().astype(np.float16)}).write(str(folder / "demo_sky.exr"))
+        _write_half_exr(folder / "demo_sky.exr", sky())
         write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
         scene_path = folder / "demo.yaml"
         scene_path.write_text(DEMO_SCENE.format(folder=folder / "out"))

@@ -62,11 +62,16 @@ def spec_options(asset_type: str):
     return decorate
 
 
-def _options_to_spec(spec_name: str, options: dict):
-    from .bakers.common import spec_from_mapping
+def _bake_one(asset_type: str, options: dict, output, as_json: bool, **extra) -> None:
+    """Options -> Spec, the first-run notice, the bake, the summary: every baker command."""
     from .bakers import spec_class
+    from .bakers.common import spec_from_mapping
+    from .kernels import asset_kernels
+    from .pipeline import run_asset
 
-    return spec_from_mapping(spec_class(spec_name), options)
+    spec = spec_from_mapping(spec_class(asset_type), options)
+    announce_compile(asset_kernels(asset_type, spec))
+    _emit(run_asset(asset_type, spec, output, **extra), as_json)
 
 
 @click.command()
@@ -77,13 +82,7 @@ def _options_to_spec(spec_name: str, options: dict):
 @_guarded
 def cube(input, output, as_json, **options):
     """Equirectangular HDR panorama INPUT -> cube map (and its image-based-lighting set)."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("cube", dict(options, input=input))
-    from .kernels import asset_kernels
-
-    announce_compile(asset_kernels("cube", spec))
-    _emit(run_asset("cube", spec, output), as_json)
+    _bake_one("cube", dict(options, input=input), output, as_json)
 
 
 @click.command()
@@ -93,13 +92,7 @@ def cube(input, output, as_json, **options):
 @_guarded
 def noise3d(output, as_json, **options):
     """Tileable 3D Perlin/simplex noise volume, or wood/marble built from it."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("noise3d", options)
-    from .kernels import asset_kernels
-
-    announce_compile(asset_kernels("noise3d", spec))
-    _emit(run_asset("noise3d", spec, output), as_json)
+    _bake_one("noise3d", options, output, as_json)
 
 
 @click.command()
@@ -112,13 +105,7 @@ def noise3d(output, as_json, **options):
 @_guarded
 def normalmap(height, output, displacement_out, as_json, **options):
     """Height field HEIGHT -> tangent-space normal map (and displacement map)."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("normalmap", dict(options, input=height))
-    from .kernels import asset_kernels
-
-    announce_compile(asset_kernels("normalmap", spec))
-    _emit(run_asset("normalmap", spec, output, displacement_output=displacement_out), as_json)
+    _bake_one("normalmap", dict(options, input=height), output, as_json, displacement_output=displacement_out)
 
 
 @click.command("brdf-lut")
@@ -128,10 +115,4 @@ def normalmap(height, output, displacement_out, as_json, **options):
 @_guarded
 def brdf_lut(output, as_json, **options):
     """The split-sum BRDF table: (A, B) at (NdotV, roughness), for F0 A + B."""
-    from .pipeline import run_asset
-
-    spec = _options_to_spec("brdf_lut", options)
-    from .kernels import asset_kernels
-
-    announce_compile(asset_kernels("brdf_lut", spec))
-    _emit(run_asset("brdf_lut", spec, output), as_json)
+    _bake_one("brdf_lut", options, output, as_json)

@@ -29,8 +29,6 @@ def _clamp_text(stats) -> str:
 
 def run_cube(spec, output, timer) -> dict:
     """Read a panorama, bake a cube map (and its IBL stages), write the outputs; return the report."""
-    import numpy as np
-
     from .bakers import cube
     from .formats import container_of, write_texture
     from .formats.atomic import prepare_output, write_bytes_atomic
@@ -46,10 +44,9 @@ def run_cube(spec, output, timer) -> dict:
         prepare_output(path, [spec.input, output])
     if len({str(Path(p).resolve()) for p in [output] + extra_outputs}) != 1 + len(extra_outputs):
         raise ConfigError(f"{output}: the cube, --sh and --irradiance outputs must be different files")
-    ibl = spec.specular != "none" or spec.sh or spec.irradiance
-    if ibl:
-        from .bakers import ibl as ibl_stages
+    from .bakers import ibl as ibl_stages
 
+    if spec.specular != "none" or spec.sh or spec.irradiance:
         # loading the kernels (compiling them on a first run) is not the bake's cost
         with timer.stage("compile"):
             ibl_stages.warm_up(spec.estimator if spec.specular == "ggx" else "adaptive")
@@ -57,22 +54,13 @@ def run_cube(spec, output, timer) -> dict:
         pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
-        texture = cube.bake(spec, pano, layout="ktx" if container == "ktx2" else "openexr")
-    report, irradiance, sh_payload = {}, None, None
-    if ibl:
-        from .texture import Texture
-
-        result = ibl_stages.bake_ibl(texture.levels[0], spec, {"latlong": spec.latlong, "yaw": float(spec.yaw)},
-                                     __version__, timer)
-        report = result.report
-        if result.levels is not None:
-            texture.levels = result.levels
-            texture.metadata.update(specular="ggx", roughness_levels="l/(levels-1)")
-        if result.irradiance is not None:
-            irradiance = Texture("cube", [result.irradiance], semantic="color", colorspace="linear",
-                                 metadata=dict(texture.metadata, specular="none", irradiance="cosine-convolved / pi"))
-        if result.sh is not None:
-            sh_payload = (json.dumps(result.sh, indent=2) + "\n").encode()
+    baked = ibl_stages.bake_cube_set(spec, pano, __version__, layout="ktx" if container == "ktx2" else "openexr",
+                                     sh=bool(spec.sh), irradiance=bool(spec.irradiance), timer=timer)
+    texture, irradiance, report = baked.cube, baked.irradiance, baked.report
+    for key, path in (("sh", spec.sh), ("irradiance", spec.irradiance)):
+        if key in report:
+            report[key]["file"] = str(path)
+    sh_payload = (json.dumps(baked.sh, indent=2) + "\n").encode() if baked.sh is not None else None
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow=spec.overflow, ktx_metadata=spec.ktx_metadata,
                               zstd_level=spec.zstd)
@@ -286,7 +274,10 @@ def action_key_parts(asset_type: str, spec, inputs, outputs) -> dict:
 
 def action_key(asset_type: str, spec, inputs, outputs) -> str:
     """Cache key: SHA-256 of :func:`action_key_parts` (see there)."""
-    parts = action_key_parts(asset_type, spec, inputs, outputs)
+    return _key_of(action_key_parts(asset_type, spec, inputs, outputs))
+
+
+def _key_of(parts: dict) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -520,7 +511,7 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=N
             progress(entry.name, "skipped", planned.reason)
             continue
         parts = action_key_parts(entry.type, planned.spec, entry.inputs, planned.outputs)
-        key = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+        key = _key_of(parts)
         record["action_key"] = key
         record["key"] = parts
         if not force and _up_to_date(previous.get(entry.name), key, planned.outputs, scene.output):

@@ -55,6 +55,13 @@ EFFECT_ASSET = {"envmap": ("cube", "cube"), "ibl": ("cube", "cube"), "solid": ("
 #: Further assets an effect reads (key, asset type).
 EFFECT_EXTRA_ASSETS = {"ibl": (("lut", "brdf_lut"),)}
 IBL_DIFFUSE = ("sh", "cube")
+#: A cube asset's IBL outputs (the ``sh:`` and ``irradiance:`` keys) and their extensions.
+IBL_SUFFIXES = {"sh": ".json", "irradiance": ".ktx2"}
+
+
+def ibl_default_file(name: str, key: str, output: Path) -> Path:
+    """``<output>/<name>_sh.json`` or ``<output>/<name>_irradiance.ktx2``."""
+    return output / f"{name}_{key}{IBL_SUFFIXES[key]}"
 SCENE_KEYS = {"output", "assets", "effects", "preview", "allow_outside_output"}
 
 
@@ -170,9 +177,6 @@ class AssetEntry:
     sh_file: Path | None = None
     irradiance_file: Path | None = None
 
-    def output_default(self, diffuse: str, output: Path) -> Path:
-        """Default file of the SH9 (``diffuse='sh'``) or irradiance cube output."""
-        return output / (f"{self.name}_sh.json" if diffuse == "sh" else f"{self.name}_irradiance.ktx2")
 
 
 @dataclass
@@ -331,15 +335,15 @@ def load_scene(path, base=None) -> Scene:
                 _fail(path, node.children["displacement"].line,
                       f"assets.{name}.displacement: expected true, false or a file name")
         extra_files = {}
-        for key, default_name in (("sh", f"{name}_sh.json"), ("irradiance", f"{name}_irradiance.ktx2")):
+        for key in IBL_SUFFIXES:
             value = ibl_files.get(key)
             if value is None or value is False:
                 extra_files[key] = None
             elif value is True:
-                extra_files[key] = output / default_name
+                extra_files[key] = ibl_default_file(name, key, output)
             elif isinstance(value, str) and value:
                 extra_files[key] = output_file(value, node, key, name)
-                suffix = ".json" if key == "sh" else ".ktx2"
+                suffix = IBL_SUFFIXES[key]
                 if extra_files[key].suffix.lower() != suffix:
                     _fail(path, node.children[key].line, f"assets.{name}.{key}: expected a {suffix} file name, got {value!r}")
             else:
@@ -392,9 +396,9 @@ def load_scene(path, base=None) -> Scene:
         params = _validate_effect(path, node, kind, params, where)
         if kind == "ibl":
             entry = assets[asset_name]
-            wanted_file = "sh_file" if params["diffuse"] == "sh" else "irradiance_file"
-            if getattr(entry, wanted_file) is None:
-                setattr(entry, wanted_file, entry.output_default(params["diffuse"], output))
+            key = "sh" if params["diffuse"] == "sh" else "irradiance"
+            if getattr(entry, f"{key}_file") is None:
+                setattr(entry, f"{key}_file", ibl_default_file(asset_name, key, output))
         effects.append(EffectEntry(kind, params, asset_name, node.line, extra))
     _check_distinct_outputs(path, output, assets)
 

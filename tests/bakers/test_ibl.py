@@ -212,11 +212,16 @@ def test_sh9_is_in_the_cube_frame_with_preset_and_yaw(skies):
 
 def test_sh9_matches_a_direct_projection_and_reports_its_ringing(skies):
     document = sh_of(skies["sun"])
-    from texbake.kernels.sh import project_cube
-
     spec = cube.CubeSpec(size=32).validate()
     level0 = cube.bake(spec, skies["sun"]).levels[0]
-    np.testing.assert_allclose(document["radiance"], project_cube(level0), rtol=1e-6, atol=1e-6)
+    # the basis evaluated at every texel centre, weighted by exact solid angles
+    d = conventions.face_directions(32).reshape(-1, 3)
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    basis = np.stack([np.full_like(x, 0.282095), 0.488603 * y, 0.488603 * z, 0.488603 * x, 1.092548 * x * y,
+                      1.092548 * y * z, 0.315392 * (3 * z * z - 1), 1.092548 * x * z, 0.546274 * (x * x - y * y)])
+    omega = np.broadcast_to(texel_solid_angles(32), (6, 32, 32)).reshape(-1)
+    direct = (basis * omega) @ level0.reshape(-1, 3).astype(np.float64)
+    np.testing.assert_allclose(document["radiance"], direct, rtol=2e-6, atol=1e-5)
     ringing = document["ringing"]
     # a 3 x 3 sun of 5e4: nine coefficients cannot hold it, and the report says so
     assert ringing["max_abs_error_relative_to_max"] > 0.05

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -98,7 +99,7 @@ class IblResult:
         self.report = {}
 
 
-def bake_ibl(level0: np.ndarray, spec, frame: dict, version: str, timer=None) -> IblResult:
+def bake_ibl(level0: np.ndarray, spec, frame: dict, version: str, timer=None, sh=None, irradiance=None) -> IblResult:
     """The IBL stages ``spec`` asks for, from a cube's level 0.
 
     Parameters
@@ -114,12 +115,17 @@ def bake_ibl(level0: np.ndarray, spec, frame: dict, version: str, timer=None) ->
         texbake's version (recorded in the SH file).
     timer : Timer, optional
         Receives the ``ggx``, ``irradiance`` and ``sh`` stages.
+    sh, irradiance : bool, optional
+        Compute the SH9 / the irradiance cube; default: whether ``spec`` names a file.
 
     Returns
     -------
     IblResult
     """
     from ..kernels import ggx
+
+    sh = bool(spec.sh) if sh is None else sh
+    irradiance = bool(spec.irradiance) if irradiance is None else irradiance
 
     result = IblResult()
     size = level0.shape[1]
@@ -131,7 +137,7 @@ def bake_ibl(level0: np.ndarray, spec, frame: dict, version: str, timer=None) ->
     stage = timer.stage
 
     pyramid = None
-    needs_pyramid = (spec.specular == "ggx" and spec.estimator == "adaptive") or spec.sh or spec.irradiance
+    needs_pyramid = (spec.specular == "ggx" and spec.estimator == "adaptive") or sh or irradiance
     if needs_pyramid:
         with stage("pyramid"):
             base = pyramid_base(size, spec.min_face) if spec.specular == "ggx" else min(size, MIN_PYRAMID_BASE)
@@ -139,19 +145,88 @@ def bake_ibl(level0: np.ndarray, spec, frame: dict, version: str, timer=None) ->
     if spec.specular == "ggx":
         with stage("ggx"):
             result.levels, result.report["specular"] = _specular_chain(level0, spec, pyramid)
-    if spec.irradiance:
+    if irradiance:
         with stage("irradiance"):
             faces, _ = ggx.prefilter_adaptive(pyramid, spec.irradiance_size, 1.0)
         result.irradiance = faces.astype(np.float32)
         result.report["irradiance"] = {
-            "file": str(spec.irradiance), "size": spec.irradiance_size,
+            "size": spec.irradiance_size,
             "definition": "exact cosine-weighted irradiance / pi at texel centres (the diffuse radiance for "
                           "albedo 1), by adaptive convolution, not from the SH9"}
-    if spec.sh:
+    if sh:
         with stage("sh"):
             result.sh, ringing = _sh_document(pyramid, frame, version)
-        result.report["sh"] = {"file": str(spec.sh), "ringing": ringing}
+        result.report["sh"] = {"ringing": ringing}
     return result
+
+
+@dataclass
+class CubeSet:
+    """A cube map and the image-based-lighting set baked from it.
+
+    Attributes
+    ----------
+    cube : Texture
+        The cube map: its box mips, or the GGX chain with ``specular='ggx'``.
+    sh : dict or None
+        The SH9 document (what ``--sh`` writes as JSON).
+    irradiance : Texture or None
+        The irradiance / pi cube.
+    report : dict
+        Definitions, per-level estimator and seconds, SH9 ringing.
+    """
+
+    cube: object
+    sh: dict | None
+    irradiance: object | None
+    report: dict
+
+
+def bake_cube_set(spec, pano: np.ndarray, version: str, *, layout: str = "ktx", sh: bool = False,
+                  irradiance: bool = False, timer=None) -> CubeSet:
+    """The one path from a prepared panorama to a cube and its IBL set (CLI, scenes, Python API).
+
+    Parameters
+    ----------
+    spec : CubeSpec
+        Validated options.
+    pano : numpy.ndarray
+        ``(H, W, 3)`` float32 from :func:`texbake.bakers.cube.prepare_panorama`.
+    version : str
+        texbake's version (recorded in the SH document).
+    layout : {'ktx', 'openexr'}
+        Cube orientation (a GGX chain needs ``ktx``).
+    sh, irradiance : bool
+        Also compute the SH9 coefficients / the irradiance cube.
+    timer : Timer, optional
+        Receives the ``bake``, ``pyramid``, ``ggx``, ``irradiance`` and ``sh`` stages.
+
+    Returns
+    -------
+    CubeSet
+        Textures carry the spec's format as ``storage``.
+    """
+    from ..texture import Texture
+    from . import cube as cube_baker
+    from .common import Timer
+
+    timer = timer or Timer()
+    with timer.stage("bake"):
+        texture = cube_baker.bake(spec, pano, layout=layout)
+    texture.storage = spec.format
+    if spec.specular == "none" and not sh and not irradiance:
+        return CubeSet(texture, None, None, {})
+    result = bake_ibl(texture.levels[0], spec, {"latlong": spec.latlong, "yaw": float(spec.yaw)}, version, timer,
+                      sh=sh, irradiance=irradiance)
+    if result.levels is not None:
+        texture.levels = result.levels
+        texture.metadata.update(specular="ggx", roughness_levels="l/(levels-1)")
+    irradiance_texture = None
+    if result.irradiance is not None:
+        irradiance_texture = Texture("cube", [result.irradiance], semantic="color", colorspace="linear",
+                                     metadata=dict(texture.metadata, specular="none",
+                                                   irradiance="cosine-convolved / pi"), storage=spec.format)
+    return CubeSet(texture, result.sh, irradiance_texture, result.report)
 
 
 def _specular_chain(level0: np.ndarray, spec, pyramid) -> tuple:

@@ -18,7 +18,7 @@ Materials (wood, marble) store linear RGB through a colour ramp (default
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

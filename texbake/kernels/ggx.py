@@ -170,6 +170,12 @@ def _texel_direction(major, axis_u, axis_v, face, a, b):
 
 
 @numba.njit(cache=True, inline="always")
+def _texel_centre(major, axis_u, axis_v, face, j, i, n):
+    """Unit direction of texel (row j, column i) of an ``n x n`` face."""
+    return _texel_direction(major, axis_u, axis_v, face, (2 * i + 1.0) / n - 1.0, (2 * j + 1.0) / n - 1.0)
+
+
+@numba.njit(cache=True, inline="always")
 def _select_face(x, y, z):
     """Face (the conventions' tie-break) and the magnitude of the major component."""
     ax, ay, az = abs(x), abs(y), abs(z)
@@ -212,8 +218,7 @@ def _prefilter_sampled(flat, offsets, sizes, channels, major, axis_u, axis_v, ta
         j = task - face * n
         acc = np.zeros(channels)
         for i in range(n):
-            rx, ry, rz = _texel_direction(major, axis_u, axis_v, face, (2 * i + 1.0) / n - 1.0,
-                                          (2 * j + 1.0) / n - 1.0)
+            rx, ry, rz = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             # Duff et al. 2017 branchless orthonormal basis around R
             sign = 1.0 if rz >= 0.0 else -1.0
             q = -1.0 / (sign + rz)
@@ -255,8 +260,7 @@ def _prefilter_direct(source, directions, omega, alpha2, major, axis_u, axis_v, 
         j = task - face * n
         acc = np.zeros(channels)
         for i in range(n):
-            rx, ry, rz = _texel_direction(major, axis_u, axis_v, face, (2 * i + 1.0) / n - 1.0,
-                                          (2 * j + 1.0) / n - 1.0)
+            rx, ry, rz = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             for c in range(channels):
                 acc[c] = 0.0
             total = 0.0
@@ -394,8 +398,7 @@ def _build_base(faces, omega0, major, axis_u, axis_v, index_map, base, om, g, e,
             for i in range(n):
                 pi = index_map[i]
                 node = (face * base + pj) * base + pi
-                dx, dy, dz = _texel_direction(major, axis_u, axis_v, face, (2 * i + 1.0) / n - 1.0,
-                                              (2 * j + 1.0) / n - 1.0)
+                dx, dy, dz = _texel_centre(major, axis_u, axis_v, face, j, i, n)
                 w = omega0[j, i]
                 om[node] += w
                 g[node, 0] += w * dx
@@ -637,7 +640,7 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
         for t in range(count):
             j = j0 + t // cols
             i = i0 + t % cols
-            x, y, z = _texel_direction(major, axis_u, axis_v, face, (2 * i + 1.0) / n - 1.0, (2 * j + 1.0) / n - 1.0)
+            x, y, z = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             dirs[t, 0], dirs[t, 1], dirs[t, 2] = x, y, z
             rays[0, t], rays[1, t], rays[2, t] = x, y, z
             cx += x

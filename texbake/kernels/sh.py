@@ -16,8 +16,6 @@ import math
 
 import numpy as np
 
-from .. import conventions
-from .sphere import texel_solid_angles
 
 SH_ORDER = ("Y00", "Y1-1", "Y10", "Y11", "Y2-2", "Y2-1", "Y20", "Y21", "Y22")
 #: The constants exactly as computed from their definitions (sqrt(1/(4 pi)) etc.).
@@ -41,38 +39,6 @@ def sh9_basis(directions: np.ndarray) -> np.ndarray:
     return np.stack([np.full_like(x, k["Y00"]), k["Y1"] * y, k["Y1"] * z, k["Y1"] * x,
                      k["Y2-2,Y2-1,Y21"] * x * y, k["Y2-2,Y2-1,Y21"] * y * z, k["Y20"] * (3.0 * z * z - 1.0),
                      k["Y2-2,Y2-1,Y21"] * x * z, k["Y22"] * (x * x - y * y)], axis=-1)
-
-
-def project_cube(faces: np.ndarray) -> np.ndarray:
-    """Radiance coefficients ``L_lm`` of a cube: sum of L Y_lm over texels, by exact solid angle.
-
-    Parameters
-    ----------
-    faces : numpy.ndarray
-        ``(6, N, N, C)`` level 0 in KTX orientation.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(9, C)`` float64.
-    """
-    n = faces.shape[1]
-    omega = texel_solid_angles(n)
-    out = np.zeros((9, faces.shape[3]))
-    # row blocks bound the temporaries for large faces
-    step = max(1, (1 << 20) // (n * 9))
-    directions = None
-    for face in range(6):
-        for start in range(0, n, step):
-            rows = slice(start, min(n, start + step))
-            coords = (np.arange(n, dtype=np.float64) + 0.5) * (2.0 / n) - 1.0
-            b, a = np.meshgrid(coords[rows], coords, indexing="ij")
-            directions = (conventions.FACE_MAJOR[face] + a[..., None] * conventions.FACE_U[face]
-                          + b[..., None] * conventions.FACE_V[face])
-            directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
-            weights = sh9_basis(directions) * omega[rows][..., None]
-            out += np.einsum("jik,jic->kc", weights, faces[face, rows].astype(np.float64))
-    return out
 
 
 def project_moments(energy: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:

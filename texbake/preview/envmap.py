@@ -41,11 +41,11 @@ void main() {
     colour = vec4(tonemap(textureLod(environment, r, lod).rgb), 1.0);
 }
 """
-_SKY_VS = VERSION + """
+SKY_VS = VERSION + """
 in vec2 in_position; out vec2 ndc;
 void main() { ndc = in_position; gl_Position = vec4(in_position, 1.0, 1.0); }
 """
-_SKY_FS = VERSION + TONEMAP_GLSL + """
+SKY_FS = VERSION + TONEMAP_GLSL + """
 uniform samplerCube environment; uniform mat4 inverse_vp; uniform vec3 eye; uniform float lod;
 in vec2 ndc; out vec4 colour;
 void main() {
@@ -289,7 +289,7 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
     camera = geometry.Camera(size, EYE, TARGET, fov=42.0)
     texture = gl.texture_cube(cube_levels)
     objects = gl.program(_OBJECT_VS, _OBJECT_FS)
-    sky = gl.program(_SKY_VS, _SKY_FS)
+    sky = gl.program(SKY_VS, SKY_FS)
     meshes = [gl.mesh_vao(objects, *geometry.sphere_mesh(centre=SPHERE_CENTRE)),
               gl.mesh_vao(objects, *geometry.torus_mesh(*TORUS, centre=TORUS_CENTRE, axis="x"))]
     quad = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], np.float32).tobytes())

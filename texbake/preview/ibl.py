@@ -28,6 +28,7 @@ import numpy as np
 
 from . import geometry, gl
 from .common import TONEMAP_GLSL, VERSION, EffectResult, at_pixels, compare, mat, sample_grid, tonemap, unchecked
+from .envmap import SKY_FS, SKY_VS, GgxReference
 
 EYE = (0.0, 0.0, 9.0)
 TARGET = (0.0, 0.0, 0.0)
@@ -75,20 +76,6 @@ void main() {
     colour = vec4(tonemap(specular + albedo * diffuse), 1.0);
 }
 """
-_SKY_VS = VERSION + """
-in vec2 in_position; out vec2 ndc;
-void main() { ndc = in_position; gl_Position = vec4(in_position, 1.0, 1.0); }
-"""
-_SKY_FS = VERSION + TONEMAP_GLSL + """
-uniform samplerCube environment; uniform mat4 inverse_vp; uniform vec3 eye;
-in vec2 ndc; out vec4 colour;
-void main() {
-    vec4 far = inverse_vp * vec4(ndc, 1.0, 1.0);
-    colour = vec4(tonemap(textureLod(environment, normalize(far.xyz / far.w - eye), 0.0).rgb), 1.0);
-}
-"""
-
-
 def column_levels(level_count: int, most: int = 5) -> list:
     """The chain levels the sphere columns read: all of them, or ``most`` spread from 0 to the last."""
     if level_count <= most:
@@ -132,7 +119,6 @@ class SplitSumReference:
     """The split-sum shading of a pixel from the source panorama alone."""
 
     def __init__(self, source, base_size, level_count, diffuse):
-        from .envmap import GgxReference
         from .lighting import PanoramaSums
 
         self.level_count = level_count
@@ -238,7 +224,7 @@ def render(size, cube_levels, lut, diffuse: str = "sh", sh_irradiance=None, irra
                                  else [np.zeros((6, 1, 1, 3), np.float32)])
     table = gl.texture_2d([np.ascontiguousarray(lut[..., :2], np.float32)], repeat=False)
     program = gl.program(_VS, _FS.replace("LOD_EXPRESSION", LOD_EXPRESSION))
-    sky = gl.program(_SKY_VS, _SKY_FS)
+    sky = gl.program(SKY_VS, SKY_FS)
     target = gl.target(size)
     environment.use(0)
     irradiance.use(1)
@@ -251,6 +237,7 @@ def render(size, cube_levels, lut, diffuse: str = "sh", sh_irradiance=None, irra
     program["sh"].write(np.ascontiguousarray(coefficients, np.float32).tobytes())
     program["mvp"].write(mat(camera.matrix))
     sky["environment"] = 0
+    sky["lod"] = 0.0
     sky["eye"] = tuple(float(v) for v in camera.eye)
     sky["inverse_vp"].write(mat(np.linalg.inv(camera.matrix)))
     quad = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], np.float32).tobytes())

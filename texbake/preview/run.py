@@ -83,7 +83,7 @@ def _render_job(job: EffectJob, size):
     from ..bakers import normalmap as normalmap_baker
     from ..formats import read_texture
     from ..formats.image import read_image
-    from . import bump, displacement, envmap, ibl, lattice, solid
+    from . import bump, displacement, envmap, lattice, solid
 
     if job.type == "lattice":
         return lattice.render(size, tuple(job.params.get("repeat", (8, 8))), tuple(job.params.get("bar", (0.5, 0.5))))

@@ -39,3 +39,17 @@ def detailed_panoramas(width=1024, seed=0):
     stars[lit] = rng.random((int(lit.sum()), 1)) ** 4 * 200
     return {name: np.ascontiguousarray(p, np.float32)
             for name, p in (("texture", texture), ("edges", edges), ("sun", sun), ("stars", stars))}
+
+
+def real_panoramas():
+    """The two CC0 HDR photo composites in data/real (512 x 256, float32 RGB)."""
+    from pathlib import Path
+
+    import OpenEXR
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "real"
+    out = {}
+    for path in sorted(folder.glob("*.exr")):
+        with OpenEXR.File(str(path)) as handle:
+            out[path.stem] = np.ascontiguousarray(handle.channels()["RGB"].pixels, np.float32)
+    return out

@@ -459,12 +459,33 @@ def _normal_process() -> list:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def real_skies() -> dict:
+    """The CC0 HDR photo composites of ``data/real`` (512 x 256), when running from a checkout."""
+    repo = source_checkout()
+    folder = repo / "data" / "real" if repo else None
+    if folder is None or not folder.is_dir():
+        return {}
+    import OpenEXR
+
+    skies = {}
+    for path in sorted(folder.glob("*.exr")):
+        with OpenEXR.File(str(path)) as handle:
+            skies[f"real: {path.stem}"] = np.ascontiguousarray(handle.channels()["RGB"].pixels, np.float32)
+    return skies
+
+
 def sunny_panorama(height, width, sun=1e5):
     """The soft sky with a 3 x 3 pixel sun of ``sun`` above the horizon."""
     pano = smooth_panorama(height, width)
     row, col = int(0.3 * height), int(0.62 * width)
     pano[row - 1:row + 2, col - 1:col + 2] = sun
     return pano
+
+
+def _upsampled(pano, width):
+    """A panorama at ``width`` columns (pixel repetition: the detail stays the photo's)."""
+    factor = max(1, width // pano.shape[1])
+    return np.ascontiguousarray(np.repeat(np.repeat(pano, factor, 0), factor, 1))[:width // 2, :width]
 
 
 def _level_errors(levels, references, sizes):
@@ -486,8 +507,12 @@ def bench_ibl(quick: bool) -> dict:
 
     width, face, min_face = (256, 32, 4) if quick else (512, 128, 16)
     skies = {"soft sky": smooth_panorama(width // 2, width), "tiny sun 1e5": sunny_panorama(width // 2, width)}
+    for name, pano in real_skies().items():
+        factor = pano.shape[1] // width
+        skies[name] = pano.reshape(width // 2, factor, width, factor, 3).mean((1, 3)).astype(np.float32)
     estimators, ringing = [], []
     ibl.warm_up("sampled")
+    repeats = 1 if quick else 3
     for sky, pano in skies.items():
         spec = cube.CubeSpec(size=face, specular="ggx", min_face=min_face, sh="sh.json").validate()
         level0 = cube.bake(spec, pano).levels[0]
@@ -495,27 +520,26 @@ def bench_ibl(quick: bool) -> dict:
         roughness = ibl.level_roughness(len(sizes))
         references = [ggx.prefilter_direct(level0, sizes[l], roughness[l] ** 2) for l in range(1, len(sizes))]
         chain = ggx.padded_chain(mips.cube_mip_chain(level0))
+        base = ibl.pyramid_base(face, min_face)
+        cases = {}
         for samples in ((16, 256, 1024) if quick else (16, 64, 256, 1024, 4096)):
             for filtered in (True, False):
-                def sampled():
-                    return [ggx.prefilter_sampled(chain, sizes[l], roughness[l] ** 2, samples, filtered)
-                            for l in range(1, len(sizes))]
-                seconds = median_time(sampled, 1 if samples >= 1024 else 3, 0)
-                errors = _level_errors(sampled(), references, sizes)
-                estimators.append({"sky": sky, "estimator": "sampled, FIS" if filtered else "sampled",
-                                   "setting": f"{samples} samples", "seconds": seconds, "worst_level_rms": max(errors),
-                                   "level_rms": [round(e, 5) for e in errors]})
-        base = ibl.pyramid_base(face, min_face)
+                cases[("sampled, FIS" if filtered else "sampled", f"{samples} samples")] = (
+                    lambda samples=samples, filtered=filtered: [
+                        ggx.prefilter_sampled(chain, sizes[l], roughness[l] ** 2, samples, filtered)
+                        for l in range(1, len(sizes))])
         for tolerance in (0.25, 0.5, 1.0, 2.0):
-            def adaptive():
-                pyramid = ggx.MomentPyramid(level0, base)
-                return [ggx.prefilter_adaptive(pyramid, sizes[l], roughness[l] ** 2, tolerance)[0]
-                        for l in range(1, len(sizes))]
-            seconds = median_time(adaptive, 3, 1)
-            errors = _level_errors(adaptive(), references, sizes)
-            estimators.append({"sky": sky, "estimator": "adaptive" + (" (default)" if tolerance == ggx.ADAPTIVE_TOLERANCE
-                                                                       else ""),
-                               "setting": f"tolerance {tolerance}", "seconds": seconds,
+            name = "adaptive" + (" (default)" if tolerance == ggx.ADAPTIVE_TOLERANCE else "")
+            cases[(name, f"tolerance {tolerance}")] = (
+                lambda tolerance=tolerance: [
+                    ggx.prefilter_adaptive(ggx.MomentPyramid(level0, base), sizes[l], roughness[l] ** 2, tolerance)[0]
+                    for l in range(1, len(sizes))])
+        # every estimator of a sky takes its turn in each round (paired, interleaved medians)
+        medians = interleaved_medians(cases, repeats)
+        for (estimator, setting), function in cases.items():
+            errors = _level_errors(function(), references, sizes)
+            estimators.append({"sky": sky, "estimator": estimator, "setting": setting, "seconds": medians[(estimator,
+                                                                                                           setting)],
                                "worst_level_rms": max(errors), "level_rms": [round(e, 5) for e in errors]})
         result = ibl.bake_ibl(level0, spec, {}, "bench")
         ringing.append(dict(result.report["sh"]["ringing"], sky=sky))
@@ -536,7 +560,8 @@ def bench_ibl(quick: bool) -> dict:
     speed_width, speed_face = (512, 64) if quick else (1024, 256)
     for sky, pano in (("soft sky", smooth_panorama(speed_width // 2, speed_width)),
                       ("tiny sun 1e5", sunny_panorama(speed_width // 2, speed_width)),
-                      ("sharp demo sky", sharp_panorama(speed_width // 2, speed_width))):
+                      ("sharp demo sky", sharp_panorama(speed_width // 2, speed_width)),
+                      *[(name, _upsampled(pano, speed_width)) for name, pano in real_skies().items()]):
         spec = cube.CubeSpec(size=speed_face, specular="ggx", sh="sh.json", irradiance="irr.ktx2").validate()
         level0 = cube.bake(spec, pano).levels[0]
         runs = []

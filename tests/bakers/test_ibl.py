@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import detailed_panoramas, direction_panorama
+from helpers import detailed_panoramas, direction_panorama, real_panoramas
 from texbake import conventions
 from texbake.bakers import brdf_lut, cube, ibl
 from texbake.errors import ConfigError, InputError
@@ -59,10 +59,11 @@ def bake_chain(pano, size, **options):
 
 @pytest.fixture(scope="module")
 def skies():
-    return detailed_panoramas(256)
+    return dict(detailed_panoramas(256), **real_panoramas())
 
 
-@pytest.mark.parametrize("name", ["texture", "edges", "sun", "stars"])
+@pytest.mark.parametrize("name", ["texture", "edges", "sun", "stars", "riverwalk_canarywharf",
+                                  "bellparkpier_arboretum"])
 @pytest.mark.parametrize("estimator", ["adaptive", "sampled"])
 def test_chain_matches_brute_force_convolution(skies, name, estimator):
     level0, result = bake_chain(skies[name], 64, min_face=8, estimator=estimator)

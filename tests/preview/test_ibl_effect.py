@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from helpers import detailed_panoramas, direction_panorama
+from helpers import detailed_panoramas, direction_panorama, real_panoramas
 from texbake import conventions
 from texbake.bakers import brdf_lut, cube, ibl as ibl_stages
 from texbake.preview import envmap, ibl
@@ -46,7 +46,7 @@ def render(pano, files, **changes):
 
 @pytest.fixture(scope="module")
 def skies():
-    skies = detailed_panoramas(512)
+    skies = dict(detailed_panoramas(512), **real_panoramas())
     # a sky that is not mirror-symmetric in any axis, so a mirrored SH shows
     skies["directions"] = np.ascontiguousarray(direction_panorama(256, 512) * 0.5 + 0.6)
     return skies
@@ -57,7 +57,8 @@ def files(skies):
     return {name: baked(pano) for name, pano in skies.items()}
 
 
-@pytest.mark.parametrize("name", ["texture", "edges", "sun", "stars", "directions"])
+@pytest.mark.parametrize("name", ["texture", "edges", "sun", "stars", "directions", "riverwalk_canarywharf",
+                                  "bellparkpier_arboretum"])
 @pytest.mark.parametrize("diffuse", ["sh", "cube"])
 def test_correct_files_pass_on_hard_skies(ctx, skies, files, name, diffuse):
     result = render(skies[name], files[name], diffuse=diffuse)
@@ -68,11 +69,12 @@ def test_correct_files_pass_on_hard_skies(ctx, skies, files, name, diffuse):
     assert result.settings["roughness_columns"] == [0.0, 0.5, 1.0]
 
 
-def test_wrong_roughness_to_lod_mapping_fails(ctx, skies, files, monkeypatch):
+@pytest.mark.parametrize("name", ["edges", "riverwalk_canarywharf"])
+def test_wrong_roughness_to_lod_mapping_fails(ctx, skies, files, monkeypatch, name):
     monkeypatch.setattr(ibl, "LOD_EXPRESSION", "roughness * float(levels)")
-    assert render(skies["edges"], files["edges"]).check["status"] == "fail"
+    assert render(skies[name], files[name]).check["status"] == "fail"
     monkeypatch.setattr(ibl, "LOD_EXPRESSION", "roughness * roughness * float(levels - 1)")
-    assert render(skies["edges"], files["edges"]).check["status"] == "fail"
+    assert render(skies[name], files[name]).check["status"] == "fail"
 
 
 def test_mirrored_sh_fails(ctx, skies, files):
@@ -81,9 +83,10 @@ def test_mirrored_sh_fails(ctx, skies, files):
     assert render(skies["directions"], files["directions"], sh_irradiance=mirrored).check["status"] == "fail"
 
 
-def test_transposed_table_fails(ctx, skies, files):
-    lut = np.ascontiguousarray(files["sun"]["lut"].transpose(1, 0, 2))
-    assert render(skies["sun"], files["sun"], lut=lut).check["status"] == "fail"
+@pytest.mark.parametrize("name", ["sun", "riverwalk_canarywharf"])
+def test_transposed_table_fails(ctx, skies, files, name):
+    lut = np.ascontiguousarray(files[name]["lut"].transpose(1, 0, 2))
+    assert render(skies[name], files[name], lut=lut).check["status"] == "fail"
 
 
 def test_irradiance_without_the_cosine_fails(ctx, skies, files):
@@ -106,7 +109,7 @@ def test_without_a_source_it_is_unchecked(ctx, files):
     assert ibl.render(SIZE, **args).check["status"] == "unchecked"
 
 
-@pytest.mark.parametrize("name", ["texture", "sun", "stars"])
+@pytest.mark.parametrize("name", ["texture", "sun", "stars", "riverwalk_canarywharf"])
 def test_envmap_on_a_ggx_chain_passes_and_box_mips_fail(ctx, skies, files, name):
     src = dict(source(skies[name]), specular="ggx")
     levels = files[name]["cube_levels"]

@@ -352,14 +352,16 @@ def prefilter_direct(source: np.ndarray, size: int, alpha: float) -> np.ndarray:
 #: Largest relative change of the lobe weight across a node used whole.  With the
 #: second-order moments, 1.0 keeps every level within 0.5% RMS of the brute-force
 #: convolution on the detailed test skies (0.07% at the sharpest level); see
-#: benchmarks/ibl.py for error against time at other values.
+#: ``texbake bench`` (IBL section) for error against time at other values.
 ADAPTIVE_TOLERANCE = 1.0
 #: Largest angular extent (2 x radius, times the node's brightness over the mean) of
 #: a node straddling some texel's horizon, where w has a kink.
 HORIZON_RANGE = 0.2
 #: Output texels per tile side: one traversal serves a tile, up to about
-#: ``TILE_FACTOR * alpha`` across (the lobe's width), at most TILE_MAX.
-TILE_MAX = 8
+#: ``TILE_FACTOR * alpha`` across (the lobe's width), at most TILE_MAX.  16 rather
+#: than 8 cut the roughness-0.25 level at 128 faces by 20% and its error too (a larger
+#: tile refines for all its texels at once); 32 was slower again.
+TILE_MAX = 16
 TILE_FACTOR = 4.0
 #: The pyramid's finest texels are about ``alpha / BASE_FACTOR`` wide.
 BASE_FACTOR = 1.0
@@ -387,12 +389,13 @@ def _chain_map(n, sizes, first):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _build_base(faces, omega0, major, axis_u, axis_v, index_map, base, om, g, e, m, low, g2, m2):
     """Accumulate level-0 texels into the base level's nodes."""
     n = faces.shape[1]
     channels = faces.shape[3]
-    for face in range(6):
+    # faces own disjoint nodes: parallel, and each node's sum in the same order
+    for face in numba.prange(6):
         for j in range(n):
             pj = index_map[j]
             for i in range(n):
@@ -425,10 +428,13 @@ def _angle(ax, ay, az, bx, by, bz):
     return math.acos(min(1.0, max(-1.0, dot)))
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _base_radius(n, base, index_map, major, axis_u, axis_v, gn, radius):
     """Per base node: the largest angle from its centroid direction to a member texel's corner."""
-    for face in range(6):
+    lowest = np.full(radius.shape[0], 2.0)
+    # faces own disjoint nodes, so they run in parallel; the largest angle is the
+    # smallest cosine, so one acos per node rather than per corner
+    for face in numba.prange(6):
         for j in range(n + 1):
             pj_lo = index_map[max(j - 1, 0)]
             pj_hi = index_map[min(j, n - 1)]
@@ -440,9 +446,11 @@ def _base_radius(n, base, index_map, major, axis_u, axis_v, gn, radius):
                 for pj in (pj_lo, pj_hi):
                     for pi in (pi_lo, pi_hi):
                         node = (face * base + pj) * base + pi
-                        angle = _angle(cx, cy, cz, gn[node, 0], gn[node, 1], gn[node, 2])
-                        if angle > radius[node]:
-                            radius[node] = angle
+                        dot = cx * gn[node, 0] + cy * gn[node, 1] + cz * gn[node, 2]
+                        if dot < lowest[node]:
+                            lowest[node] = dot
+    for node in range(base * base * 6):
+        radius[node] = math.acos(min(1.0, max(-1.0, lowest[node])))
 
 
 @numba.njit(cache=True)
@@ -557,66 +565,72 @@ class MomentPyramid:
         self.sizes, self.offsets = sizes, offsets
         self.omega, self.centroid, self.direction, self.radius = om, centroid, gn, radius
         self.energy, self.light = np.ascontiguousarray(e), np.ascontiguousarray(light)
+        self.records = np.empty((total, channels + 1, 10), np.float32)
+        _lobe_records(np.concatenate([light, centroid[:, None, :]], axis=1),
+                      np.concatenate([light_spread, spread[:, None, :]], axis=1), self.records)
         positive = float(np.maximum(e[top:top + 6], 0.0).sum())
         self.mean_radiance = max(positive / (4.0 * math.pi), 1e-30)
 
 
+@numba.njit(cache=True)
+def _lobe_records(centroid, spread, records):
+    """Float32 records ``(px, py, pz, (1 - |p|^2) / 2, centred second moments)`` per node
+    and lobe (the channels' energy distributions, then the geometric one)."""
+    for node in range(records.shape[0]):
+        for c in range(records.shape[1]):
+            px, py, pz = centroid[node, c, 0], centroid[node, c, 1], centroid[node, c, 2]
+            centre = (px * px, py * py, pz * pz, px * py, px * pz, py * pz)
+            records[node, c, 0], records[node, c, 1], records[node, c, 2] = px, py, pz
+            records[node, c, 3] = 0.5 * max(0.0, 1.0 - centre[0] - centre[1] - centre[2])
+            for a in range(6):
+                records[node, c, 4 + a] = spread[node, c, a] - centre[a]
+
+
 @numba.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
-def _moment_weight(rx, ry, rz, px, py, pz, sxx, syy, szz, sxy, sxz, syz, half_sum, half_diff):
-    """E[w(R.l)] over a node from its centroid p and second moments s: w(x) + w''(x) var(x) / 2."""
-    x = rx * px + ry * py + rz * pz
+def _moment_weight(rx, ry, rz, rxx, ryy, rzz, rxy, rxz, ryz, px, py, pz, inside, cxx, cyy, czz, cxy, cxz, cyz,
+                   alpha2, slope, half_diff):
+    """E[w(R.l)] over a node from its centroid p and centred second moments c:
+    w(x) + w''(x) var(x) / 2, in float32."""
+    # 1 - R.p from the distance |R - p| (|R| = 1), not as 1 minus a dot product near 1:
+    # float32 then keeps the lobe's peak q = alpha^2 + slope (1 - x) to a few ulps
+    dx, dy, dz = rx - px, ry - py, rz - pz
+    gap = np.float32(0.5) * (dx * dx + dy * dy + dz * dz) + inside
+    x = np.float32(1.0) - gap
     # branch-free (a select, not a jump), so the loop over a tile's texels vectorises
-    above = np.float64(x > 0.0)
+    above = np.float32(x > np.float32(0.0))
     x = x * above
-    second = (rx * rx * sxx + ry * ry * syy + rz * rz * szz
-              + 2.0 * (rx * ry * sxy + rx * rz * sxz + ry * rz * syz))
-    variance = second - x * x
-    variance = variance * np.float64(variance > 0.0)
-    inverse = 1.0 / (half_sum + half_diff * x)
+    variance = rxx * cxx + ryy * cyy + rzz * czz + rxy * cxy + rxz * cxz + ryz * cyz
+    variance = variance * np.float32(variance > np.float32(0.0))
+    inverse = np.float32(1.0) / (alpha2 + slope * gap)
     inverse2 = inverse * inverse
-    curvature = inverse2 * inverse * half_diff * (-4.0 + 6.0 * x * half_diff * inverse)
-    return above * (x * inverse2 + 0.5 * curvature * variance)
+    curvature = inverse2 * inverse * half_diff * (np.float32(-4.0) + np.float32(6.0) * x * half_diff * inverse)
+    return above * (x * inverse2 + np.float32(0.5) * curvature * variance)
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def _accumulate(node, count, rays, centroid, spread, light, light_spread, omega, energy, half_sum, half_diff, acc):
+def _accumulate(node, count, rays, records, omega, energy, alpha2, slope, half_diff, weights, acc):
     """Add one node's three channels and its geometric weight to every texel of a tile."""
     # every node value in a local first: the texel loop then has no loads that could
-    # alias its stores, and vectorises
-    area = omega[node]
-    e0, e1, e2 = energy[node, 0], energy[node, 1], energy[node, 2]
-    g0, g1, g2 = centroid[node, 0], centroid[node, 1], centroid[node, 2]
-    gs0, gs1, gs2, gs3, gs4, gs5 = (spread[node, 0], spread[node, 1], spread[node, 2], spread[node, 3],
-                                    spread[node, 4], spread[node, 5])
-    a0, a1, a2 = light[node, 0, 0], light[node, 0, 1], light[node, 0, 2]
-    as0, as1, as2, as3, as4, as5 = (light_spread[node, 0, 0], light_spread[node, 0, 1], light_spread[node, 0, 2],
-                                    light_spread[node, 0, 3], light_spread[node, 0, 4], light_spread[node, 0, 5])
-    b0, b1, b2 = light[node, 1, 0], light[node, 1, 1], light[node, 1, 2]
-    bs0, bs1, bs2, bs3, bs4, bs5 = (light_spread[node, 1, 0], light_spread[node, 1, 1], light_spread[node, 1, 2],
-                                    light_spread[node, 1, 3], light_spread[node, 1, 4], light_spread[node, 1, 5])
-    c0, c1, c2 = light[node, 2, 0], light[node, 2, 1], light[node, 2, 2]
-    cs0, cs1, cs2, cs3, cs4, cs5 = (light_spread[node, 2, 0], light_spread[node, 2, 1], light_spread[node, 2, 2],
-                                    light_spread[node, 2, 3], light_spread[node, 2, 4], light_spread[node, 2, 5])
-    # two arrays (rays (3, T), acc (4, T)) rather than seven, and one loop per row:
-    # LLVM vectorises neither with too many run-time alias checks or live invariants
-    for t in range(count):
-        acc[0, t] += e0 * _moment_weight(rays[0, t], rays[1, t], rays[2, t], a0, a1, a2, as0, as1, as2, as3, as4, as5,
-                                         half_sum, half_diff)
-    for t in range(count):
-        acc[1, t] += e1 * _moment_weight(rays[0, t], rays[1, t], rays[2, t], b0, b1, b2, bs0, bs1, bs2, bs3, bs4, bs5,
-                                         half_sum, half_diff)
-    for t in range(count):
-        acc[2, t] += e2 * _moment_weight(rays[0, t], rays[1, t], rays[2, t], c0, c1, c2, cs0, cs1, cs2, cs3, cs4, cs5,
-                                         half_sum, half_diff)
-    for t in range(count):
-        acc[3, t] += area * _moment_weight(rays[0, t], rays[1, t], rays[2, t], g0, g1, g2, gs0, gs1, gs2, gs3, gs4,
-                                           gs5, half_sum, half_diff)
+    # alias its stores, and vectorises.  The weights are float32 (twice the lanes; a
+    # relative error of about 1e-6, far below the estimator's); energies and sums stay
+    # float64, so no radiance a float32 cube holds can overflow them
+    for c in range(4):
+        scale = omega[node] if c == 3 else energy[node, c]
+        px, py, pz, inside = records[node, c, 0], records[node, c, 1], records[node, c, 2], records[node, c, 3]
+        cxx, cyy, czz = records[node, c, 4], records[node, c, 5], records[node, c, 6]
+        cxy, cxz, cyz = records[node, c, 7], records[node, c, 8], records[node, c, 9]
+        # two arrays per loop, and the float32 weights apart from the float64 sums: LLVM
+        # vectorises neither a loop with more run-time alias checks nor one mixing widths
+        for t in range(count):
+            weights[t] = _moment_weight(rays[0, t], rays[1, t], rays[2, t], rays[3, t], rays[4, t], rays[5, t],
+                                        rays[6, t], rays[7, t], rays[8, t], px, py, pz, inside, cxx, cyy, czz, cxy,
+                                        cxz, cyz, alpha2, slope, half_diff)
+        for t in range(count):
+            acc[c, t] += scale * np.float64(weights[t])
 
 
 @numba.njit(parallel=True, cache=True)
-def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, radius, energy, light, light_spread, signed,
-                        alpha2,
-                        tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
+def _prefilter_adaptive(offsets, sizes, omega, records, direction, radius, energy, signed, alpha2, tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
     faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
     tiles = (n + tile - 1) // tile
     top = sizes.shape[0] - 1
@@ -625,6 +639,7 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
     slope = 0.5 * (1.0 - alpha2)
     # where the lobe's relative slope peaks: theta = 2 alpha for small alpha
     peak_angle = 2.0 * math.sqrt(alpha2)
+    alpha2_32, slope_32, half_diff_32 = np.float32(alpha2), np.float32(slope), np.float32(half_diff)
     for task in numba.prange(faces * tiles * tiles):
         face = task // (tiles * tiles)
         rest = task - face * tiles * tiles
@@ -634,8 +649,9 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
         cols = min(tile, n - i0)
         count = rows * cols
         dirs = np.empty((count, 3))
-        rays = np.empty((3, count))
+        rays = np.empty((9, count), np.float32)
         acc = np.zeros((4, count))
+        weights = np.empty(count, np.float32)
         cx = cy = cz = 0.0
         for t in range(count):
             j = j0 + t // cols
@@ -643,6 +659,8 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
             x, y, z = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             dirs[t, 0], dirs[t, 1], dirs[t, 2] = x, y, z
             rays[0, t], rays[1, t], rays[2, t] = x, y, z
+            rays[3, t], rays[4, t], rays[5, t] = x * x, y * y, z * z
+            rays[6, t], rays[7, t], rays[8, t] = 2.0 * x * y, 2.0 * x * z, 2.0 * y * z
             cx += x
             cy += y
             cz += z
@@ -710,8 +728,7 @@ def _prefilter_adaptive(offsets, sizes, omega, centroid, spread_m, direction, ra
                         stack_node[depth] = offsets[level - 1] + (pf * cs + cj) * cs + ci
                         depth += 1
                 continue
-            _accumulate(node, count, rays, centroid, spread_m, light, light_spread, omega, energy, half_sum,
-                        half_diff, acc)
+            _accumulate(node, count, rays, records, omega, energy, alpha2_32, slope_32, half_diff_32, weights, acc)
         visits[task] = visited
         for t in range(count):
             j = j0 + t // cols
@@ -760,8 +777,7 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
     out = np.empty((6, size, size, pyramid.energy.shape[1]), np.float64)
     tiles = (size + tile - 1) // tile
     visits = np.zeros(6 * tiles * tiles, np.int64)
-    _prefilter_adaptive(pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.centroid, pyramid.spread,
-                        pyramid.direction, pyramid.radius, pyramid.energy, pyramid.light, pyramid.light_spread,
-                        pyramid.signed, float(alpha) ** 2, float(tolerance),
+    _prefilter_adaptive(pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.records, pyramid.direction,
+                        pyramid.radius, pyramid.energy, pyramid.signed, float(alpha) ** 2, float(tolerance),
                         HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits)
     return out, float(visits.mean())

@@ -151,12 +151,22 @@ def inspect(file, as_json):
 @click.option("-v", "--verbose", is_flag=True, help="Say why each asset is baked or skipped.")
 @click.option("--no-wait", is_flag=True, help="Fail instead of waiting when another bake holds the output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print the manifest (or plan) as JSON on stdout.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Bake on a Dask cluster: tcp://HOST:8786, or local[:N] for N local worker processes "
+                   "(needs texbake[cluster]).")
+@click.option("--connect-timeout", type=click.FloatRange(0.1, 3600), default=10.0, show_default=True,
+              help="Seconds to reach the --scheduler and see a worker.")
 @_guarded
-def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_json):
+def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_json, scheduler, connect_timeout):
     """Bake what the effects of SCENE.yaml need; skip what is up to date."""
+    from contextlib import nullcontext
+
     from .pipeline import bake_scene
     from .scene import load_scene
 
+    if scheduler and jobs != 1:
+        raise click.UsageError("-j and --scheduler exclude each other: -j runs on this machine, --scheduler on the "
+                               "cluster's workers")
     loaded = load_scene(scene)
     tty = sys.stderr.isatty()
     counter = {"done": 0}
@@ -174,13 +184,22 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
         else:
             click.echo(line, err=True)
 
-    if not dry_run:
+    if not dry_run and not scheduler:
         from .kernels import asset_kernels
 
         announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
-    manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
-                                progress=progress, wait=not no_wait, notify=lambda line: click.echo(line, err=True),
-                                explain=(lambda line: click.echo(line, err=True)) if verbose else None)
+    notify = lambda line: click.echo(line, err=True)  # noqa: E731
+    explain = notify if verbose else None
+    executor = nullcontext()
+    if scheduler and not dry_run:
+        from .executors.dask import DaskExecutor
+
+        # before the output folder or its lock exists: an unreachable cluster writes nothing
+        executor = DaskExecutor(scheduler, connect_timeout, notify=notify, explain=explain)
+    with executor as running:
+        manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
+                                    progress=progress, wait=not no_wait, notify=notify, explain=explain,
+                                    executor=running)
     if dry_run:
         if as_json:
             click.echo(json.dumps(manifest, indent=2, sort_keys=True))

@@ -327,6 +327,79 @@ def _bake_job(asset_type, spec, output, displacement_output=None):
         return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
 
 
+def _swap_paths(value, mapping: dict):
+    """``value`` (a report: dicts, lists, strings) with every path string in ``mapping`` replaced."""
+    if isinstance(value, dict):
+        return {_swap_paths(k, mapping): _swap_paths(v, mapping) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_swap_paths(v, mapping) for v in value]
+    if isinstance(value, str):
+        for old, new in mapping.items():
+            value = value.replace(old, new)
+    return value
+
+
+def bake_detached(asset_type, spec, output, displacement_output, inputs: dict, outputs: list, texbake_version: str):
+    """Bake one asset on a machine that shares no files with the caller (a cluster worker).
+
+    The inputs' bytes are written into a private folder under their own names, the
+    asset bakes there, and the files it wrote come back as bytes with their intended
+    paths; reports and errors name the caller's paths, never the private ones.
+
+    Parameters
+    ----------
+    asset_type, spec, output, displacement_output
+        As for a local bake (paths as the caller sees them).
+    inputs : dict
+        Input path (as in ``spec``) -> its bytes.
+    outputs : list of str
+        The caller's output paths; files written next to them (sidecars) come back too.
+    texbake_version : str
+        The caller's texbake version: a worker running another refuses the task.
+
+    Returns
+    -------
+    dict
+        ``{"ok": True, "report": ..., "files": {path: bytes}}`` or ``{"ok": False, "error": ...}``.
+    """
+    import socket
+    import tempfile
+
+    if texbake_version != __version__:
+        return {"ok": False, "error": f"worker {socket.gethostname()} runs texbake {__version__}, the client "
+                                      f"{texbake_version}: install the same version on every worker"}
+    with tempfile.TemporaryDirectory(prefix="texbake-task-") as private:
+        private = Path(private)
+        local = {}
+        for index, (path, payload) in enumerate(inputs.items()):
+            target = private / "in" / str(index) / Path(path).name
+            target.parent.mkdir(parents=True)
+            target.write_bytes(payload)
+            local[str(path)] = str(target)
+        folders = {}
+        for path in outputs:
+            folder = str(Path(path).parent)
+            if folder not in folders:
+                folders[folder] = private / "out" / str(len(folders))
+                folders[folder].mkdir(parents=True)
+            local[str(path)] = str(folders[folder] / Path(path).name)
+        back = {new: old for old, new in local.items()}
+        for folder, mirror in folders.items():
+            back[str(mirror)] = folder
+        # longest first, so a folder never replaces part of a file path in it
+        back = dict(sorted(back.items(), key=lambda item: -len(item[0])))
+        fields = {f.name: local.get(str(getattr(spec, f.name)), getattr(spec, f.name))
+                  for f in dataclasses.fields(spec) if isinstance(getattr(spec, f.name), (str, os.PathLike))}
+        result = _bake_job(asset_type, dataclasses.replace(spec, **fields), local[str(output)],
+                           local[str(displacement_output)] if displacement_output else None)
+        if not result["ok"]:
+            return _swap_paths(result, back)
+        files = {}
+        for written in result["report"]["sha256"]:
+            files[_swap_paths(written, back)] = Path(written).read_bytes()
+        return dict(_swap_paths(result, back), files=files)
+
+
 def _definitions(report: dict) -> dict:
     """What the IBL outputs of an asset mean, for its manifest record."""
     out = {}
@@ -435,7 +508,7 @@ def output_lock(folder, *, wait: bool = True, notify=None):
 
 
 def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
-               progress=None, wait: bool = True, notify=None, explain=None) -> tuple:
+               progress=None, wait: bool = True, notify=None, explain=None, executor=None) -> tuple:
     """Bake what a scene's effects need; skip what is up to date; write the manifest.
 
     The run holds the output folder's lock (:func:`output_lock`), removes
@@ -463,6 +536,11 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
     explain : callable, optional
         Called with one line per decision worth knowing with ``-v``: why each asset
         bakes (which setting, input or output changed), output folders created.
+    executor : object, optional
+        Runs the assets elsewhere instead of ``jobs``: its ``run(tasks, on_result)``
+        takes ``(name, (type, spec, output, displacement, inputs, outputs))`` tasks and
+        reports :func:`bake_detached` results in completion order; the files they
+        carry are written here (:class:`texbake.executors.dask.DaskExecutor`).
 
     Returns
     -------
@@ -482,10 +560,23 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         explain(f"texbake: creating output folder {scene.output}")
     with output_lock(scene.output, wait=wait, notify=notify):
         return _bake_plan(scene, plan, jobs=jobs, dry_run=False, force=force, progress=progress, notify=notify,
-                          explain=explain)
+                          explain=explain, executor=executor)
 
 
-def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=None) -> tuple:
+def _write_returned(files: dict, digests: dict, inputs) -> None:
+    """Write the files a detached bake sent back, all renamed into place together."""
+    from .errors import OutputError
+    from .formats.atomic import output_transaction, prepare_output, write_bytes_atomic
+
+    with output_transaction():
+        for path, payload in files.items():
+            if hashlib.sha256(payload).hexdigest() != digests.get(path):
+                raise OutputError(f"{path}: the bytes received differ from those the worker wrote")
+            prepare_output(path, inputs)
+            write_bytes_atomic(path, payload)
+
+
+def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=None, executor=None) -> tuple:
     from .formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
     progress = progress or (lambda *args: None)
@@ -555,6 +646,11 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=N
     def on_result(name, result):
         planned = todo[name]
         record = entries[name]
+        if result["ok"] and "files" in result:
+            try:
+                _write_returned(result["files"], result["report"]["sha256"], planned.entry.inputs)
+            except TexbakeError as exc:
+                result = {"ok": False, "error": exc.message}
         if result["ok"]:
             digests = result["report"]["sha256"]
             record.update(status="baked", seconds=round(result["report"]["timings"]["total"], 4),
@@ -572,7 +668,12 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=N
         tasks = [(name, (planned.entry.type, planned.spec, str(planned.entry.file),
                          str(planned.entry.displacement_file) if planned.displacement else None))
                  for name, planned in todo.items()]
-        if jobs > 1 and len(todo) > 1:
+        if executor is not None:
+            executor.run([(name, (planned.entry.type, planned.spec, str(planned.entry.file),
+                                  str(planned.entry.displacement_file) if planned.displacement else None,
+                                  [str(p) for p in planned.entry.inputs], [str(p) for p in planned.outputs]))
+                          for name, planned in todo.items()], on_result)
+        elif jobs > 1 and len(todo) > 1:
             from .executors.local import run_tasks
 
             run_tasks(tasks, _bake_job, jobs=jobs, on_result=on_result)

@@ -21,7 +21,7 @@ normalmap the analytic normal of the noise-free height field.
 from __future__ import annotations
 
 import argparse
-import importlib
+import importlib.util
 import json
 import os
 import platform
@@ -691,6 +691,138 @@ def bench_preview(quick: bool) -> dict:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+class DaskProcesses:
+    """A ``dask scheduler`` and N ``dask worker`` processes (one thread each) on 127.0.0.1,
+    as a user starts them; a context manager that stops them.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        For the scheduler file and the workers' local directories.
+    workers : int
+        Worker processes.
+    timeout : float
+        Seconds the scheduler may take to start.
+    """
+
+    def __init__(self, folder: Path, workers: int = 2, timeout: float = 60.0):
+        folder.mkdir(parents=True, exist_ok=True)
+        dask = str(Path(sys.executable).parent / "dask")
+        scheduler_file = folder / "scheduler.json"
+        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+                 "env": dict(os.environ, NUMBA_NUM_THREADS="1")}
+        self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                                           "--scheduler-file", str(scheduler_file)], **quiet)
+        self.workers = []
+        deadline = time.monotonic() + timeout
+        while not scheduler_file.exists():
+            if time.monotonic() > deadline or self.scheduler.poll() is not None:
+                self.close()
+                raise RuntimeError("dask scheduler did not start")
+            time.sleep(0.05)
+        self.address = json.loads(scheduler_file.read_text())["address"]
+        self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--nworkers", "1",
+                                          "--no-dashboard", "--host", "127.0.0.1",
+                                          "--local-directory", str(folder / f"worker{i}")], **quiet)
+                        for i in range(workers)]
+
+    def close(self) -> None:
+        """SIGTERM every process, SIGKILL what is still there after 20 s."""
+        processes = self.workers + [self.scheduler]
+        for process in processes:
+            if process.poll() is None:
+                process.terminate()
+        for process in processes:
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _cluster_scene(folder: Path, large: bool) -> Path:
+    """24 assets (8 cubes, 8 volumes, 8 normal maps) on inputs written here."""
+    from texbake.formats.image import write_image
+
+    width = 1024 if large else 256
+    _write_half_exr(folder / "sky.exr", sharp_panorama(width // 2, width))
+    side = 1024 if large else 128
+    rng = np.random.default_rng(3)
+    write_image(folder / "height.png", (rng.random((side, side, 1)) * 65535).astype(np.uint16))
+    lines = [f"output: {folder / 'out'}", "assets:"]
+    for i in range(8):
+        lines.append(f"  cube{i}: {{type: cube, input: sky.exr, size: {256 if large else 32}, yaw: {i * 10}, "
+                     "mips: true}")
+        lines.append(f"  volume{i}: {{type: noise3d, size: {96 if large else 24}, seed: {i}}}")
+        lines.append(f"  normal{i}: {{type: normalmap, input: height.png, strength: {i + 1}}}")
+    lines.append("effects: []")
+    scene = folder / "scene.yaml"
+    scene.write_text("\n".join(lines) + "\n")
+    return scene
+
+
+def bench_cluster(quick: bool) -> dict:
+    """The same 24-asset scene with ``-j 1``, ``-j 2`` and 2-worker Dask clusters, whole processes."""
+    if quick:
+        return {"runs": [], "note": "full runs only"}
+    if importlib.util.find_spec("distributed") is None:
+        return {"runs": [], "note": "distributed is not installed (pip install 'texbake[cluster]')"}
+    rows = []
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        with DaskProcesses(folder / "cluster") as cluster:
+            for large in (False, True):
+                scene_folder = folder / ("large" if large else "small")
+                scene_folder.mkdir()
+                scene = _cluster_scene(scene_folder, large)
+                bake = [sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--force", "-q"]
+                modes = {"-j 1": ["-j", "1"], "-j 2": ["-j", "2"],
+                         "--scheduler local:2 (cluster started by the run)": ["--scheduler", "local:2"],
+                         "--scheduler tcp:// (2 workers already running)": ["--scheduler", cluster.address]}
+                functions = {mode: (lambda extra=extra: subprocess.run(bake + extra, check=True,
+                                                                       capture_output=True))
+                             for mode, extra in modes.items()}
+                medians = interleaved_medians(functions, 3)
+                manifest = json.loads((scene_folder / "out" / "manifest.json").read_text())
+                kernel = sum(r.get("seconds", 0.0) for r in manifest["assets"].values())
+                outputs = sum(f.stat().st_size for f in (scene_folder / "out").rglob("*") if f.is_file()
+                              and f.name != "manifest.json")
+                inputs = sum((scene_folder / name).stat().st_size for name in ("sky.exr", "height.png"))
+                for mode, seconds in medians.items():
+                    rows.append({"scene": ("large" if large else "small") + f": 24 assets, {kernel:.2f} s of baking "
+                                 f"in all, {(inputs + outputs) / 1e6:.3g} MB shipped", "mode": mode,
+                                 "seconds": seconds, "over_j2": seconds / medians["-j 2"]})
+            transfer = _cluster_round_trips(cluster.address)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return {"runs": rows, "transfer": transfer}
+
+
+def _cluster_round_trips(address: str) -> list:
+    """One task at a time: bytes sent to a worker and back, what each asset adds on a cluster."""
+    import distributed
+
+    from texbake.executors.dask import _input_bytes
+
+    rows = []
+    with distributed.Client(address, set_as_default=False) as client:
+        client.wait_for_workers(1)
+        for megabytes in (0, 1, 10, 50):
+            payload = np.random.default_rng(megabytes).bytes(megabytes * 1_000_000)
+
+            def round_trip():
+                assert len(client.submit(_input_bytes, payload, pure=False).result()) == len(payload)
+
+            rows.append({"megabytes_each_way": megabytes, "round_trip_ms": median_time(round_trip, 5, 1) * 1e3})
+    return rows
+
+
 # ----------------------------------------------------------------------------- report
 
 
@@ -809,6 +941,18 @@ def write_report(results: dict, folder: Path) -> None:
         parts += ["", _table(results["normalmap"]["process"], [("case", "case"), ("seconds", "seconds"),
                                                                ("nvcompress / texbake", "texbake_speedup"),
                                                                ("note", "note")])]
+    cluster = results.get("cluster", {"runs": []})
+    parts += ["", "## bake on a cluster (whole processes, interleaved medians of 3)", "",
+              "The same scene baked with every mode in turn (`--force`, so every asset bakes), whole "
+              "`texbake bake` processes:", "",
+              _table(cluster["runs"], [("scene", "scene"), ("mode", "mode"), ("seconds", "seconds"),
+                                       ("/ -j 2", "over_j2")]),
+              "", "What one asset adds on the running cluster: a task that receives N MB and returns them, "
+              "one at a time (median of 5):", "",
+              _table(cluster.get("transfer", []), [("MB each way", "megabytes_each_way"),
+                                                   ("round trip, ms", "round_trip_ms")])]
+    if cluster.get("note"):
+        parts += ["", cluster["note"]]
     parts += ["", "## preview (llvmpipe)", "",
               _table(results["preview"].get("renders", []), [("effect", "effect"), ("size", "size"),
                                                              ("seconds", "seconds")]),
@@ -939,6 +1083,8 @@ def summary_table(results: dict) -> str:
     for row in results["normalmap"]["process"]:
         if row.get("seconds") is not None:
             lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
+    for row in results.get("cluster", {}).get("runs", []):
+        lines.append(f"| bake {row['scene']}, {row['mode']} | | {row['seconds']:.3g} s |")
     return "\n".join(lines)
 
 
@@ -978,7 +1124,7 @@ def run(quick: bool = False, output=None, update_docs: bool = False) -> dict:
         raise ConfigError("--update-docs: texbake is not running from a source checkout (no README.md and docs/)")
     results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
     for name, section in (("cube", bench_cube), ("ibl", bench_ibl), ("noise", bench_noise),
-                          ("normalmap", bench_normalmap), ("preview", bench_preview)):
+                          ("normalmap", bench_normalmap), ("preview", bench_preview), ("cluster", bench_cluster)):
         start = time.perf_counter()
         results[name] = section(quick)
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)

@@ -188,7 +188,9 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
         from .kernels import asset_kernels
 
         announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
-    notify = lambda line: click.echo(line, err=True)  # noqa: E731
+    def notify(line):
+        click.echo(line, err=True)
+
     explain = notify if verbose else None
     executor = nullcontext()
     if scheduler and not dry_run:

@@ -302,3 +302,14 @@ def test_detached_bake_returns_every_file_under_the_callers_paths(inputs):
     assert not output.exists()  # the caller writes them
     refused = bake_detached("normalmap", spec, str(output), None, {}, [str(output)], "0.0.1")
     assert not refused["ok"] and "runs texbake" in refused["error"]
+
+
+def test_python_api_bakes_on_a_local_cluster(inputs, serial):
+    import texbake
+
+    result = texbake.bake(write_scene(inputs, "api"), all_assets=True, scheduler="local:2")
+    assert result.exit_code == 0, result.failed
+    baked = {k: v for k, v in outputs(inputs / "api").items() if not k.startswith("slow")}
+    assert baked == {k: v for k, v in outputs(serial).items() if not k.startswith("slow")}
+    with pytest.raises(texbake.ConfigError, match="exclude each other"):
+        texbake.bake(write_scene(inputs, "api"), jobs=2, scheduler="local:2")

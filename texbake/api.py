@@ -324,7 +324,7 @@ def _scene(scene):
 
 
 def bake(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
-         wait: bool = True):
+         wait: bool = True, scheduler: str | None = None, connect_timeout: float = 10.0):
     """Bake a scene: what its effects need, skipping what is up to date.
 
     Parameters
@@ -334,15 +334,29 @@ def bake(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, al
         current directory).
     jobs, dry_run, force, all_assets, wait
         As ``texbake bake -j N --dry-run --force --all --no-wait``.
+    scheduler, connect_timeout
+        As ``texbake bake --scheduler ADDRESS --connect-timeout S``: bake on a Dask
+        cluster (``tcp://HOST:8786``, or ``local[:N]``); needs ``texbake[cluster]``.
 
     Returns
     -------
     BakeResult
     """
+    from contextlib import nullcontext
+
     from .pipeline import bake_scene
 
-    manifest, code = bake_scene(_scene(scene), jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
-                                wait=wait)
+    if scheduler and jobs != 1:
+        raise ConfigError("jobs and scheduler exclude each other: jobs runs on this machine, scheduler on a cluster")
+    loaded = _scene(scene)
+    executor = nullcontext()
+    if scheduler and not dry_run:
+        from .executors.dask import DaskExecutor
+
+        executor = DaskExecutor(scheduler, connect_timeout)
+    with executor as running:
+        manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
+                                    wait=wait, executor=running)
     failed = [name for name, record in manifest["assets"].items() if record.get("status") == "failed"]
     return BakeResult(manifest, code, failed)
 

@@ -204,3 +204,71 @@ def test_new_user_defects_stay_fixed(tmp_path):
     counts = json.loads(cube.stdout)["counts"]
     if counts["negative_clamped"]:
         assert f"and {counts['negative_clamped']} negative" in cube.stderr
+
+
+@pytest.fixture
+def two_panoramas(tmp_path):
+    import OpenEXR
+
+    for name, seed in (("dawn.exr", 1), ("dusk.exr", 2)):
+        pano = (np.random.default_rng(seed).random((16, 32, 3)) * 3.0).astype(np.float32)
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": pano}).write(str(tmp_path / name))
+    return tmp_path
+
+
+def test_several_inputs_in_one_call_equal_one_call_each(two_panoramas):
+    folder = two_panoramas
+    result = run("cube", str(folder / "dawn.exr"), str(folder / "dusk.exr"), "-o", str(folder / "out"), "--size", "8",
+                 "--specular", "ggx", "--min-face", "2", "--sh", str(folder / "out" / "{stem}.json"), "--json")
+    assert result.returncode == 0, result.stderr
+    reports = json.loads(result.stdout)
+    assert [Path(r["output"]).name for r in reports] == ["dawn.ktx2", "dusk.ktx2"]
+    for stem in ("dawn", "dusk"):
+        single = run("cube", str(folder / f"{stem}.exr"), "-o", str(folder / f"{stem}_alone.ktx2"), "--size", "8",
+                     "--specular", "ggx", "--min-face", "2", "--sh", str(folder / f"{stem}_alone.json"))
+        assert single.returncode == 0, single.stderr
+        assert (folder / "out" / f"{stem}.ktx2").read_bytes() == (folder / f"{stem}_alone.ktx2").read_bytes()
+        assert (folder / "out" / f"{stem}.json").read_bytes() == (folder / f"{stem}_alone.json").read_bytes()
+
+
+def test_a_failing_input_does_not_stop_the_others(two_panoramas):
+    folder = two_panoramas
+    result = run("cube", str(folder / "dawn.exr"), str(folder / "missing.exr"), str(folder / "dusk.exr"),
+                 "-o", str(folder / "out" / "{stem}.exr"), "--size", "4")
+    assert result.returncode == EXIT_IO
+    assert f"texbake: error: {folder / 'missing.exr'}: input file does not exist" in result.stderr
+    assert sorted(p.name for p in (folder / "out").iterdir()) == ["dawn.exr", "dusk.exr"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["-o", "sky.ktx2"], "-o sky.ktx2: with 2 inputs, give a folder or a name with {stem}"),
+    (["-o", "out/", "--sh", "sh.json"], "--sh sh.json: with 2 inputs, give a folder or a name with {stem}"),
+])
+def test_several_inputs_need_distinct_output_names(two_panoramas, extra, message):
+    result = run("cube", str(two_panoramas / "dawn.exr"), str(two_panoramas / "dusk.exr"), *extra)
+    assert result.returncode == EXIT_CONFIG
+    assert message in result.stderr
+
+
+def test_two_inputs_with_one_stem_are_refused(two_panoramas):
+    (two_panoramas / "other").mkdir()
+    (two_panoramas / "other" / "dawn.exr").write_bytes((two_panoramas / "dawn.exr").read_bytes())
+    result = run("cube", str(two_panoramas / "dawn.exr"), str(two_panoramas / "other" / "dawn.exr"),
+                 "-o", str(two_panoramas / "out"))
+    assert result.returncode == EXIT_CONFIG
+    assert "would both write" in result.stderr and "(same stem)" in result.stderr
+    assert not (two_panoramas / "out").exists()
+
+
+def test_several_height_fields_with_displacement(tmp_path):
+    from texbake.formats.image import write_image
+
+    for name, seed in (("rock", 1), ("sand", 2)):
+        write_image(tmp_path / f"{name}.png", (np.random.default_rng(seed).random((16, 16, 1)) * 65535)
+                    .astype(np.uint16))
+    result = run("normalmap", str(tmp_path / "rock.png"), str(tmp_path / "sand.png"),
+                 "-o", str(tmp_path / "out" / "{stem}_n.png"), "--displacement", str(tmp_path / "out"))
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["rock_disp.exr", "rock_n.png", "sand_disp.exr",
+                                                                    "sand_n.png"]

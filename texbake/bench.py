@@ -237,8 +237,11 @@ def bench_cube_speed() -> list:
         "area_noise": lambda: _bake_faces(noise, 1024, "area"),
     }
     py360, missing = _peer("py360convert")
+    opencv = py360 is not None and _py360_opencv(py360) is not None
     if py360 is not None:
-        cases["py360"] = lambda: py360.e2c(pano, face_w=1024, mode="bilinear", cube_format="list")
+        cases["py360"] = lambda: _py360_e2c(py360, pano, 1024, opencv=False)
+        if opencv:
+            cases["py360_opencv"] = lambda: _py360_e2c(py360, pano, 1024, opencv=True)
     # interleaved, so every case sees the same machine state (this VM drifts by 2x over minutes)
     seconds = interleaved_medians(cases, 7)
     bilinear, bilinear_reused, area = seconds["bilinear"], seconds["bilinear_reused"], seconds["area"]
@@ -255,7 +258,45 @@ def bench_cube_speed() -> list:
                      "texbake_area_speedup": peer / area})
         rows.append({"case": "py360convert e2c bilinear vs texbake bilinear with its output buffer reused",
                      "seconds": peer, "texbake_bilinear_speedup": peer / bilinear_reused})
+        if opencv:
+            peer = seconds["py360_opencv"]
+            rows.append({"case": "py360convert e2c bilinear with OpenCV (its fastest path)", "seconds": peer,
+                         "texbake_bilinear_speedup": peer / bilinear, "texbake_area_speedup": peer / area})
+        else:
+            rows.append({"case": "py360convert e2c bilinear with OpenCV", "seconds": None,
+                         "note": "opencv-python-headless not installed (pip install -e '.[bench]')"})
+    rows.extend(_area_on_real_skies())
     rows.extend(_cli_cube_process(pano))
+    return rows
+
+
+def _py360_opencv(py360):
+    """py360convert's OpenCV module if it found one (it uses cv2.remap when it does)."""
+    return getattr(importlib.import_module(py360.__name__ + ".utils"), "cv2", None)
+
+
+def _py360_e2c(py360, pano, size, opencv: bool):
+    """py360convert ``e2c`` with or without its OpenCV path (it picks OpenCV up by itself)."""
+    utils = importlib.import_module(py360.__name__ + ".utils")
+    found = utils.cv2
+    if not opencv:
+        utils.cv2 = None
+    try:
+        return py360.e2c(pano, face_w=size, mode="bilinear", cube_format="list")
+    finally:
+        utils.cv2 = found
+
+
+def _area_on_real_skies() -> list:
+    """Area against bilinear on the real HDR photographs (1024 x 512) at W/4 and W/8, interleaved."""
+    rows = []
+    for name, pano in real_skies().items():
+        pano = _upsampled(pano, 1024)
+        for label, size in (("W/4", 256), ("W/8", 128)):
+            cases = {f: (lambda f=f: _bake_faces(pano, size, f)) for f in ("bilinear", "area")}
+            seconds = interleaved_medians(cases, 7)
+            rows.append({"case": f"texbake area, {name} 1024x512 -> {size} ({label})", "seconds": seconds["area"],
+                         "vs_bilinear": seconds["area"] / seconds["bilinear"]})
     return rows
 
 
@@ -1062,7 +1103,8 @@ def summary_table(results: dict) -> str:
                 value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
             elif "vs_bilinear" in row:
                 value += f" ({row['vs_bilinear']:.3g}x bilinear)"
-            lines.append(f"| cube 4096x2048 -> 6x1024^2: {row['case']} | | {value} |")
+            where = "cube" if "->" in row["case"] else "cube 4096x2048 -> 6x1024^2"
+            lines.append(f"| {where}: {row['case']} | | {value} |")
     for row in results.get("ibl", {}).get("estimators", []):
         if "default" in row["estimator"]:
             lines.append(f"| GGX chain, {row['sky']}, adaptive (default), all rough levels | worst level rel RMS "

@@ -74,15 +74,99 @@ def _bake_one(asset_type: str, options: dict, output, as_json: bool, **extra) ->
     _emit(run_asset(asset_type, spec, output, **extra), as_json)
 
 
+#: The placeholder for an input's stem in output paths when a command bakes several inputs.
+STEM = "{stem}"
+
+
+def _per_input(inputs, template: str, option: str, default_suffix: str) -> dict:
+    """Input -> output path for several inputs: ``template`` holds ``{stem}``, or is a
+    folder (then ``<folder>/<stem><default_suffix>``)."""
+    from pathlib import Path
+
+    from .errors import ConfigError
+
+    if STEM not in template:
+        if Path(template).suffix and not Path(template).is_dir():
+            raise ConfigError(f"{option} {template}: with {len(inputs)} inputs, give a folder or a name with {STEM} "
+                              f"(e.g. out/{STEM}{default_suffix})")
+        template = str(Path(template) / (STEM + default_suffix))
+    paths = {}
+    for source in inputs:
+        stem = Path(source).stem
+        target = template.replace(STEM, stem)
+        clash = next((other for other, path in paths.items() if Path(path) == Path(target)), None)
+        if clash is not None:
+            raise ConfigError(f"{option}: {clash} and {source} would both write {target} (same stem)")
+        paths[source] = target
+    return paths
+
+
+def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: bool, extras: dict) -> None:
+    """Several inputs in one process (start-up paid once): each baked like a single call;
+    a failing input does not stop the others, and the exit code is the worst one."""
+    from .bakers import spec_class
+    from .bakers.common import spec_from_mapping
+    from .cli import _State
+    from .errors import EXIT_FAILED, TexbakeError
+    from .kernels import asset_kernels
+    from .pipeline import run_asset
+
+    specs = {}
+    for source in inputs:
+        fields = dict(options, input=source, **{k: v[source] for k, v in extras.get("spec", {}).items()})
+        specs[source] = spec_from_mapping(spec_class(asset_type), fields)
+    announce_compile(sorted({m for spec in specs.values() for m in asset_kernels(asset_type, spec)}))
+    code, reports = 0, []
+    for source, spec in specs.items():
+        try:
+            report = run_asset(asset_type, spec, outputs[source],
+                               **{k: v[source] for k, v in extras.get("run", {}).items()})
+        except TexbakeError as exc:
+            click.echo(f"texbake: error: {exc.message}", err=True)
+            code = max(code, exc.exit_code)
+            reports.append({"input": {"file": source}, "error": exc.message, "exit_code": exc.exit_code})
+            continue
+        except Exception as exc:
+            if _State.debug:
+                raise
+            click.echo(f"texbake: internal error: {type(exc).__name__}: {exc} ({source}; rerun with --debug for "
+                       "details)", err=True)
+            code = max(code, EXIT_FAILED)
+            reports.append({"input": {"file": source}, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        _emit(report, False)
+        reports.append(report)
+    if as_json:
+        import json
+
+        click.echo(json.dumps(reports, indent=2, sort_keys=True, default=str))
+    if code:
+        raise SystemExit(code)
+
+
 @click.command()
-@click.argument("input", type=click.Path(dir_okay=True, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .ktx2 (cube, mips) or .exr (envmap=cube).")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=True, readable=False),
+                metavar="INPUT...")
+@click.option("-o", "--output", required=True, type=click.Path(),
+              help="Output .ktx2 (cube, mips) or .exr (envmap=cube); with several inputs a folder or a name with "
+                   "{stem}.")
 @spec_options("cube")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout (a list for several inputs).")
 @_guarded
-def cube(input, output, as_json, **options):
-    """Equirectangular HDR panorama INPUT -> cube map (and its image-based-lighting set)."""
-    _bake_one("cube", dict(options, input=input), output, as_json)
+def cube(inputs, output, as_json, **options):
+    """Equirectangular HDR panorama INPUT -> cube map (and its image-based-lighting set).
+
+    Several inputs bake in one process, so start-up is paid once: ``texbake cube a.exr
+    b.exr -o out/`` writes out/a.ktx2 and out/b.ktx2 (``--sh`` and ``--irradiance`` then
+    need ``{stem}`` in their names).
+    """
+    if len(inputs) == 1:
+        _bake_one("cube", dict(options, input=inputs[0]), output, as_json)
+        return
+    spec = {key: _per_input(inputs, options[key], f"--{key}", suffix)
+            for key, suffix in (("sh", "_sh.json"), ("irradiance", "_irradiance.ktx2")) if options.get(key)}
+    _bake_many("cube", inputs, {k: v for k, v in options.items() if k not in spec},
+               _per_input(inputs, output, "-o", ".ktx2"), as_json, {"spec": spec})
 
 
 @click.command()
@@ -96,16 +180,27 @@ def noise3d(output, as_json, **options):
 
 
 @click.command()
-@click.argument("height", type=click.Path(dir_okay=True, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(), help="Output .png (8/16-bit), .exr or .ktx2.")
+@click.argument("heights", nargs=-1, required=True, type=click.Path(dir_okay=True, readable=False),
+                metavar="HEIGHT...")
+@click.option("-o", "--output", required=True, type=click.Path(),
+              help="Output .png (8/16-bit), .exr or .ktx2; with several inputs a folder or a name with {stem}.")
 @click.option("--displacement", "displacement_out", type=click.Path(), default=None,
-              help="Also write the displacement map here.")
+              help="Also write the displacement map here ({stem} with several inputs).")
 @spec_options("normalmap")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON report on stdout (a list for several inputs).")
 @_guarded
-def normalmap(height, output, displacement_out, as_json, **options):
-    """Height field HEIGHT -> tangent-space normal map (and displacement map)."""
-    _bake_one("normalmap", dict(options, input=height), output, as_json, displacement_output=displacement_out)
+def normalmap(heights, output, displacement_out, as_json, **options):
+    """Height field HEIGHT -> tangent-space normal map (and displacement map).
+
+    Several inputs bake in one process: ``texbake normalmap a.png b.png -o out/{stem}_n.png``.
+    """
+    if len(heights) == 1:
+        _bake_one("normalmap", dict(options, input=heights[0]), output, as_json,
+                  displacement_output=displacement_out)
+        return
+    run = {"displacement_output": _per_input(heights, displacement_out, "--displacement", "_disp.exr")} \
+        if displacement_out else {}
+    _bake_many("normalmap", heights, options, _per_input(heights, output, "-o", ".png"), as_json, {"run": run})
 
 
 @click.command("brdf-lut")

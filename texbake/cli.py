@@ -289,6 +289,10 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
             click.echo(f"texbake: {label:<20} unchecked  ({entry['reason']}), {entry['render_seconds']:.2f} s", err=True)
             continue
         verdict = "pass" if entry["status"] == "pass" else "FAIL"
+        if "mean_error" not in entry:
+            click.echo(f"texbake: {label:<20} {verdict}  {entry.get('reason', 'no error measured')}, "
+                       f"{entry['render_seconds']:.2f} s", err=True)
+            continue
         click.echo(f"texbake: {label:<20} {verdict}  mean error {entry.get('mean_error', float('nan')):.4g} "
                    f"(tolerance {entry.get('tolerance', float('nan')):.3g}) over {entry.get('pixels', 0)} pixels, "
                    f"{entry['render_seconds']:.2f} s", err=True)

@@ -158,6 +158,26 @@ def face_directions(size: int) -> np.ndarray:
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+def mirror_cube_x(faces: np.ndarray) -> np.ndarray:
+    """The GL/KTX cube of direction ``(-x, y, z)``: +X and -X swapped, every face's columns reversed.
+
+    three.js samples every cube texture that is not a render target at ``(-x, y, z)``
+    (its ``flipEnvMap``), so this layout (``--layout threejs``) reads back unmirrored
+    there.  The map is its own inverse.
+
+    Parameters
+    ----------
+    faces : numpy.ndarray
+        ``(6, N, N, C)`` in KTX face order.
+
+    Returns
+    -------
+    numpy.ndarray
+        A new ``(6, N, N, C)`` array.
+    """
+    return np.ascontiguousarray(faces[[1, 0, 2, 3, 4, 5], :, ::-1])
+
+
 # Scalar lat-long maps.  They use only math functions numba can compile, and numpy
 # ufuncs broadcast them over arrays, so kernels and tests share one definition.
 

@@ -54,7 +54,7 @@ def run_cube(spec, output, timer) -> dict:
         pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
-    baked = ibl_stages.bake_cube_set(spec, pano, __version__, layout="ktx" if container == "ktx2" else "openexr",
+    baked = ibl_stages.bake_cube_set(spec, pano, __version__, storage="ktx" if container == "ktx2" else "openexr",
                                      sh=bool(spec.sh), irradiance=bool(spec.irradiance), timer=timer)
     texture, irradiance, report = baked.cube, baked.irradiance, baked.report
     for key, path in (("sh", spec.sh), ("irradiance", spec.irradiance)):
@@ -78,11 +78,12 @@ def run_cube(spec, output, timer) -> dict:
         "filter": spec.filter,
         "latlong": spec.latlong,
         "yaw": spec.yaw,
+        "layout": spec.layout,
         "format": spec.format,
         "input": {"file": str(spec.input), "width": info["width"], "height": info["height"], "bits": info["bits"]},
         "counts": dict(counts, **_stats_dict(stats)),
         "summary": f"cube {size}x{size} x6, {len(texture.levels)} level(s){specular}, {spec.filter}, {spec.latlong}, "
-                   f"{spec.format}, {_clamp_text(stats)}, non-finite {counts['nonfinite']}",
+                   f"{'three.js layout, ' if spec.layout == 'threejs' else ''}{spec.format}, {_clamp_text(stats)}, non-finite {counts['nonfinite']}",
     })
 
 

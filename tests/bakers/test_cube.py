@@ -17,9 +17,9 @@ from texbake.kernels import resample, sphere
 PRESETS = conventions.LATLONG_PRESETS
 
 
-def bake(pano, size, filter_name="bilinear", preset="openexr", yaw=0.0, mips=False, layout="ktx"):
+def bake(pano, size, filter_name="bilinear", preset="openexr", yaw=0.0, mips=False, storage="ktx"):
     spec = cube.CubeSpec(input="x", size=size, filter=filter_name, latlong=preset, yaw=yaw, mips=mips).validate()
-    return cube.bake(spec, pano, layout=layout)
+    return cube.bake(spec, pano, storage=storage)
 
 
 def angles(a, b):
@@ -141,7 +141,7 @@ def test_exr_output_decodes_with_openexr_face_formulas(tmp_path, filter_name):
     from texbake.formats.exr import read_exr, write_exr
 
     size = 17
-    texture = bake(direction_panorama(256, 512), size, filter_name, layout="openexr")
+    texture = bake(direction_panorama(256, 512), size, filter_name, storage="openexr")
     path = tmp_path / "cube.exr"
     write_exr(texture, path, pixel_type="float")
     back = read_exr(path)

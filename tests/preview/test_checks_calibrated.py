@@ -28,7 +28,7 @@ def bake_levels(pano, size, preset="openexr", yaw=0.0, filter_name="area", mips=
                                                  filter=filter_name, mips=mips))
     prepared, _ = cube.prepare_panorama(pano, spec, "pano.exr")
     # read back as a file would be: half floats
-    return [lv.astype(np.float16).astype(np.float32) for lv in cube.bake(spec, prepared, layout="ktx").levels]
+    return [lv.astype(np.float16).astype(np.float32) for lv in cube.bake(spec, prepared, storage="ktx").levels]
 
 
 def check(levels, pano, preset="openexr", yaw=0.0, filter_name="area", roughness=0.0):

@@ -22,7 +22,10 @@ CUBE_FILTERS = ("nearest", "bilinear", "area")
 CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
 OVERFLOW_POLICIES = ("clamp", "error")
 NONFINITE_POLICIES = ("error", "zero")
-CUBE_LAYOUTS = ("ktx", "openexr")
+CUBE_STORAGES = ("ktx", "openexr")
+#: Face layouts of a KTX2 cube: ``gl`` (GL/Vulkan/KTX, face +X holds +X) or ``threejs``
+#: (the GL layout mirrored in x, which three.js samples for a cube that is not a render target).
+CUBE_LAYOUTS = ("gl", "threejs")
 SPECULAR_MODELS = ("none", "ggx")
 SPECULAR_ESTIMATORS = ("adaptive", "sampled")
 MAX_SAMPLES = 1 << 20
@@ -77,6 +80,11 @@ class CubeSpec:
         Write the irradiance / pi cube (the diffuse radiance for albedo 1) here (.ktx2).
     irradiance_size : int
         Face size of the irradiance cube (default 32).
+    layout : {'gl', 'threejs'}
+        Face layout of a KTX2 cube (and its irradiance cube): ``gl`` (default; face +X
+        holds direction +X), or ``threejs``, the GL layout mirrored in x
+        (:func:`texbake.conventions.mirror_cube_x`), which three.js reads back
+        unmirrored.  The SH9 coefficients stay in the GL frame.
     """
 
     input: str = option("", help="Panorama file (any format OpenImageIO reads).", cli=False)
@@ -104,13 +112,15 @@ class CubeSpec:
     irradiance: str = option("", help="Also write the irradiance / pi cube to this .ktx2 file.", path=True,
                              default_text="none")
     irradiance_size: int = option(32, help="Face size of the irradiance cube.", metavar="N")
+    layout: str = option("gl", help="KTX2 face layout: gl, or threejs (mirrored in x, as three.js samples cubes).",
+                         choices=CUBE_LAYOUTS)
 
     def validate(self) -> "CubeSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
         for name, choices in (("filter", CUBE_FILTERS), ("latlong", conventions.LATLONG_PRESETS),
                               ("format", CUBE_FORMATS), ("overflow", OVERFLOW_POLICIES),
                               ("nonfinite", NONFINITE_POLICIES), ("specular", SPECULAR_MODELS),
-                              ("estimator", SPECULAR_ESTIMATORS)):
+                              ("estimator", SPECULAR_ESTIMATORS), ("layout", CUBE_LAYOUTS)):
             try:
                 setattr(self, name, conventions.validate_choice(getattr(self, name), choices, name))
             except ValueError as exc:
@@ -227,7 +237,7 @@ def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name:
     return int(total + width * height * 3 * 4)
 
 
-def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
+def bake(spec: CubeSpec, pano: np.ndarray, storage: str = "ktx"):
     """Resample a validated panorama into a cube-map Texture.
 
     Parameters
@@ -236,8 +246,9 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
         Validated options.
     pano : numpy.ndarray
         ``(H, W, 3)`` float32 from :func:`prepare_panorama`.
-    layout : {'ktx', 'openexr'}
-        ``ktx``: GL/KTX faces, texel-centre sampling, optional mips.
+    storage : {'ktx', 'openexr'}
+        ``ktx``: GL/KTX faces (mirrored in x for ``spec.layout == 'threejs'``),
+        texel-centre sampling, optional mips.
         ``openexr``: OpenEXR strip orientation and border sampling, level 0 only.
 
     Returns
@@ -248,17 +259,17 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
     from ..kernels import mips as mip_kernels
     from ..kernels import resample, sphere
 
-    if layout not in CUBE_LAYOUTS:
-        raise ConfigError(f"layout: expected one of {CUBE_LAYOUTS}, got {layout!r}")
+    if storage not in CUBE_STORAGES:
+        raise ConfigError(f"storage: expected one of {CUBE_STORAGES}, got {storage!r}")
     height, width = pano.shape[:2]
     size = matched_size(width) if spec.size == "auto" else spec.size
     # a GGX chain replaces the box mips (the specular stage builds its own source data)
-    want_mips = spec.mips and layout == "ktx" and spec.specular == "none"
+    want_mips = spec.mips and storage == "ktx" and spec.specular == "none"
     check_memory(estimate_memory(width, height, size, want_mips, spec.filter, spec.specular, spec.min_face),
                  parse_memory(spec.max_memory),
                  f"a {size}x{size} cube from a {width}x{height} panorama")
     rotation = conventions.yaw_matrix(spec.yaw)
-    if layout == "ktx":
+    if storage == "ktx":
         axis_u, axis_v = conventions.FACE_U, conventions.FACE_V
         scale, offset, half = 2.0 / size, 1.0 / size - 1.0, 1.0 / size
     else:
@@ -271,7 +282,7 @@ def bake(spec: CubeSpec, pano: np.ndarray, layout: str = "ktx"):
         "latlong": spec.latlong,
         "yaw": repr(float(spec.yaw)),
         "filter": spec.filter,
-        "cube_convention": layout,
+        "cube_convention": storage,
         "source_size": f"{width}x{height}",
     }
     return Texture("cube", levels, semantic="color", colorspace="linear", metadata=metadata)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..texture import mip_extent
 
 #: Coarsest base of the moment pyramid: bright nodes at a texel's horizon are split
@@ -182,7 +183,7 @@ class CubeSet:
     report: dict
 
 
-def bake_cube_set(spec, pano: np.ndarray, version: str, *, layout: str = "ktx", sh: bool = False,
+def bake_cube_set(spec, pano: np.ndarray, version: str, *, storage: str = "ktx", sh: bool = False,
                   irradiance: bool = False, timer=None) -> CubeSet:
     """The one path from a prepared panorama to a cube and its IBL set (CLI, scenes, Python API).
 
@@ -194,7 +195,7 @@ def bake_cube_set(spec, pano: np.ndarray, version: str, *, layout: str = "ktx", 
         ``(H, W, 3)`` float32 from :func:`texbake.bakers.cube.prepare_panorama`.
     version : str
         texbake's version (recorded in the SH document).
-    layout : {'ktx', 'openexr'}
+    storage : {'ktx', 'openexr'}
         Cube orientation (a GGX chain needs ``ktx``).
     sh, irradiance : bool
         Also compute the SH9 coefficients / the irradiance cube.
@@ -210,12 +211,14 @@ def bake_cube_set(spec, pano: np.ndarray, version: str, *, layout: str = "ktx", 
     from . import cube as cube_baker
     from .common import Timer
 
+    if spec.layout != "gl" and storage != "ktx":
+        raise ConfigError(f"layout: {spec.layout} is a KTX2 cube layout; OpenEXR cubes have their own orientation")
     timer = timer or Timer()
     with timer.stage("bake"):
-        texture = cube_baker.bake(spec, pano, layout=layout)
+        texture = cube_baker.bake(spec, pano, storage=storage)
     texture.storage = spec.format
     if spec.specular == "none" and not sh and not irradiance:
-        return CubeSet(texture, None, None, {})
+        return _laid_out(CubeSet(texture, None, None, {}), spec.layout)
     result = bake_ibl(texture.levels[0], spec, {"latlong": spec.latlong, "yaw": float(spec.yaw)}, version, timer,
                       sh=sh, irradiance=irradiance)
     if result.levels is not None:
@@ -226,7 +229,19 @@ def bake_cube_set(spec, pano: np.ndarray, version: str, *, layout: str = "ktx", 
         irradiance_texture = Texture("cube", [result.irradiance], semantic="color", colorspace="linear",
                                      metadata=dict(texture.metadata, specular="none",
                                                    irradiance="cosine-convolved / pi"), storage=spec.format)
-    return CubeSet(texture, result.sh, irradiance_texture, result.report)
+    return _laid_out(CubeSet(texture, result.sh, irradiance_texture, result.report), spec.layout)
+
+
+def _laid_out(cube_set: CubeSet, layout: str) -> CubeSet:
+    """The set's cubes in ``layout`` (every stage is computed in the GL layout)."""
+    from .. import conventions
+
+    for texture in (cube_set.cube, cube_set.irradiance):
+        if texture is not None:
+            if layout == "threejs":
+                texture.levels = [conventions.mirror_cube_x(level) for level in texture.levels]
+            texture.metadata["cube_layout"] = layout
+    return cube_set
 
 
 def _specular_chain(level0: np.ndarray, spec, pyramid) -> tuple:

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_2d_wrap, sample_grid, unchecked
+from .common import VERSION, EffectResult, at_pixels, compare, grid_step, mat, sample_2d_wrap, sample_grid, unchecked
 
 PLANE_CENTRE, PLANE_SIZE = np.array([-1.05, 0.0, 0.0]), 1.8
 SPHERE_CENTRE, SPHERE_RADIUS = np.array([1.0, 0.0, 0.0]), 0.85
@@ -134,7 +134,7 @@ def render(size, normal_levels, settings: dict, reference_normals=None) -> Effec
     image = draw(0.0) if len(normal_levels) > 1 else display
     texture.release()
     label = "normals of the source height field (CPU kernel), level 0"
-    candidates = sample_grid(size, 2)
+    candidates = sample_grid(size, grid_step(size, 2))
     origins, directions = camera.rays(candidates)
     pixels_all, expected_all = [], []
     # plane: z = 0 facing +Z

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from .. import conventions
@@ -74,6 +76,12 @@ def unchecked(reason: str) -> dict:
     It is neither a pass nor a failure: ``passed`` is None and ``status`` says why.
     """
     return {"status": "unchecked", "passed": None, "pixels": 0, "reference": None, "reason": reason}
+
+
+def grid_step(size, step: int) -> int:
+    """``step`` for renders of 256 x 256 and more, proportionally denser below (at least
+    every pixel), so a small render still yields the sample pixels a check needs."""
+    return min(step, max(1, int(step * math.sqrt(size[0] * size[1]) / 256)))
 
 
 def sample_grid(size, step: int = 2) -> np.ndarray:

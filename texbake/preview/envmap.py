@@ -18,8 +18,9 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import (TONEMAP_GLSL, VERSION, EffectResult, at_pixels, compare, mat, sample_grid, sample_latlong,
-                     tonemap, unchecked)
+from .common import (
+    TONEMAP_GLSL, VERSION, EffectResult, at_pixels, compare, grid_step, mat, sample_grid, sample_latlong, tonemap,
+    unchecked)
 
 SPHERE_CENTRE = np.array([-0.45, 0.0, 0.0])
 TORUS_CENTRE = np.array([1.25, -0.1, 0.2])
@@ -325,9 +326,9 @@ def render(size, cube_levels, roughness: float = 0.0, source=None) -> EffectResu
         else:
             reference = FootprintReference(source["pano"], source["latlong"], source["yaw"],
                                            source.get("filter", "area"), cube_levels[0].shape[1])
-        pixels = sample_grid(size, 3)
+        pixels = sample_grid(size, grid_step(size, 3))
         # a GGX texel is a sum over the whole panorama: fewer, still well over MIN_SAMPLES
-        rough_pixels = sample_grid(size, 7) if ggx else pixels
+        rough_pixels = sample_grid(size, grid_step(size, 7)) if ggx else pixels
         checks = [check_lod(draw(0.0), camera, pixels, reference, 0.0, len(cube_levels))]
         # a 1x1 level is all face edge: GL blends it across faces, so the coarsest
         # level compared is the 2x2 one

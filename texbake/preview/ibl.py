@@ -27,7 +27,8 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import TONEMAP_GLSL, VERSION, EffectResult, at_pixels, compare, mat, sample_grid, tonemap, unchecked
+from .common import (
+    TONEMAP_GLSL, VERSION, EffectResult, at_pixels, compare, grid_step, mat, sample_grid, tonemap, unchecked)
 from .envmap import SKY_FS, SKY_VS, GgxReference
 
 EYE = (0.0, 0.0, 9.0)
@@ -267,7 +268,7 @@ def render(size, cube_levels, lut, diffuse: str = "sh", sh_irradiance=None, irra
 
 def _check(image, camera, spheres, source, base_size, level_count, diffuse, size) -> dict:
     reference = SplitSumReference(source, base_size, level_count, diffuse)
-    pixels = sample_grid(size, 4)
+    pixels = sample_grid(size, grid_step(size, 4))
     index, normals, view, reflected = _hits(camera, pixels, spheres)
     keep = (index >= 0) & ((normals * view).sum(-1) >= MIN_N_DOT_V)
     pixels, index, normals, view, reflected = (a[keep] for a in (pixels, index, normals, view, reflected))

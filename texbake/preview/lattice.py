@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import VERSION, EffectResult, at_pixels, mat, sample_grid
+from .common import VERSION, EffectResult, at_pixels, grid_step, mat, sample_grid
 
 BACKGROUND = (0.05, 0.05, 0.06)
 SPHERE = (np.array([-0.8, 0.0, 0.0]), 0.7)
@@ -112,7 +112,7 @@ def render(size, repeat=(8, 8), bar=(0.5, 0.5)) -> EffectResult:
         vao.render()
     image = target.read()[..., :3]
 
-    candidates = sample_grid(size, 2)
+    candidates = sample_grid(size, grid_step(size, 2))
     origins, directions = camera.rays(candidates)
     label, robust = _classify(origins, directions, repeat, bar)
     pixels, label = candidates[robust], label[robust]

@@ -92,7 +92,7 @@ def _render_job(job: EffectJob, size):
     texture = read_texture(path)
     _check_kind(path, texture, job.type)
     if job.type == "envmap":
-        levels = texture.levels
+        levels = _gl_layout(texture.levels, spec)
         if texture.metadata.get("cube_convention") == "openexr":
             levels = [exr_cube_to_ktx(texture.levels[0])]
         source = None
@@ -164,16 +164,27 @@ def _render_ibl(job, size, texture, spec):
         irradiance_path = _require(job.files["irradiance"])
         irradiance_texture = read_texture(irradiance_path)
         _check_kind(irradiance_path, irradiance_texture, "ibl")
-        irradiance_levels = irradiance_texture.levels
+        irradiance_levels = _gl_layout(irradiance_texture.levels, spec)
         extra.append(str(irradiance_path))
     source = None
     if spec is not None:
         pano, _ = read_image(spec.input, role="color")
         source = {"pano": pano[..., :3] if pano.shape[2] >= 3 else np.repeat(pano[..., :1], 3, 2),
                   "latlong": spec.latlong, "yaw": float(spec.yaw), "filter": spec.filter}
-    result = ibl.render(size, texture.levels, lut.levels[0], diffuse, sh_irradiance, irradiance_levels, source)
+    result = ibl.render(size, _gl_layout(texture.levels, spec), lut.levels[0], diffuse, sh_irradiance,
+                        irradiance_levels, source)
     result.assets.extend(extra)
     return result
+
+
+def _gl_layout(levels, spec) -> list:
+    """A cube's levels in the GL layout the renders and references use (a ``threejs``
+    layout is the GL one mirrored in x)."""
+    from ..conventions import mirror_cube_x
+
+    if getattr(spec, "layout", "gl") == "threejs":
+        return [mirror_cube_x(level) for level in levels]
+    return levels
 
 
 def _image_names(jobs) -> list:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from . import geometry, gl
-from .common import VERSION, EffectResult, at_pixels, compare, mat, sample_grid, unchecked
+from .common import VERSION, EffectResult, at_pixels, compare, grid_step, mat, sample_grid, unchecked
 
 CUT = 0.3
 EYE, TARGET = (2.9, 1.3, 2.6), (0.0, 0.0, 0.0)
@@ -99,7 +99,7 @@ def render(size, volume_levels, scale: float = 1.0, reference=None) -> EffectRes
     image = draw(0.0) if len(volume_levels) > 1 else display
     texture.release()
 
-    candidates = sample_grid(size, 2)
+    candidates = sample_grid(size, grid_step(size, 2))
     origins, directions = camera.rays(candidates)
     near = geometry.hit_sphere(origins, directions)
     far = geometry.hit_sphere(origins, directions, far=True)

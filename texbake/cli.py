@@ -238,13 +238,27 @@ def _pair(text: str, kind, option: str):
 @click.option("--displacement", type=click.Path(), help="Ad hoc: displacement effect (needs --normal).")
 @click.option("--lattice", help="Ad hoc: lattice effect, REPEATxREPEAT:BARxBAR (e.g. 8x8:0.5x0.5).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@click.option("--web", "web_dir", type=click.Path(file_okay=False),
+              help="Instead: write a static three.js page of the scene's baked files into DIR (serve it over HTTP).")
+@click.option("--three", type=click.Path(file_okay=False),
+              help="With --web: the three.js package folder (default ./node_modules/three or $TEXBAKE_THREE).")
 @_guarded
-def preview(scene, output_dir, size, check, cube, volume, normal, displacement, lattice, as_json):
+def preview(scene, output_dir, size, check, cube, volume, normal, displacement, lattice, as_json, web_dir, three):
     """Render the effects of SCENE.yaml (or ad hoc files) with OpenGL and check each render."""
     from .errors import ConfigError
     from .preview.run import EffectJob, jobs_from_scene, run_preview
 
     adhoc = any((cube, volume, normal, displacement, lattice))
+    if web_dir:
+        if not scene or adhoc:
+            raise ConfigError("preview --web: give a scene file (ad hoc flags are for the OpenGL preview)")
+        from .preview.web import write_web
+        from .scene import load_scene
+
+        write_web(load_scene(scene), web_dir, three, notify=lambda line: click.echo(line, err=True))
+        click.echo(f"texbake: web page -> {web_dir}/index.html (serve the folder, e.g. python -m http.server -d "
+                   f"{web_dir})", err=True)
+        return
     render_size = (256, 256)
     if scene and adhoc:
         raise ConfigError("preview: give a scene file or ad hoc asset flags, not both")

@@ -272,3 +272,18 @@ def test_several_height_fields_with_displacement(tmp_path):
     assert result.returncode == 0, result.stderr
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["rock_disp.exr", "rock_n.png", "sand_disp.exr",
                                                                     "sand_n.png"]
+
+
+def test_warmup_leaves_nothing_to_compile_for_a_first_bake(tmp_path):
+    cache = tmp_path / "numba-cache"
+    env = {"NUMBA_CACHE_DIR": str(cache)}
+    result = run("warmup", env=env)
+    assert result.returncode == 0, result.stderr
+    assert "texbake: warmup: compiling" in result.stderr and "warmup done in" in result.stderr
+    code = ("from texbake.kernels import ASSET_KERNELS, cold_modules\n"
+            "print(cold_modules(sorted({m for ms in ASSET_KERNELS.values() for m in ms} | {'ggx'})))")
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=dict(os.environ, **env))
+    assert check.stdout.strip() == "[]", check.stdout + check.stderr
+    again = run("warmup", env=env)
+    assert "every kernel module is cached" in again.stderr

@@ -400,6 +400,7 @@ def bench_noise(quick: bool) -> dict:
         seconds = median_time(lambda: noise.gen_from_coords(coords), 3)
         throughput.append({"case": f"pyfastnoiselite perlin (not tileable), {big}^3, 1 thread",
                            "msamples_per_s": big**3 / seconds / 1e6})
+        throughput.extend(_simplex_against_opensimplex2(fnl, 64 if quick else 128))
         peers["pyfastnoiselite"] = "installed"
     opensimplex, missing = _peer("opensimplex")
     if opensimplex is None:
@@ -425,6 +426,33 @@ def bench_noise(quick: bool) -> dict:
         finally:
             shutil.rmtree(folder, ignore_errors=True)
     return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers}
+
+
+def _simplex_against_opensimplex2(fnl, side: int) -> list:
+    """texbake simplex and FastNoiseLite's OpenSimplex2, fBm 4 octaves, one thread, interleaved."""
+    import numba
+
+    from texbake.bakers.noise3d import Noise3DSpec, field_values
+
+    spec = Noise3DSpec(noise="simplex", size=side, period=4, octaves=4, fractal="fbm").validate()
+    noise = fnl.FastNoiseLite(1)
+    noise.noise_type = fnl.NoiseType.NoiseType_OpenSimplex2
+    noise.fractal_type = fnl.FractalType.FractalType_FBm
+    noise.fractal_octaves = 4
+    noise.frequency = 1.0
+    axis = np.arange(side, dtype=np.float32) * 4 / side
+    coords = np.stack([g.ravel() for g in np.meshgrid(axis, axis, axis, indexing="ij")]).astype(np.float32)
+    numba.set_num_threads(1)
+    try:
+        seconds = interleaved_medians({"texbake": lambda: field_values(spec),
+                                       "fnl": lambda: noise.gen_from_coords(coords)}, 5)
+    finally:
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return [{"case": f"texbake simplex tileable fBm 4 octaves, {side}^3, 1 thread",
+             "msamples_per_s": side**3 / seconds["texbake"] / 1e6,
+             "vs_peer": seconds["fnl"] / seconds["texbake"]},
+            {"case": f"pyfastnoiselite OpenSimplex2 fBm 4 octaves (not tileable), {side}^3, 1 thread",
+             "msamples_per_s": side**3 / seconds["fnl"] / 1e6}]
 
 
 def bench_normalmap(quick: bool) -> dict:
@@ -958,7 +986,7 @@ def write_report(results: dict, folder: Path) -> None:
                                                    ("max |f32 - f64| accumulation", "float32_vs_float64_max")]),
               "",
               _table(results["noise"]["throughput"], [("case", "case"), ("M samples/s", "msamples_per_s"),
-                                                      ("ms", "ms")]),
+                                                      ("ms", "ms"), ("speed / peer's", "vs_peer")]),
               "",
               f"Tiling check (mean |step| of every slice, 3 axes): {results['noise']['tiling_check_seconds'] * 1e3:.2f} ms. "
               f"Peers: {results['noise']['peers']}",

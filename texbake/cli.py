@@ -126,6 +126,25 @@ def main(debug: bool) -> None:
 
 
 @main.command()
+@_guarded
+def warmup():
+    """Compile every kernel into numba's cache now (e.g. RUN texbake warmup in a Dockerfile)."""
+    import os
+    import time
+
+    from .kernels import ASSET_KERNELS, cold_modules
+    from .warmup import warm_up
+
+    cold = cold_modules(sorted({m for modules in ASSET_KERNELS.values() for m in modules} | {"ggx"}))
+    click.echo(f"texbake: warmup: compiling {', '.join(cold)} (a one-time cost; cached in "
+               f"{os.environ.get('NUMBA_CACHE_DIR')})" if cold else "texbake: warmup: every kernel module is cached; "
+               "checking each specialisation", err=True)
+    start = time.perf_counter()
+    warm_up(lambda line: click.echo(line, err=True))
+    click.echo(f"texbake: warmup done in {time.perf_counter() - start:.1f} s", err=True)
+
+
+@main.command()
 @click.argument("file", type=click.Path(dir_okay=True, readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @_guarded

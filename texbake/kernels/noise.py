@@ -220,7 +220,16 @@ def _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx
                 out[z, y, x] = row[x]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _wrap(value, period):
+    while value < 0.0:
+        value += period
+    while value >= period:
+        value -= period
+    return value
+
+
+@numba.njit(cache=True, inline="always")
 def _simplex_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     u = y + z
     v = x + z
@@ -232,21 +241,13 @@ def _simplex_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     fv = v - i0v
     fw = w - i0w
     # Kuhn simplex of the unit uvw cube: step along axes in decreasing fraction order
-    # (ties: u before v before w).
-    if fu >= fv:
-        if fv >= fw:
-            o1u, o1v, o1w, o2u, o2v, o2w = 1.0, 0.0, 0.0, 1.0, 1.0, 0.0
-        elif fu >= fw:
-            o1u, o1v, o1w, o2u, o2v, o2w = 1.0, 0.0, 0.0, 1.0, 0.0, 1.0
-        else:
-            o1u, o1v, o1w, o2u, o2v, o2w = 0.0, 0.0, 1.0, 1.0, 0.0, 1.0
-    else:
-        if fu >= fw:
-            o1u, o1v, o1w, o2u, o2v, o2w = 0.0, 1.0, 0.0, 1.0, 1.0, 0.0
-        elif fv >= fw:
-            o1u, o1v, o1w, o2u, o2v, o2w = 0.0, 1.0, 0.0, 0.0, 1.0, 1.0
-        else:
-            o1u, o1v, o1w, o2u, o2v, o2w = 0.0, 0.0, 1.0, 0.0, 1.0, 1.0
+    # (ties: u before v before w).  Each axis's rank among the three fractions picks the
+    # corners without branching (a branch here is mispredicted on every other voxel).
+    rank_u = np.float64(fu >= fv) + np.float64(fu >= fw)
+    rank_v = np.float64(fv > fu) + np.float64(fv >= fw)
+    rank_w = np.float64(fw > fu) + np.float64(fw > fv)
+    o1u, o1v, o1w = np.float64(rank_u >= 2.0), np.float64(rank_v >= 2.0), np.float64(rank_w >= 2.0)
+    o2u, o2v, o2w = np.float64(rank_u >= 1.0), np.float64(rank_v >= 1.0), np.float64(rank_w >= 1.0)
     total = 0.0
     for k in range(4):
         if k == 0:
@@ -267,13 +268,14 @@ def _simplex_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
         weight = 0.5 - (dx * dx + dy * dy + dz * dz)
         if weight <= 0.0:
             continue
-        # wrap the corner into the tile and map back to integer uvw for hashing
-        wx = vx - px * math.floor(vx / px)
-        wy = vy - py * math.floor(vy / py)
-        wz = vz - pz * math.floor(vz / pz)
-        hu = np.int64(math.floor(wy + wz + 0.5))
-        hv = np.int64(math.floor(wx + wz + 0.5))
-        hw = np.int64(math.floor(wx + wy + 0.5))
+        # wrap the corner into the tile and map back to integer uvw for hashing.  Corners
+        # are half-integers within a cell or two of [0, P), so shifting by whole periods
+        # gives the same value as vx - P floor(vx / P) without a division; wy + wz is then
+        # a whole number, exactly
+        wx, wy, wz = _wrap(vx, px), _wrap(vy, py), _wrap(vz, pz)
+        hu = np.int64(wy + wz)
+        hv = np.int64(wx + wz)
+        hw = np.int64(wx + wy)
         g = _gradient_index(seed, hu, hv, hw)
         w3 = weight * weight * weight
         total += w3 * (gx_t[g] * dx + gy_t[g] * dy + gz_t[g] * dz)

@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -240,10 +241,17 @@ def bench_cube_speed() -> list:
     opencv = py360 is not None and _py360_opencv(py360) is not None
     if py360 is not None:
         cases["py360"] = lambda: _py360_e2c(py360, pano, 1024, opencv=False)
-        if opencv:
-            cases["py360_opencv"] = lambda: _py360_e2c(py360, pano, 1024, opencv=True)
     # interleaved, so every case sees the same machine state (this VM drifts by 2x over minutes)
     seconds = interleaved_medians(cases, 7)
+    if opencv:
+        # py360convert caches its sampler (coordinates, and OpenCV's maps) per size whatever
+        # the configuration: a round of its own, after clearing it, pairs OpenCV's path with
+        # texbake's bilinear as a script calling e2c repeatedly meets both
+        _py360_clear(py360)
+        paired = interleaved_medians({"bilinear": cases["bilinear"],
+                                      "py360_opencv": lambda: _py360_e2c(py360, pano, 1024, opencv=True)}, 7)
+        _py360_clear(py360)
+        seconds["py360_opencv"], seconds["bilinear_opencv_round"] = paired["py360_opencv"], paired["bilinear"]
     bilinear, bilinear_reused, area = seconds["bilinear"], seconds["bilinear_reused"], seconds["area"]
     rows.append({"case": "texbake bilinear (tables cached)", "seconds": bilinear})
     rows.append({"case": "texbake bilinear (tables cached, output buffer reused)", "seconds": bilinear_reused})
@@ -260,8 +268,8 @@ def bench_cube_speed() -> list:
                      "seconds": peer, "texbake_bilinear_speedup": peer / bilinear_reused})
         if opencv:
             peer = seconds["py360_opencv"]
-            rows.append({"case": "py360convert e2c bilinear with OpenCV (its fastest path)", "seconds": peer,
-                         "texbake_bilinear_speedup": peer / bilinear, "texbake_area_speedup": peer / area})
+            rows.append({"case": "py360convert e2c bilinear with OpenCV (its fastest path, sampler cached)",
+                         "seconds": peer, "texbake_bilinear_speedup": peer / seconds["bilinear_opencv_round"]})
         else:
             rows.append({"case": "py360convert e2c bilinear with OpenCV", "seconds": None,
                          "note": "opencv-python-headless not installed (pip install -e '.[bench]')"})
@@ -273,6 +281,15 @@ def bench_cube_speed() -> list:
 def _py360_opencv(py360):
     """py360convert's OpenCV module if it found one (it uses cv2.remap when it does)."""
     return getattr(importlib.import_module(py360.__name__ + ".utils"), "cv2", None)
+
+
+def _py360_clear(py360) -> None:
+    """Forget py360convert's cached samplers (they hold OpenCV's maps, or not)."""
+    utils = importlib.import_module(py360.__name__ + ".utils")
+    for name in dir(utils):
+        factory = getattr(getattr(utils, name), "from_cubemap", None)
+        if hasattr(factory, "cache_clear"):
+            factory.cache_clear()
 
 
 def _py360_e2c(py360, pano, size, opencv: bool):
@@ -886,7 +903,10 @@ def _cluster_round_trips(address: str) -> list:
             payload = np.random.default_rng(megabytes).bytes(megabytes * 1_000_000)
 
             def round_trip():
-                assert len(client.submit(_input_bytes, payload, pure=False).result()) == len(payload)
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message="Sending large graph")
+                    future = client.submit(_input_bytes, payload, pure=False)
+                assert len(future.result()) == len(payload)
 
             rows.append({"megabytes_each_way": megabytes, "round_trip_ms": median_time(round_trip, 5, 1) * 1e3})
     return rows

@@ -200,7 +200,7 @@ def test_scheduler_lost_mid_run_stops_with_a_clear_error_and_keeps_what_finished
     from texbake.pipeline import file_digest
 
     for name, record in records.items():
-        assert record["status"] == "baked", name
+        assert record["status"] == "baked", (name, record, err)
         for file, digest in record["sha256"].items():
             assert file_digest(folder / file) == digest
     assert not (folder / "slow.ktx2").exists()

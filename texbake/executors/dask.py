@@ -18,7 +18,6 @@ import importlib.metadata
 import logging
 import os
 import threading
-import time
 import uuid
 import warnings
 from pathlib import Path
@@ -243,14 +242,17 @@ class DaskExecutor:
                 name, inputs = in_flight.pop(future)
                 try:
                     result = future.result()
-                except FutureCancelledError:
+                except Exception as exc:
+                    # a scheduler going away surfaces as cancelled futures or as connection
+                    # errors: neither is the asset's failure
                     if client.status != "running" or not self._scheduler_alive():
                         raise ClusterError(f"--scheduler {self.scheduler}: lost the Dask scheduler; "
                                            f"{unfinished} asset(s) did not finish (the manifest keeps those "
                                            "that did)") from None
-                    result = {"ok": False, "error": "cancelled on the cluster"}
-                except Exception as exc:
-                    result = {"ok": False, "error": _describe_failure(exc)}
+                    if isinstance(exc, FutureCancelledError):
+                        result = {"ok": False, "error": "cancelled on the cluster"}
+                    else:
+                        result = {"ok": False, "error": _describe_failure(exc)}
                 future.release()
                 release(inputs)
                 unfinished -= 1
@@ -281,14 +283,14 @@ class DaskExecutor:
         return shipped[path]
 
     def _scheduler_alive(self) -> bool:
-        deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline:
-            try:
-                self.client.scheduler_info()
-                return self.client.status == "running"
-            except Exception:
-                time.sleep(0.2)
-        return False
+        """Whether the scheduler answers now (``scheduler_info`` would return a cached copy)."""
+        if self.client.status != "running":
+            return False
+        try:
+            self.client.sync(self.client.scheduler.identity, callback_timeout=2.0)
+        except Exception:
+            return False
+        return self.client.status == "running"
 
     def close(self) -> None:
         """Close the client and the local cluster, if any."""

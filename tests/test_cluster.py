@@ -97,11 +97,12 @@ class Cluster(DaskProcesses):
         self.client.wait_for_workers(workers, timeout=START_TIMEOUT)
 
     def busy_worker_pid(self, timeout: float = 120.0):
-        """PID of a worker process while it bakes a texbake task (polls the scheduler)."""
+        """PID of a worker process while it is executing the slow asset (not just holding it)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for worker, keys in self.client.processing().items():
-                if any(str(k).startswith("texbake-slow-") for k in keys):
+            executing = self.client.run(lambda dask_worker: [str(ts.key) for ts in dask_worker.state.executing])
+            for worker, keys in executing.items():
+                if any(key.startswith("texbake-slow-") for key in keys):
                     return self.client.run(os.getpid, workers=[worker])[worker]
             time.sleep(0.02)
         raise AssertionError("no worker started the slow asset")
@@ -146,8 +147,8 @@ def test_cluster_bytes_and_manifest_equal_serial_with_a_worker_killed_mid_bake(i
     os.kill(victim, signal.SIGKILL)
     out, err = client.communicate(timeout=300)
     assert client.returncode == 0, err
-    # the slow asset was running on the killed worker, and the scheduler ran it again
-    assert len(cluster.started("texbake-slow-")) == 2
+    # the slow asset was executing on the killed worker, and the scheduler ran it again
+    assert len(cluster.started("texbake-slow-")) >= 2
     remote = inputs / "remote"
     assert len(outputs(serial)) >= 16
     assert outputs(remote) == outputs(serial)

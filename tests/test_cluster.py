@@ -141,8 +141,7 @@ def serial(inputs):
 
 def test_cluster_bytes_and_manifest_equal_serial_with_a_worker_killed_mid_bake(inputs, serial, cluster):
     scene = write_scene(inputs, "remote", slow=SLOW)
-    client = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--scheduler",
-                               cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = bake_in_background(scene, cluster)
     victim = cluster.busy_worker_pid()
     os.kill(victim, signal.SIGKILL)
     out, err = client.communicate(timeout=300)
@@ -181,14 +180,25 @@ def test_unreachable_scheduler_is_one_line_exit_4_within_the_timeout_and_writes_
     assert not (inputs / "nowhere").exists()
 
 
-def test_scheduler_lost_mid_run_stops_with_a_clear_error_and_keeps_what_finished(inputs, cluster):
-    scene = write_scene(inputs, "lost", slow=160)
-    client = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--scheduler",
-                               cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def bake_in_background(scene, cluster):
+    """``texbake bake --all --scheduler`` as a real process."""
+    return subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--scheduler",
+                             cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def mid_run(scene, cluster, folder):
+    """A cluster bake caught while the slow asset executes and after a first asset finished."""
+    client = bake_in_background(scene, cluster)
     cluster.busy_worker_pid()
     deadline = time.monotonic() + 60
-    while not (inputs / "lost" / "manifest.json").exists() and time.monotonic() < deadline:
+    while not (folder / "manifest.json").exists() and time.monotonic() < deadline:
         time.sleep(0.02)
+    return client
+
+
+def test_scheduler_lost_mid_run_stops_with_a_clear_error_and_keeps_what_finished(inputs, cluster):
+    scene = write_scene(inputs, "lost", slow=160)
+    client = mid_run(scene, cluster, inputs / "lost")
     cluster.client.close()
     cluster.scheduler.kill()
     cluster.scheduler.wait()
@@ -229,12 +239,7 @@ def test_a_failing_asset_fails_alone_on_the_cluster(inputs, cluster):
 
 def test_interrupted_client_cancels_its_tasks_and_leaves_nothing_partial(inputs, cluster):
     scene = write_scene(inputs, "interrupted", slow=160)
-    client = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--scheduler",
-                               cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    cluster.busy_worker_pid()
-    deadline = time.monotonic() + 60
-    while not (inputs / "interrupted" / "manifest.json").exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
+    client = mid_run(scene, cluster, inputs / "interrupted")
     client.send_signal(signal.SIGINT)
     out, err = client.communicate(timeout=60)
     assert client.returncode == 130, err

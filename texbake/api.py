@@ -342,19 +342,13 @@ def bake(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, al
     -------
     BakeResult
     """
-    from contextlib import nullcontext
-
+    from .executors import cluster_executor
     from .pipeline import bake_scene
 
     if scheduler and jobs != 1:
         raise ConfigError("jobs and scheduler exclude each other: jobs runs on this machine, scheduler on a cluster")
     loaded = _scene(scene)
-    executor = nullcontext()
-    if scheduler and not dry_run:
-        from .executors.dask import DaskExecutor
-
-        executor = DaskExecutor(scheduler, connect_timeout)
-    with executor as running:
+    with cluster_executor(scheduler, connect_timeout, dry_run) as running:
         manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
                                     wait=wait, executor=running)
     failed = [name for name, record in manifest["assets"].items() if record.get("status") == "failed"]

@@ -178,8 +178,7 @@ def inspect(file, as_json):
 @_guarded
 def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_json, scheduler, connect_timeout):
     """Bake what the effects of SCENE.yaml need; skip what is up to date."""
-    from contextlib import nullcontext
-
+    from .executors import cluster_executor
     from .pipeline import bake_scene
     from .scene import load_scene
 
@@ -207,17 +206,12 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
         from .kernels import asset_kernels
 
         announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
+
     def notify(line):
         click.echo(line, err=True)
 
     explain = notify if verbose else None
-    executor = nullcontext()
-    if scheduler and not dry_run:
-        from .executors.dask import DaskExecutor
-
-        # before the output folder or its lock exists: an unreachable cluster writes nothing
-        executor = DaskExecutor(scheduler, connect_timeout, notify=notify, explain=explain)
-    with executor as running:
+    with cluster_executor(scheduler, connect_timeout, dry_run, notify, explain) as running:
         manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
                                     progress=progress, wait=not no_wait, notify=notify, explain=explain,
                                     executor=running)

@@ -510,14 +510,15 @@ class MomentPyramid:
         Face size per kept level, finest first.
     offsets : numpy.ndarray
         First node of each kept level.
-    omega, centroid, direction, radius, energy, light : numpy.ndarray
-        Per node: solid angle; geometric centroid (sum Omega d / Omega, inside the
-        unit ball); its direction; angular radius; per channel sum L Omega; per
-        channel energy centroid (or the geometric one where the node holds negative
-        values or no energy).
-    spread, light_spread : numpy.ndarray
-        Second moments (xx, yy, zz, xy, xz, yz) of the geometric and energy
-        distributions, normalised like the centroids.
+    omega, direction, radius, energy : numpy.ndarray
+        Per node: solid angle; direction of its geometric centroid; angular radius;
+        per channel sum L Omega.
+    records : numpy.ndarray
+        ``(nodes, C + 1, 10)`` float32 per node, for each channel's energy
+        distribution and then the geometric one: the centroid p (inside the unit
+        ball; the geometric one where the node holds negative values or no energy),
+        ``(1 - |p|^2) / 2`` and the centred second moments (xx, yy, zz, xy, xz, yz),
+        normalised like p.
     sphere_energy, sphere_first, sphere_second : numpy.ndarray
         Whole-sphere sums of L Omega, L Omega d and L Omega d d^T (6 terms) per channel.
     mean_radiance : float
@@ -559,12 +560,11 @@ class MomentPyramid:
         light = np.where(valid[..., None], m / safe, centroid[:, None, :])
         spread = g2 / om[:, None]
         light_spread = np.where(valid[..., None], m2 / safe, spread[:, None, :])
-        self.spread, self.light_spread = np.ascontiguousarray(spread), np.ascontiguousarray(light_spread)
         # a node holding negative values has no energy centroid: it is split down to the base
         self.signed = np.ascontiguousarray((low < 0.0).any(axis=1))
         self.sizes, self.offsets = sizes, offsets
-        self.omega, self.centroid, self.direction, self.radius = om, centroid, gn, radius
-        self.energy, self.light = np.ascontiguousarray(e), np.ascontiguousarray(light)
+        self.omega, self.direction, self.radius = om, gn, radius
+        self.energy = np.ascontiguousarray(e)
         self.records = np.empty((total, channels + 1, 10), np.float32)
         _lobe_records(np.concatenate([light, centroid[:, None, :]], axis=1),
                       np.concatenate([light_spread, spread[:, None, :]], axis=1), self.records)

@@ -50,7 +50,7 @@ def container_of(path, allowed=("ktx2", "exr", "image")) -> str:
 
 
 def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", zstd_level: int = 0,
-                  ktx_metadata: bool = False) -> EncodeStats:
+                  ktx_metadata: bool = False, quality: str = "normal") -> EncodeStats:
     """Write a texture to ``path``; the extension picks the container.
 
     Parameters
@@ -68,12 +68,23 @@ def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", z
         KTX2 Zstandard level, 0 for none.
     ktx_metadata : bool
         Write ``texbake.*`` keys into KTX2.
+    quality : {'fast', 'normal', 'best'}
+        Encoder effort for block-compressed formats (KTX2 only).
 
     Returns
     -------
     EncodeStats
     """
+    from .blocks import is_block_format
+
     container = container_of(path)
+    if is_block_format(format_name):
+        if container != "ktx2":
+            raise ConfigError(f"{path}: format {format_name} is block-compressed; write it as .ktx2")
+        from .ktx2 import write_ktx2
+
+        return write_ktx2(texture, path, str(format_name).lower(), overflow=overflow, zstd_level=zstd_level,
+                          ktx_metadata=ktx_metadata, quality=quality)
     fmt = get_format(format_name)
     if container == "ktx2":
         from .ktx2 import write_ktx2

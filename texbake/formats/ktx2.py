@@ -26,6 +26,7 @@ from .. import __version__
 from ..errors import ConfigError, FormatError
 from ..texture import SEMANTICS, Texture, full_chain_length, mip_extent
 from .atomic import write_bytes_atomic
+from .blocks import BLOCK_BY_VK_FORMAT, DEFAULT_QUALITY, BlockFormat, decode_blocks, encode_blocks, get_block_format, is_block_format
 from .pixels import BY_VK_FORMAT, EncodeStats, PixelFormat, decode, encode, get_format
 
 IDENTIFIER = bytes([0xAB, 0x4B, 0x54, 0x58, 0x20, 0x32, 0x30, 0xBB, 0x0D, 0x0A, 0x1A, 0x0A])
@@ -65,12 +66,38 @@ def _dfd_samples(fmt: PixelFormat):
     return samples
 
 
-def dfd_bytes(fmt: PixelFormat, primaries: int = 1) -> bytes:
+def _block_dfd_bytes(fmt: BlockFormat, primaries: int) -> bytes:
+    """KDF 1.3 basic descriptor of a block format (spec section 5.6 and the BC/ASTC
+    colour models): one sample per plane of the block, bounds by suffix."""
+    lower, upper = {"unorm": (0, 0xFFFFFFFF), "srgb": (0, 0xFFFFFFFF), "ufloat": (0, _F32_ONE),
+                    "sfloat": (_F32_MINUS_ONE, _F32_ONE)}[fmt.suffix]
+    block_size = 24 + 16 * len(fmt.samples)
+    transfer = 2 if fmt.suffix == "srgb" else 1
+    words = [
+        4 + block_size,
+        0,
+        2 | (block_size << 16),
+        fmt.model | (primaries << 8) | (transfer << 16),
+        (fmt.block[0] - 1) | ((fmt.block[1] - 1) << 8),
+        fmt.block_bytes,
+        0,
+    ]
+    for offset, length, channel in fmt.samples:
+        words += [offset | ((length - 1) << 16) | (channel << 24), 0, lower, upper]
+    return struct.pack(f"<{len(words)}I", *words)
+
+
+def format_by_name(name: str):
+    """A PixelFormat or a BlockFormat by texbake name."""
+    return get_block_format(name) if is_block_format(name) else get_format(name)
+
+
+def dfd_bytes(fmt, primaries: int = 1) -> bytes:
     """The Data Format Descriptor of ``fmt``, byte-identical to ``ktx create``'s.
 
     Parameters
     ----------
-    fmt : PixelFormat
+    fmt : PixelFormat or BlockFormat
         The format.
     primaries : int
         ``colorPrimaries``: 1 (BT.709, what ``ktx create`` writes) or 0 (unspecified).
@@ -80,6 +107,8 @@ def dfd_bytes(fmt: PixelFormat, primaries: int = 1) -> bytes:
     bytes
         ``dfdTotalSize`` followed by one basic descriptor block.
     """
+    if isinstance(fmt, BlockFormat):
+        return _block_dfd_bytes(fmt, primaries)
     samples = _dfd_samples(fmt)
     block_size = 24 + 16 * len(samples)
     transfer = 2 if fmt.encoding == "srgb" else 1
@@ -143,8 +172,24 @@ def texture_kind_dims(texture: Texture):
     return width, height, 0, 1
 
 
+def _level_payload(level: np.ndarray, fmt, overflow: str, quality: str):
+    """Bytes of one level (face -> z slice -> data) and what the conversion clamped."""
+    if not isinstance(fmt, BlockFormat):
+        data, stats = encode(level, fmt, overflow)
+        return np.ascontiguousarray(data).tobytes(), stats
+    stats = EncodeStats()
+    images = level.reshape((-1,) + level.shape[-3:]) if level.ndim == 4 else level[None]
+    parts = []
+    for image in images:
+        payload, image_stats = encode_blocks(image, fmt, quality)
+        stats.add(image_stats)
+        parts.append(payload)
+    return b"".join(parts), stats
+
+
 def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
-                zstd_level: int = 0, ktx_metadata: bool = False, primaries: int | None = None):
+                zstd_level: int = 0, ktx_metadata: bool = False, primaries: int | None = None,
+                quality: str = DEFAULT_QUALITY):
     """Encode a texture as KTX2 bytes.
 
     Parameters
@@ -162,6 +207,8 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
         warning; off by default).
     primaries : int, optional
         DFD colour primaries; default 1 (BT.709) for colour, 0 for data.
+    quality : {'fast', 'normal', 'best'}
+        Encoder effort for block-compressed formats.
 
     Returns
     -------
@@ -170,16 +217,16 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
     stats : EncodeStats
         What the conversion clamped.
     """
-    fmt = get_format(format_name)
+    fmt = format_by_name(format_name)
     width, height, depth, faces = texture_kind_dims(texture)
     if primaries is None:
         primaries = 1 if texture.semantic == "color" else 0
     stats = EncodeStats()
     raw_levels = []
     for level in texture.levels:
-        data, level_stats = encode(level, fmt, overflow)
+        payload, level_stats = _level_payload(level, fmt, overflow, quality)
         stats.add(level_stats)
-        raw_levels.append(np.ascontiguousarray(data).tobytes())
+        raw_levels.append(payload)
     scheme = SUPERCOMPRESSION_NONE
     stored = raw_levels
     if zstd_level:
@@ -321,7 +368,7 @@ def parse_ktx2(payload: bytes, path="<bytes>") -> KtxInfo:
         _fail(path, "identifier bytes do not match «KTX 20»")
     (vk, type_size, width, height, depth, layers, faces, n_levels, scheme) = struct.unpack_from("<9I", payload, 12)
     dfd_offset, dfd_length, kvd_offset, kvd_length, sgd_offset, sgd_length = struct.unpack_from("<IIIIQQ", payload, 48)
-    fmt = BY_VK_FORMAT.get(vk)
+    fmt = BY_VK_FORMAT.get(vk) or BLOCK_BY_VK_FORMAT.get(vk)
     if fmt is None:
         _fail(path, f"vkFormat {vk} is not one texbake reads")
     if type_size != fmt.type_size:
@@ -374,7 +421,10 @@ def parse_ktx2(payload: bytes, path="<bytes>") -> KtxInfo:
     for level in range(n_levels):
         offset, length, uncompressed = struct.unpack_from("<QQQ", payload, 80 + 24 * level)
         w, h, d = (mip_extent(width, level), mip_extent(height, level), mip_extent(max(depth, 1), level))
-        expected = w * h * d * kind_faces * fmt.texel_bytes
+        if isinstance(fmt, BlockFormat):
+            expected = fmt.level_bytes(w, h) * d * kind_faces
+        else:
+            expected = w * h * d * kind_faces * fmt.texel_bytes
         if uncompressed != expected:
             _fail(path, f"level {level} uncompressedByteLength {uncompressed}, expected {expected}")
         if scheme == SUPERCOMPRESSION_NONE and length != expected:
@@ -472,6 +522,15 @@ def read_ktx2(path) -> Texture:
     return texture
 
 
+def _decode_block_level(raw: bytes, fmt: BlockFormat, shape: tuple) -> np.ndarray:
+    """Decode a level's images (faces or z slices) one by one."""
+    height, width = shape[-2:]
+    per_image = fmt.level_bytes(width, height)
+    images = [decode_blocks(raw[i * per_image:(i + 1) * per_image], fmt, width, height)
+              for i in range(len(raw) // per_image)]
+    return images[0] if len(shape) == 2 else np.stack(images)
+
+
 def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:
     """Validate and decode KTX2 bytes into a Texture (see :func:`read_ktx2`).
 
@@ -481,7 +540,7 @@ def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:
         If the bytes break a structural rule or cannot be decoded.
     """
     info = parse_ktx2(payload, path)
-    fmt = get_format(info.format_name)
+    fmt = format_by_name(info.format_name)
     decompressor = None
     if info.supercompression == SUPERCOMPRESSION_ZSTD:
         import zstandard
@@ -504,11 +563,12 @@ def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:
             shape = (mip_extent(info.depth, level), h, w)
         else:
             shape = (h, w)
-        if fmt.encoding == "packed":
-            data = np.frombuffer(raw, dtype="<u4").reshape(shape)
+        if isinstance(fmt, BlockFormat):
+            values = _decode_block_level(raw, fmt, shape)
+        elif fmt.encoding == "packed":
+            values = decode(np.frombuffer(raw, dtype="<u4").reshape(shape), fmt)
         else:
-            data = np.frombuffer(raw, dtype=fmt.component_dtype).reshape(shape + (fmt.channels,))
-        values = decode(data, fmt)
+            values = decode(np.frombuffer(raw, dtype=fmt.component_dtype).reshape(shape + (fmt.channels,)), fmt)
         if not np.isfinite(values).all():
             _fail(path, f"level {level} holds NaN/Inf values")
         levels.append(values)
@@ -522,5 +582,5 @@ def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:
     if semantic not in SEMANTICS:
         semantic = "data"
     metadata.setdefault("format", fmt.name)
-    colorspace = "srgb" if fmt.encoding == "srgb" else "linear"
+    colorspace = "srgb" if getattr(fmt, "suffix", fmt.encoding) == "srgb" else "linear"
     return Texture(kind, levels, semantic=semantic, colorspace=colorspace, metadata=metadata)

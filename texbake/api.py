@@ -250,7 +250,7 @@ class WriteResult:
 
 
 def write(texture, path, format: str | None = None, *, overflow: str = "clamp", zstd: int = 0,
-          ktx_metadata: bool = False):
+          ktx_metadata: bool = False, quality: str = "normal"):
     """Write a Texture atomically (verified, then renamed); the extension picks the container.
 
     Parameters
@@ -265,12 +265,14 @@ def write(texture, path, format: str | None = None, *, overflow: str = "clamp", 
         KTX2 Zstandard level (0 none).
     ktx_metadata : bool
         texbake keys inside KTX2 (a ``ktx validate`` warning).
+    quality : {'fast', 'normal', 'best'}
+        Encoder effort for block-compressed formats (``bc7``, ``bc6h``, ``astc-4x4``, ...).
 
     Returns
     -------
     WriteResult
     """
-    from .bakers.common import check_zstd
+    from .bakers.common import check_quality_field, check_zstd
     from .formats import write_texture
     from .formats.atomic import output_transaction, prepare_output
 
@@ -280,9 +282,11 @@ def write(texture, path, format: str | None = None, *, overflow: str = "clamp", 
     if overflow not in ("clamp", "error"):
         raise ConfigError(f"overflow: expected one of clamp, error, got {overflow!r}")
     check_zstd(zstd)
+    quality = check_quality_field(quality)
     target = prepare_output(path)
     with output_transaction() as transaction:
-        stats = write_texture(texture, target, format, overflow=overflow, zstd_level=zstd, ktx_metadata=ktx_metadata)
+        stats = write_texture(texture, target, format, overflow=overflow, zstd_level=zstd, ktx_metadata=ktx_metadata,
+                              quality=quality)
     digest = transaction.digests.get(str(target)) or next(iter(transaction.digests.values()), "")
     return WriteResult(Path(target), format, digest, int(stats.clamped))
 

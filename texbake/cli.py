@@ -147,17 +147,35 @@ def warmup():
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=True, readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("--against", metavar="REFERENCE", type=click.Path(dir_okay=True, readable=False),
+              help="Also print FILE's error against REFERENCE (e.g. the uncompressed bake of the same asset).")
 @_guarded
-def inspect(file, as_json):
-    """Summarise a KTX2/EXR/PNG file texbake wrote; exit 4 if it fails validation."""
+def inspect(file, as_json, against):
+    """Summarise a KTX2/EXR/PNG file texbake wrote; exit 4 if it fails validation.
+
+    Block-compressed files are decoded with an independent decoder (see the
+    summary's ``decoder``), so the figures describe what a GPU will sample.
+    """
     from .formats import describe_file
 
     summary = describe_file(file)
+    if against:
+        from .formats import read_texture
+        from .formats.compare import compare_textures
+
+        describe_file(against)
+        summary["against"] = dict(compare_textures(read_texture(file), read_texture(against)), file=str(against))
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
-    else:
-        for key, value in summary.items():
-            click.echo(f"{key:>14}: {value}")
+        return
+    comparison = summary.pop("against", None)
+    for key, value in summary.items():
+        click.echo(f"{key:>14}: {value}")
+    if comparison:
+        click.echo(f"{'against':>14}: {comparison['file']} ({comparison['metric']})")
+        for index, level in enumerate(comparison["levels"]):
+            figures = ", ".join(f"{name.replace('_', ' ')} {value:.4g}" for name, value in level.items())
+            click.echo(f"{'level ' + str(index):>14}: {figures}")
 
 
 @main.command()

@@ -30,12 +30,13 @@ def _clamp_text(stats) -> str:
 def run_cube(spec, output, timer) -> dict:
     """Read a panorama, bake a cube map (and its IBL stages), write the outputs; return the report."""
     from .bakers import cube
-    from .formats import container_of, write_texture
+    from .formats import check_block_container, container_of, write_texture
     from .formats.atomic import prepare_output, write_bytes_atomic
     from .formats.image import read_image
     from .bakers.common import parse_memory
 
     container = container_of(output, ("ktx2", "exr"))
+    check_block_container(output, spec.format)
     if spec.specular != "none" and container != "ktx2":
         raise ConfigError(f"{output}: a GGX chain has several levels; write it as .ktx2 (EXR cube maps hold one)")
     prepare_output(output, [spec.input])
@@ -63,10 +64,10 @@ def run_cube(spec, output, timer) -> dict:
     sh_payload = (json.dumps(baked.sh, indent=2) + "\n").encode() if baked.sh is not None else None
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow=spec.overflow, ktx_metadata=spec.ktx_metadata,
-                              zstd_level=spec.zstd)
+                              zstd_level=spec.zstd, quality=spec.quality)
         if irradiance is not None:
             irradiance_stats = write_texture(irradiance, spec.irradiance, spec.format, overflow=spec.overflow,
-                                             ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+                                             ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd, quality=spec.quality)
             report["irradiance"]["counts"] = _stats_dict(irradiance_stats)
         if sh_payload is not None:
             write_bytes_atomic(spec.sh, sh_payload)
@@ -90,7 +91,7 @@ def run_cube(spec, output, timer) -> dict:
 def run_noise3d(spec, output, timer) -> dict:
     """Bake a tileable noise volume and write ``output``; return the report."""
     from .bakers import noise3d
-    from .formats import container_of, write_texture
+    from .formats import check_block_container, container_of, write_texture
     from .formats.atomic import prepare_output
 
     container = container_of(output, ("ktx2", "exr"))
@@ -98,12 +99,14 @@ def run_noise3d(spec, output, timer) -> dict:
         raise ConfigError(f"{output}: mips: an EXR slice stack holds one level; write .ktx2 for a mip chain")
     prepare_output(output)
     fmt = noise3d.output_format(spec, container)
+    check_block_container(output, fmt)
     # the stored values depend on the format (UNORM formats are normalised): fix it first
     spec = dataclasses.replace(spec, format=fmt)
     with timer.stage("bake"):
         texture, facts = noise3d.bake(spec)
     with timer.stage("write"):
-        stats = write_texture(texture, output, fmt, ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+        stats = write_texture(texture, output, fmt, ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd,
+                              quality=spec.quality)
     width, height, depth = texture.extent
     return dict(
         facts,
@@ -119,15 +122,17 @@ def run_noise3d(spec, output, timer) -> dict:
 def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
     """Read a height field, bake its normal (and displacement) map; return the report."""
     from .bakers import normalmap
-    from .formats import container_of, write_texture
+    from .formats import check_block_container, container_of, write_texture
     from .formats.atomic import prepare_output
     from .formats.image import read_image
     from .bakers.common import parse_memory
 
     if spec.mips and container_of(output) != "ktx2":
         raise ConfigError(f"{output}: mips: PNG, TIFF and EXR outputs hold one level; write .ktx2 for a mip chain")
+    check_block_container(output, spec.format)
     prepare_output(output, [spec.input])
     if displacement_output:
+        check_block_container(displacement_output, spec.disp_format)
         if container_of(displacement_output) == "image" and spec.disp_format != "r16":
             raise ConfigError(f"{displacement_output}: PNG/TIFF displacement needs disp_format r16 (--disp-format r16)")
         prepare_output(displacement_output, [spec.input, output])
@@ -141,11 +146,11 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         disp, disp_clamped = normalmap.bake_displacement(spec, height) if displacement_output else (None, 0)
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow="clamp", ktx_metadata=spec.ktx_metadata,
-                              zstd_level=spec.zstd)
+                              zstd_level=spec.zstd, quality=spec.quality)
         disp_stats = None
         if disp is not None:
             disp_stats = write_texture(disp, displacement_output, spec.disp_format, overflow=spec.overflow,
-                                       ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd)
+                                       ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd, quality=spec.quality)
             if spec.disp_format == "r32f":
                 # r16f's encode counts these among the values past its own range
                 disp_stats.clamped += disp_clamped

@@ -16,6 +16,28 @@ import numpy as np
 from ..errors import ConfigError
 
 
+QUALITY_HELP = "Block-compression effort: fast, normal or best (block formats only)."
+
+
+def value_format(name: str) -> str:
+    """The uncompressed format whose values a storage format holds.
+
+    A block format stores the values of its twin (``bc5`` those of ``rg8``), so a
+    baker prepares them exactly as for the twin.
+    """
+    from ..formats.blocks import BLOCK_FORMATS
+
+    block = BLOCK_FORMATS.get(str(name).lower())
+    return block.twin if block else name
+
+
+def check_quality_field(value) -> str:
+    """Validate a spec's ``quality`` field; raise ConfigError ``quality: ...``."""
+    from ..formats.blocks import check_quality
+
+    return check_quality(value)
+
+
 def option(default=dataclasses.MISSING, *, help: str, metavar: str | None = None, choices=None, cli: bool = True,
            path: bool = False, default_text: str | None = None, default_factory=dataclasses.MISSING):
     """A Spec field with what the CLI, ``--help`` and the docs say about it.

@@ -16,10 +16,12 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_zstd, check_memory, first_nonfinite, option, parse_memory
+from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, first_nonfinite, option, parse_memory
 
 CUBE_FILTERS = ("nearest", "bilinear", "area")
-CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11")
+CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11", "bc6h", "astc-4x4", "astc-6x6", "astc-4x4-hdr", "astc-6x6-hdr")
+#: HDR cube maps in ASTC use the HDR profile: the LDR names stand for it.
+CUBE_FORMAT_ALIASES = {"astc-4x4": "astc-4x4-hdr", "astc-6x6": "astc-6x6-hdr"}
 OVERFLOW_POLICIES = ("clamp", "error")
 NONFINITE_POLICIES = ("error", "zero")
 CUBE_STORAGES = ("ktx", "openexr")
@@ -64,6 +66,8 @@ class CubeSpec:
         Write texbake metadata as KTX2 keys (a ``ktx validate`` warning).
     zstd : int
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
+    quality : str
+        Block-compression effort (``fast``, ``normal`` default, ``best``); block formats only.
     specular : str
         ``none`` (default) or ``ggx``: level l of L holds the GGX-prefiltered
         radiance for perceptual roughness ``l / (L - 1)`` (KTX2 only).
@@ -101,6 +105,7 @@ class CubeSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
+    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
     specular: str = option("none", help="ggx: level l holds the GGX-prefiltered radiance for roughness l/(levels-1).",
                            choices=SPECULAR_MODELS)
     min_face: int = option(16, help="Smallest face of the GGX chain.", metavar="N")
@@ -117,6 +122,9 @@ class CubeSpec:
 
     def validate(self) -> "CubeSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
+        if isinstance(self.format, str):
+            self.format = CUBE_FORMAT_ALIASES.get(self.format.lower(), self.format)
+        self.quality = check_quality_field(self.quality)
         for name, choices in (("filter", CUBE_FILTERS), ("latlong", conventions.LATLONG_PRESETS),
                               ("format", CUBE_FORMATS), ("overflow", OVERFLOW_POLICIES),
                               ("nonfinite", NONFINITE_POLICIES), ("specular", SPECULAR_MODELS),

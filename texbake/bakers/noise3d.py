@@ -25,12 +25,13 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError
 from ..texture import Texture
-from .common import check_zstd, check_memory, option, parse_memory, parse_triple
+from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, option, parse_memory, parse_triple, value_format
 
 NOISE_KINDS = ("perlin", "simplex")
 NOISE_FRACTALS = ("none", "fbm", "turbulence", "ridged")
 MATERIALS = ("raw", "wood", "marble")
-NOISE_FORMATS = ("r8", "r16", "r16f", "r32f", "rgba8", "rgba8-srgb", "rgba16f")
+NOISE_FORMATS = ("r8", "r16", "r16f", "r32f", "rgba8", "rgba8-srgb", "rgba16f", "bc4", "bc1", "bc1-srgb", "bc7", "bc7-srgb",
+                 "astc-4x4", "astc-4x4-srgb", "astc-6x6", "astc-6x6-srgb")
 MAX_PERIOD = 1 << 30
 MAX_SIZE = 4096
 
@@ -79,6 +80,8 @@ class Noise3DSpec:
         Write texbake.* keys into KTX2.
     zstd : int
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
+    quality : str
+        Block-compression effort (``fast``, ``normal`` default, ``best``); block formats only.
     """
 
     noise: str = option("perlin", help="Noise basis.", choices=NOISE_KINDS)
@@ -103,6 +106,7 @@ class Noise3DSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
+    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
 
     def validate(self) -> "Noise3DSpec":
         """Check and normalise every field; ConfigError ``field: ...`` on the first bad one."""
@@ -148,6 +152,7 @@ class Noise3DSpec:
             self.ramp = _validate_ramp(self.ramp)
         parse_memory(self.max_memory)
         check_zstd(self.zstd)
+        self.quality = check_quality_field(self.quality)
         return self
 
 
@@ -256,9 +261,9 @@ def evaluate(spec: Noise3DSpec, coords: np.ndarray) -> np.ndarray:
 
     coords = np.mod(np.asarray(coords, float), 1.0)
     raw = noise_at(spec.noise, coords * np.array(spec.period, float), plan_for(spec), spec.lacunarity, spec.fractal)
-    channels = 1 if output_format(spec) in ("r8", "r16", "r16f", "r32f") else 4
+    channels = 1 if value_format(output_format(spec)) in ("r8", "r16", "r16f", "r32f") else 4
     if spec.material == "raw":
-        if output_format(spec) in ("r8", "r16", "rgba8", "rgba8-srgb"):
+        if value_format(output_format(spec)) in ("r8", "r16", "rgba8", "rgba8-srgb"):
             bound = noise_bound(spec)
             value = 0.5 + 0.5 * raw / bound if spec.fractal in ("none", "fbm") else raw / bound
         else:
@@ -296,7 +301,7 @@ def bake(spec: Noise3DSpec, region=None):
     fmt = output_format(spec)
     count = region[1] if region else spec.size
     voxels = int(np.prod(count))
-    channels = 1 if fmt in ("r8", "r16", "r16f", "r32f") else 4
+    channels = 1 if value_format(fmt) in ("r8", "r16", "r16f", "r32f") else 4
     check_memory(voxels * (8 * 3 + 4 * channels * (8 / 7 if spec.mips else 1)), parse_memory(spec.max_memory),
                  f"a {count[0]}x{count[1]}x{count[2]} volume")
     raw = field_values(spec, region)
@@ -305,7 +310,7 @@ def bake(spec: Noise3DSpec, region=None):
              "min": float(raw.min()), "max": float(raw.max()), "mean": float(raw.mean()), "std": float(raw.std()),
              "bound": bound}
     if spec.material == "raw":
-        unorm = fmt in ("r8", "r16", "rgba8", "rgba8-srgb")
+        unorm = value_format(fmt) in ("r8", "r16", "rgba8", "rgba8-srgb")
         if unorm:
             if spec.fractal in ("none", "fbm"):
                 values = 0.5 + 0.5 * raw / bound

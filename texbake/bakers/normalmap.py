@@ -32,13 +32,13 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import check_zstd, check_memory, first_nonfinite, option, parse_memory
+from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, first_nonfinite, option, parse_memory, value_format
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 NORMAL_KERNELS = ("central", "sobel", "scharr", "prewitt")
-NORMAL_FORMATS = ("rgba8", "rgba16", "rgba16f", "rgba32f", "rg8", "rg16f")
-DISP_FORMATS = ("r16f", "r32f", "r16")
+NORMAL_FORMATS = ("rgba8", "rgba16", "rgba16f", "rgba32f", "rg8", "rg16f", "bc5", "bc7", "bc1", "astc-4x4", "astc-6x6")
+DISP_FORMATS = ("r16f", "r32f", "r16", "bc4")
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
@@ -80,6 +80,8 @@ class NormalMapSpec:
         Write texbake.* keys into KTX2.
     zstd : int
         Zstandard supercompression level for KTX2 (1-22), 0 for none.
+    quality : str
+        Block-compression effort (``fast``, ``normal`` default, ``best``); block formats only.
     """
 
     input: str = option("", help="Height image.", cli=False)
@@ -104,6 +106,7 @@ class NormalMapSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
+    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
 
     def validate(self) -> "NormalMapSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
@@ -123,6 +126,7 @@ class NormalMapSpec:
             raise ConfigError("world_size: height_range and world_size must be positive")
         parse_memory(self.max_memory)
         check_zstd(self.zstd)
+        self.quality = check_quality_field(self.quality)
         return self
 
     def texel_strength(self, width: int) -> float:
@@ -173,7 +177,8 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     from ..kernels import gradient, mips
 
     rows, cols = height.shape
-    channels = 2 if spec.format in ("rg8", "rg16f") else 4
+    stored_format = value_format(spec.format)
+    channels = 2 if stored_format in ("rg8", "rg16f") else 4
     levels_estimate = 4 / 3 if spec.mips else 1.0
     check_memory(int(rows * cols * (8 + 12 + 8 * 3 * levels_estimate + 4 * channels * levels_estimate)),
                  parse_memory(spec.max_memory), f"a {cols}x{rows} normal map")
@@ -183,7 +188,7 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
         levels = mips.normal_mip_chain(normals, keep_length=spec.mip_length_alpha)
     else:
         levels = [normals]
-    biased = spec.format in ("rgba8", "rgba16", "rg8")
+    biased = stored_format in ("rgba8", "rgba16", "rg8")
     stored = []
     for level in levels:
         xyz = level[..., :3]
@@ -233,7 +238,7 @@ def bake_displacement(spec: NormalMapSpec, height: np.ndarray) -> tuple[Texture,
     """
     from ..kernels import gradient
 
-    if spec.disp_format == "r16":
+    if value_format(spec.disp_format) in ("r16", "r8"):
         stored, kind = height, "height"
     else:
         stored, kind = gradient.displacement(height, spec.midlevel, spec.scale), "displacement"

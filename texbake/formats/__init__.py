@@ -49,6 +49,20 @@ def container_of(path, allowed=("ktx2", "exr", "image")) -> str:
     raise ConfigError(f"{path}: output extension must be one of {', '.join(extensions)}")
 
 
+def check_block_container(path, format_name: str) -> None:
+    """Refuse a block-compressed format for a file that is not KTX2 (before any baking).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the format.
+    """
+    from .blocks import is_block_format
+
+    if is_block_format(format_name) and container_of(path) != "ktx2":
+        raise ConfigError(f"{path}: format {format_name} is block-compressed; write it as .ktx2")
+
+
 def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", zstd_level: int = 0,
                   ktx_metadata: bool = False, quality: str = "normal") -> EncodeStats:
     """Write a texture to ``path``; the extension picks the container.
@@ -79,8 +93,7 @@ def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", z
 
     container = container_of(path)
     if is_block_format(format_name):
-        if container != "ktx2":
-            raise ConfigError(f"{path}: format {format_name} is block-compressed; write it as .ktx2")
+        check_block_container(path, format_name)
         from .ktx2 import write_ktx2
 
         return write_ktx2(texture, path, str(format_name).lower(), overflow=overflow, zstd_level=zstd_level,
@@ -201,6 +214,12 @@ def describe_file(path) -> dict:
         info = parse_ktx2(read_file_bytes(path), path)
         summary["format"] = info.format_name
         summary["vk_format"] = info.vk_format
+        from .blocks import BLOCK_FORMATS
+
+        block = BLOCK_FORMATS.get(info.format_name)
+        if block is not None:
+            summary["blocks"] = f"{block.block[0]}x{block.block[1]} texels, {block.block_bytes} bytes"
+            summary["decoder"] = block.decoder
         summary["supercompression"] = {0: "none", 2: "zstd"}.get(info.supercompression, info.supercompression)
         summary["keys"] = sorted(info.keys)
     summary["metadata"] = dict(sorted(texture.metadata.items()))

@@ -83,6 +83,13 @@ class BlockFormat:
             return "astc"
         return "bc6h" if self.model == 133 else "bc"
 
+    @property
+    def decoder(self) -> str:
+        """The independent decoder texbake reads this format with."""
+        if self.family == "bc6h":
+            return "OpenImageIO DDS reader (bcdec)"
+        return "astcenc decompressor" if self.suffix == "sfloat" else "texture2ddecoder"
+
     def level_bytes(self, width: int, height: int) -> int:
         """Bytes of one ``width`` x ``height`` image: whole blocks, rounded up."""
         blocks_x = -(-width // self.block[0])

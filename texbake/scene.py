@@ -18,7 +18,7 @@ Scene file::
 Asset keys are the Spec fields of ``texbake cube|noise3d|normalmap`` (same
 defaults) plus ``type``, ``file`` (output name, default ``<output>/<name>.ktx2``)
 and, for normal maps, ``displacement`` (true or a file name; default file
-``<name>_disp.exr``).  Every error names ``file:line: field``.
+``<name>_disp.exr``, ``.ktx2`` for a block-compressed ``disp_format``).  Every error names ``file:line: field``.
 
 Cube assets also take ``sh`` and ``irradiance`` (true or a file name; defaults
 ``<name>_sh.json``, ``<name>_irradiance.ktx2``); ``brdf_lut`` assets have no input.
@@ -58,6 +58,13 @@ IBL_DIFFUSE = ("sh", "cube")
 #: A cube asset's IBL outputs (the ``sh:`` and ``irradiance:`` keys) and their extensions.
 IBL_SUFFIXES = {"sh": ".json", "irradiance": ".ktx2"}
 
+
+
+def _default_displacement_name(name: str, spec) -> str:
+    """``<name>_disp.exr``, or ``.ktx2`` for a block-compressed displacement format."""
+    from .formats.blocks import is_block_format
+
+    return f"{name}_disp.ktx2" if is_block_format(getattr(spec, "disp_format", "")) else f"{name}_disp.exr"
 
 def ibl_default_file(name: str, key: str, output: Path) -> Path:
     """``<output>/<name>_sh.json`` or ``<output>/<name>_irradiance.ktx2``."""
@@ -328,7 +335,7 @@ def load_scene(path, base=None) -> Scene:
         disp_file = None
         if displacement is not None:
             if displacement is True:
-                disp_file = output / f"{name}_disp.exr"
+                disp_file = output / _default_displacement_name(name, spec)
             elif isinstance(displacement, str) and displacement:
                 disp_file = output_file(displacement, node, "displacement", name)
             elif displacement is not False:
@@ -381,7 +388,8 @@ def load_scene(path, base=None) -> Scene:
             if assets[asset_name].type != wanted:
                 _fail(path, line, f"{where}.{key}: asset {asset_name!r} is a {assets[asset_name].type}, expected a {wanted}")
             if kind == "displacement" and assets[asset_name].displacement_file is None:
-                assets[asset_name].displacement_file = assets[asset_name].file.with_name(f"{asset_name}_disp.exr")
+                assets[asset_name].displacement_file = assets[asset_name].file.with_name(
+                    _default_displacement_name(asset_name, assets[asset_name].spec))
         extra = []
         for key, wanted in EFFECT_EXTRA_ASSETS.get(kind, ()):
             if key not in params:
@@ -568,5 +576,10 @@ def plan_scene(scene: Scene, all_assets: bool = False) -> list:
 
             if needs_sidecar("normal", spec.ktx_metadata):
                 outputs.insert(1, sidecar_path(entry.file))
+        if displacement and entry.displacement_file.suffix.lower() == ".ktx2":
+            from .formats.ktx2 import needs_sidecar, sidecar_path
+
+            if needs_sidecar("displacement", spec.ktx_metadata):
+                outputs.append(sidecar_path(entry.displacement_file))
         planned.append(PlannedAsset(entry, "bake", "; ".join([reason] + notes), spec, outputs, displacement))
     return planned

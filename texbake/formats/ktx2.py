@@ -304,11 +304,12 @@ def write_ktx2(texture: Texture, path, format_name: str, **options) -> EncodeSta
 def needs_sidecar(semantic: str, ktx_metadata: bool) -> bool:
     """Whether a KTX2 file gets a ``.json`` sidecar with its conventions.
 
-    Normal maps do, unless their conventions are in the file (``--ktx-metadata``): a
-    consumer cannot tell OpenGL from DirectX green from the pixels, and any custom
-    KTX2 key is a ``ktx validate`` warning.
+    Normal and displacement maps do, unless their conventions are in the file
+    (``--ktx-metadata``): a consumer cannot tell OpenGL from DirectX green, or stored
+    height from displacement and its midlevel and scale, from the pixels, and any
+    custom KTX2 key is a ``ktx validate`` warning.
     """
-    return semantic == "normal" and not ktx_metadata
+    return semantic in ("normal", "displacement") and not ktx_metadata
 
 
 def sidecar_path(path) -> Path:

@@ -177,6 +177,31 @@ def _render_ibl(job, size, texture, spec):
     return result
 
 
+def _cpu_decoded(assets) -> dict:
+    """Block-compressed assets among ``assets``, with the decoder that read them.
+
+    moderngl has no compressed-texture upload, so these files are decoded on the CPU
+    (by a decoder independent of texbake's encoders) and uploaded as float: the
+    render and its check see exactly the texels a GPU's decoder would produce.
+    """
+    from ..formats.blocks import BLOCK_BY_VK_FORMAT
+    from ..formats.ktx2 import IDENTIFIER
+
+    decoded = {}
+    for asset in assets:
+        if not str(asset).lower().endswith(".ktx2"):
+            continue
+        try:
+            with open(asset, "rb") as handle:
+                head = handle.read(16)
+        except OSError:
+            continue
+        block = BLOCK_BY_VK_FORMAT.get(int.from_bytes(head[12:16], "little")) if head[:12] == IDENTIFIER else None
+        if block is not None:
+            decoded[str(asset)] = f"{block.name}: decoded by {block.decoder}, uploaded as float (moderngl has no compressed upload)"
+    return decoded
+
+
 def _gl_layout(levels, spec) -> list:
     """A cube's levels in the GL layout the renders and references use (a ``threejs``
     layout is the GL one mirrored in x)."""
@@ -275,8 +300,12 @@ def run_preview(jobs, output_dir, size=(256, 256), check: bool = True) -> tuple:
         results.append((result, image))
         check = dict(result.check)
         check.setdefault("status", "pass" if check.get("passed") else "fail")
-        entries.append({"effect": job.type, "assets": result.assets, "settings": result.settings, "image": png.name,
-                        "renderer": renderer, "render_seconds": round(result.seconds, 4), **check})
+        entry = {"effect": job.type, "assets": result.assets, "settings": result.settings, "image": png.name,
+                 "renderer": renderer, "render_seconds": round(result.seconds, 4), **check}
+        decoded = _cpu_decoded(result.assets)
+        if decoded:
+            entry["decoded_on_cpu"] = decoded
+        entries.append(entry)
     sheet = contact_sheet([(r, img) for r, img in results])
     write_image(out / "sheet.png", sheet)
     failed = [e["image"][:-4] for e in entries if e["status"] == "fail"]

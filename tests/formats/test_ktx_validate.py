@@ -20,6 +20,13 @@ CASES = {
     "volume-mips": ["noise3d", "-o", "{out}", "--size", "16", "--mips"],
     "volume-marble": ["noise3d", "-o", "{out}", "--size", "16", "--material", "marble"],
     "normal-rg8-mips": ["normalmap", "{rock}", "-o", "{out}", "--format", "rg8", "--mips"],
+    "cube-bc6h-mips": ["cube", "{demo}", "-o", "{out}", "--size", "20", "--format", "bc6h", "--quality", "fast"],
+    "cube-astc-6x6-hdr": ["cube", "{demo}", "-o", "{out}", "--size", "20", "--format", "astc-6x6", "--quality", "fast"],
+    "normal-bc5-mips": ["normalmap", "{rock}", "-o", "{out}", "--format", "bc5", "--mips"],
+    "normal-astc-4x4": ["normalmap", "{rock}", "-o", "{out}", "--format", "astc-4x4", "--quality", "fast"],
+    "volume-bc4-mips": ["noise3d", "-o", "{out}", "--size", "12", "--format", "bc4", "--mips"],
+    "volume-bc7-srgb": ["noise3d", "-o", "{out}", "--size", "12", "--material", "marble", "--format", "bc7-srgb"],
+    "volume-bc1-mips-zstd": ["noise3d", "-o", "{out}", "--size", "8", "--format", "bc1", "--mips", "--zstd", "3"],
 }
 
 

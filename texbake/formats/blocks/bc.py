@@ -10,6 +10,8 @@ from . import pad_to_blocks
 
 #: bc7enc settings per quality: (max partitions, uber level).
 BC7_SETTINGS = {"fast": (16, 0), "normal": (64, 0), "best": (64, 2)}
+#: bc7enc's RGBA error weights when a texture has alpha.
+ALPHA_WEIGHTS = (1, 1, 1, 16)
 
 
 def _etcpak():
@@ -31,6 +33,57 @@ def _rgba8(stored: np.ndarray) -> np.ndarray:
     return rgba
 
 
+def _mode5_solid_table() -> np.ndarray:
+    """For each 8-bit value v, 7-bit endpoints (e0, e1) whose 2-bit index 1 decodes to v.
+
+    BC7 mode 5 expands 7-bit endpoints as ``(e << 1) | (e >> 6)`` and index 1 weighs
+    them ``(43 * E0 + 21 * E1 + 32) >> 6`` (weights 0, 21, 43, 64); every v has a pair.
+    """
+    expanded = np.arange(128)
+    expanded = (expanded << 1) | (expanded >> 6)
+    decoded = (43 * expanded[:, None] + 21 * expanded[None, :] + 32) >> 6
+    table = np.zeros((256, 2), np.int64)
+    for value in range(256):
+        pairs = np.argwhere(decoded == value)
+        table[value] = pairs[np.argmin(np.abs(pairs[:, 0] - pairs[:, 1]))]
+    return table
+
+
+_MODE5_SOLID = None
+
+
+def _bc7_solid_block(rgba) -> bytes:
+    """An exact BC7 mode 5 block of one RGBA8 colour (bc7enc rounds solids by a code)."""
+    global _MODE5_SOLID
+    if _MODE5_SOLID is None:
+        _MODE5_SOLID = _mode5_solid_table()
+    bits, position = 1 << 5, 8  # mode 5, rotation 0
+    for channel in range(3):
+        e0, e1 = _MODE5_SOLID[int(rgba[channel])]
+        bits |= (int(e0) << position) | (int(e1) << (position + 7))
+        position += 14
+    alpha = int(rgba[3])
+    bits |= (alpha << 50) | (alpha << 58)
+    colour_indices = 1  # anchor (1 bit) then 15 two-bit indices, all index 1
+    for texel in range(15):
+        colour_indices |= 1 << (1 + 2 * texel)
+    bits |= colour_indices << 66  # alpha indices (bits 97-127) stay 0
+    return bits.to_bytes(16, "little")
+
+
+def _exact_solids(payload: bytes, rgba: np.ndarray) -> bytes:
+    """Replace bc7enc's block by an exact one wherever a block is one colour."""
+    height, width = rgba.shape[:2]
+    blocks = rgba.reshape(height // 4, 4, width // 4, 4, 4).transpose(0, 2, 1, 3, 4).reshape(-1, 16, 4)
+    solid = np.flatnonzero((blocks == blocks[:, :1]).all(axis=(1, 2)))
+    if solid.size == 0:
+        return payload
+    out = bytearray(payload)
+    for index in solid:
+        out[16 * index:16 * index + 16] = _bc7_solid_block(blocks[index, 0])
+    return bytes(out)
+
+
 def encode_bc(stored: np.ndarray, fmt, quality: str) -> bytes:
     """Encode ``(H, W, C)`` uint8 twin components; see :func:`texbake.formats.blocks.encode_blocks`."""
     etcpak = _etcpak()
@@ -40,7 +93,11 @@ def encode_bc(stored: np.ndarray, fmt, quality: str) -> bytes:
     if fmt.name.startswith("bc7"):
         params = etcpak.BC7CompressBlockParams()
         params.m_max_partitions, params.m_uber_level = BC7_SETTINGS[quality]
-        return etcpak.compress_bc7(data, width, height, params)
+        if (rgba[..., 3] < 255).any():
+            # equal weights let bc7enc trade alpha for colour: cut-out edges came back off by
+            # up to 173 codes; weighted 16x they stay within 4 codes of 0 and 255
+            params.m_weights = list(ALPHA_WEIGHTS)
+        return _exact_solids(etcpak.compress_bc7(data, width, height, params), rgba)
     if fmt.name.startswith("bc1"):
         return etcpak.compress_bc1(data, width, height)
     if fmt.name == "bc4":

@@ -853,6 +853,133 @@ def _cluster_scene(folder: Path, large: bool) -> Path:
     return scene
 
 
+
+def _block_inputs(quick: bool) -> dict:
+    """Uncompressed bakes to compress: cubes of the real photograph and the synthetic demo
+    sky (face 256 with mips), and the demo rock's normal map (1024^2 from its 256^2 height)."""
+    from texbake import api
+
+    repo = Path(__file__).resolve().parents[1]
+    face = 64 if quick else 256
+    inputs = {}
+    for label, sky in (("real photograph", repo / "data" / "real" / "bellparkpier_arboretum.exr"),
+                       ("synthetic sky", repo / "data" / "demo_sky.exr")):
+        inputs[label] = api.cube(str(sky), size=face, mips=True)
+    from texbake.formats.image import read_image
+
+    height, _ = read_image(repo / "data" / "rock_height.png", role="data")
+    side = 256 if quick else 1024
+    height = np.kron(height[..., 0], np.ones((side // height.shape[0],) * 2))  # nearest-upsampled detail
+    inputs["rock normal map"] = api.normalmap(height[..., None], colorspace="linear", format="rg8", strength=6.0)
+    inputs["rock normal map rgba8"] = api.normalmap(height[..., None], colorspace="linear", format="rgba8",
+                                                    strength=6.0)
+    return inputs
+
+
+def _peer_rows(normal_png: Path, hdr_exr: Path, folder: Path, reference_rg, reference_hdr, repeats: int) -> list:
+    """nvcompress -bc5 and astcenc, whole processes, decoded by texbake's decoders."""
+    from texbake.formats.blocks import decode_blocks, get_block_format
+    from texbake.formats.compare import level_error
+
+    rows = []
+    height, width = reference_rg.shape[:2]
+    peers = []
+    if shutil.which("nvcompress"):
+        peers.append(("nvcompress -bc5 -normal -nocuda (NVTT 2.0)", "bc5", normal_png,
+                      ["nvcompress", "-bc5", "-normal", "-nocuda", "-nomips", str(normal_png), str(folder / "nv.dds")],
+                      folder / "nv.dds", 128))
+    if shutil.which("astcenc"):
+        peers.append(("astcenc -cl 4x4 -medium", "astc-4x4", normal_png,
+                      ["astcenc", "-cl", str(normal_png), str(folder / "n.astc"), "4x4", "-medium", "-silent"],
+                      folder / "n.astc", 16))
+        peers.append(("astcenc -ch 4x4 -medium (HDR)", "astc-4x4-hdr", hdr_exr,
+                      ["astcenc", "-ch", str(hdr_exr), str(folder / "h.astc"), "4x4", "-medium", "-silent"],
+                      folder / "h.astc", 16))
+    for label, name, source, argv, output, header in peers:
+        seconds = median_time(lambda: subprocess.run(argv, check=True, capture_output=True), repeats)
+        fmt = get_block_format(name)
+        payload = output.read_bytes()[header:]
+        reference = reference_hdr if name.endswith("hdr") else reference_rg
+        h, w = reference.shape[:2]
+        decoded = decode_blocks(payload[:fmt.level_bytes(w, h)], fmt, w, h)
+        if name == "bc5":
+            error = level_error(decoded[..., :2], reference, "angle")
+        elif name.endswith("hdr"):
+            error = level_error(decoded, reference, "log_rms")
+        else:
+            error = level_error(decoded[..., :3], np.concatenate(
+                [reference, np.sqrt(np.maximum(0, 1 - ((reference * 2 - 1) ** 2).sum(-1, keepdims=True))) * 0.5 + 0.5],
+                -1), "angle")
+        rows.append(dict(error, input="rock normal map" if source == normal_png else "real photograph, face +X",
+                         format=name, quality=label, bytes=len(payload), seconds=seconds,
+                         mpixels_per_s=w * h / seconds / 1e6, whole_process=True))
+    return rows
+
+
+def bench_blocks(quick: bool) -> dict:
+    """Block-compressed formats: error against the uncompressed bake, bytes, encode speed;
+    the uncompressed 4-byte HDR formats as reference rows; nvcompress and astcenc beside."""
+    from texbake.formats.blocks import QUALITIES, encode_blocks, get_block_format
+    from texbake.formats.compare import level_error
+    from texbake.formats.ktx2 import encode_ktx2, decode_ktx2
+
+    repeats = 1 if quick else 3
+    inputs = _block_inputs(quick)
+    rows = []
+    for label in ("real photograph", "synthetic sky"):
+        cube = inputs[label]
+        texels = sum(level.shape[0] * level.shape[1] * level.shape[2] for level in cube.levels)
+        reference = [level.astype(np.float16).astype(np.float32) for level in cube.levels]  # rgba16f as stored
+        for name, qualities in (("rgb9e5", ("-",)), ("b10g11r11", ("-",)), ("bc6h", QUALITIES),
+                                ("astc-6x6-hdr", QUALITIES), ("astc-4x4-hdr", ("normal",))):
+            for quality in qualities:
+                options = {} if quality == "-" else {"quality": quality}
+                seconds = median_time(lambda: encode_ktx2(cube, name, **options), repeats)
+                payload, _ = encode_ktx2(cube, name, **options)
+                decoded = decode_ktx2(payload).levels
+                errors = [level_error(d, r, "log_rms")["log_rms"] for d, r in zip(decoded, reference)]
+                rows.append({"input": f"{label}, cube {cube.levels[0].shape[1]} + mips", "format": name,
+                             "quality": quality, "log_rms": errors[0], "worst_level_log_rms": max(errors),
+                             "bytes": len(payload), "seconds": seconds, "mpixels_per_s": texels / seconds / 1e6})
+    normal_rg = inputs["rock normal map"].levels[0]
+    normal_rgba = inputs["rock normal map rgba8"].levels[0]
+    reference_rg = np.rint(normal_rg * 255) / 255  # what rg8 stores
+    side = normal_rg.shape[0]
+    for name, source, qualities in (("rg8", normal_rg, ("-",)), ("bc5", normal_rg, ("normal",)),
+                                    ("bc7", normal_rgba, QUALITIES), ("bc1", normal_rgba, ("normal",)),
+                                    ("astc-4x4", normal_rgba, QUALITIES), ("astc-6x6", normal_rgba, ("normal",))):
+        for quality in qualities:
+            if name == "rg8":
+                decoded, seconds, size = reference_rg, 0.0, side * side * 2
+            else:
+                fmt = get_block_format(name)
+                seconds = median_time(lambda: encode_blocks(source, fmt, quality), repeats)
+                payload, _ = encode_blocks(source, fmt, quality)
+                from texbake.formats.blocks import decode_blocks
+
+                decoded, size = decode_blocks(payload, fmt, side, side), len(payload)
+            error = level_error(decoded, normal_rg if decoded.shape[-1] == 2 else normal_rgba, "angle")
+            rows.append(dict(error, input=f"rock normal map {side}^2", format=name, quality=quality, bytes=size,
+                             seconds=seconds, mpixels_per_s=side * side / seconds / 1e6 if seconds else None))
+    peers = []
+    if not quick:
+        from texbake.formats.exr import write_exr
+        from texbake.formats.image import write_image
+        from texbake.texture import Texture
+
+        with tempfile.TemporaryDirectory(prefix="texbake-bench-blocks-") as folder:
+            folder = Path(folder)
+            png = folder / "normal.png"
+            write_image(png, np.rint(normal_rgba * 255).astype(np.uint8))
+            face = inputs["real photograph"].levels[0][0]
+            exr = folder / "face.exr"
+            write_exr(Texture("2d", [face]), exr, pixel_type="half")
+            peers = _peer_rows(png, exr, folder, reference_rg, face.astype(np.float16).astype(np.float32), repeats)
+    note = ("texbake rows time the encoder in process (KTX2 bytes for cubes, blocks for normal maps); peer rows "
+            "are whole processes reading a PNG/EXR and writing their container. The normal map comes from the "
+            "demo's synthetic height field; the cube rows include the real photograph.")
+    return {"formats": rows, "peers": peers, "note": note}
+
 def bench_cluster(quick: bool) -> dict:
     """The same 24-asset scene with ``-j 1``, ``-j 2`` and 2-worker Dask clusters, whole processes."""
     if quick:
@@ -1042,6 +1169,23 @@ def write_report(results: dict, folder: Path) -> None:
                                                    ("round trip, ms", "round_trip_ms")])]
     if cluster.get("note"):
         parts += ["", cluster["note"]]
+    blocks = results.get("blocks", {"formats": [], "peers": []})
+    parts += ["", "## block-compressed formats (error against the uncompressed bake, medians of 3)", "",
+              "HDR cubes: relative RMS in log space against rgba16f (level 0, and the worst level):", "",
+              _table([r for r in blocks["formats"] if "log_rms" in r],
+                     [("input", "input"), ("format", "format"), ("quality", "quality"), ("log RMS", "log_rms"),
+                      ("worst level", "worst_level_log_rms"), ("bytes", "bytes"), ("seconds", "seconds"),
+                      ("M texels/s", "mpixels_per_s")]),
+              "", "Normal maps: angle to the uncompressed map's normals (rg8's against the float normals):", "",
+              _table([r for r in blocks["formats"] if "mean_degrees" in r],
+                     [("input", "input"), ("format", "format"), ("quality", "quality"), ("mean deg", "mean_degrees"),
+                      ("p99 deg", "p99_degrees"), ("bytes", "bytes"), ("seconds", "seconds"),
+                      ("M texels/s", "mpixels_per_s")]),
+              "", "Peers, whole processes:", "",
+              _table(blocks["peers"], [("input", "input"), ("peer", "quality"), ("format", "format"),
+                                       ("mean deg", "mean_degrees"), ("log RMS", "log_rms"), ("bytes", "bytes"),
+                                       ("seconds", "seconds"), ("M texels/s", "mpixels_per_s")]),
+              "", blocks.get("note", "")]
     parts += ["", "## preview (llvmpipe)", "",
               _table(results["preview"].get("renders", []), [("effect", "effect"), ("size", "size"),
                                                              ("seconds", "seconds")]),
@@ -1214,7 +1358,8 @@ def run(quick: bool = False, output=None, update_docs: bool = False) -> dict:
         raise ConfigError("--update-docs: texbake is not running from a source checkout (no README.md and docs/)")
     results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
     for name, section in (("cube", bench_cube), ("ibl", bench_ibl), ("noise", bench_noise),
-                          ("normalmap", bench_normalmap), ("preview", bench_preview), ("cluster", bench_cluster)):
+                          ("normalmap", bench_normalmap), ("blocks", bench_blocks), ("preview", bench_preview),
+                          ("cluster", bench_cluster)):
         start = time.perf_counter()
         results[name] = section(quick)
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)

@@ -26,6 +26,7 @@ def _cases(folder: Path) -> list:
             cases.append(("cube", {"input": str(folder / "sky.exr"), "size": 8, "filter": filter_name,
                                    "latlong": latlong}, folder / f"cube-{latlong}-{filter_name}.ktx2"))
     cases.append(("cube", {"input": str(folder / "sky.exr"), "size": 8}, folder / "cube.exr"))
+    cases.append(("cube", {"input": str(folder / "sky.exr"), "size": 8, "format": "bc6h"}, folder / "cube-bc6h.ktx2"))
     for estimator in ("adaptive", "sampled"):
         cases.append(("cube", {"input": str(folder / "sky.exr"), "size": 16, "specular": "ggx", "min_face": 4,
                                "estimator": estimator, "samples": 16, "sh": str(folder / f"{estimator}.json"),

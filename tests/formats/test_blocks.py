@@ -193,14 +193,14 @@ def test_bc7_alpha_edges_keep_every_alpha_test_and_stay_within_4_codes():
 @pytest.mark.parametrize("name", sorted(BLOCK_FORMATS))
 def test_partial_blocks_odd_sizes_and_tiny_mips_round_trip_through_ktx2(name):
     fmt = get_block_format(name)
-    width, height = 7, 5
+    width, height = 9, 10  # levels 9x10, 4x5, 2x2, 1x1
     rng = np.random.default_rng(11)
     scale = 40.0 if fmt.suffix in ("sfloat", "ufloat") else 1.0
     levels = []
     for level in range(full_chain_length(width, height, 1)):
         w, h = mip_extent(width, level), mip_extent(height, level)
         values = rng.random((h, w, fmt.channels)) * scale
-        if level >= 1:  # 3x2, 1x1: constant, so exact formats must return them exactly
+        if level >= 1:  # 4x5, 2x2, 1x1: constant, so exact formats must return them exactly
             values[:] = values[0, 0]
         if fmt.channels == 4:
             values[..., 3] = 1.0

@@ -14,7 +14,7 @@ os.environ.setdefault(
 
 
 #: Rough first-run compile time per kernel module on a 2-core machine (seconds).
-COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3}
+COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3, "bc6h": 11}
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
@@ -25,6 +25,8 @@ def asset_kernels(asset_type: str, spec=None) -> tuple:
     modules = ASSET_KERNELS.get(asset_type, ())
     if asset_type == "cube" and spec is not None and (spec.specular != "none" or spec.sh or spec.irradiance):
         modules = modules + ("ggx",)
+    if spec is not None and getattr(spec, "format", "") == "bc6h":
+        modules = modules + ("bc6h",)
     return modules
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import ConfigError
-from ..pixels import EncodeStats, encode, get_format
+from ..pixels import encode, get_format
 
 QUALITIES = ("fast", "normal", "best")
 DEFAULT_QUALITY = "normal"

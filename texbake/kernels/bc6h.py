@@ -57,23 +57,36 @@ def _quantize(value, bits):
 
 
 @numba.njit(cache=True)
-def _fit(halves, q0, q1, bits, indices):
-    """Pick each texel's index for endpoints ``q0``, ``q1``; return the squared error."""
-    palette = np.empty((16, 3), np.int64)
+def _fit(halves, q0, q1, bits, palette, indices):
+    """Pick each texel's index for endpoints ``q0``, ``q1``; return the squared error.
+
+    The palette is computed exactly as the decoder does; each texel's index is first
+    guessed by projecting it onto the palette's line, then its neighbours are tried,
+    because rounding makes the palette only nearly evenly spaced.
+    """
     for c in range(3):
         u0 = _unquantize(q0[c], bits)
         u1 = _unquantize(q1[c], bits)
         for i in range(16):
             w = WEIGHTS[i]
             palette[i, c] = ((((64 - w) * u0 + w * u1 + 32) >> 6) * 31) >> 6
+    d0 = palette[15, 0] - palette[0, 0]
+    d1 = palette[15, 1] - palette[0, 1]
+    d2 = palette[15, 2] - palette[0, 2]
+    length = float(d0 * d0 + d1 * d1 + d2 * d2)
     total = 0
     for t in range(16):
+        guess = 0
+        if length > 0:
+            along = ((halves[t, 0] - palette[0, 0]) * d0 + (halves[t, 1] - palette[0, 1]) * d1
+                     + (halves[t, 2] - palette[0, 2]) * d2) / length
+            guess = min(max(int(along * 15.0 + 0.5), 0), 15)
         best, best_error = 0, 1 << 62
-        for i in range(16):
-            error = 0
-            for c in range(3):
-                d = palette[i, c] - halves[t, c]
-                error += d * d
+        for i in range(max(guess - 1, 0), min(guess + 1, 15) + 1):
+            e0 = palette[i, 0] - halves[t, 0]
+            e1 = palette[i, 1] - halves[t, 1]
+            e2 = palette[i, 2] - halves[t, 2]
+            error = e0 * e0 + e1 * e1 + e2 * e2
             if error < best_error:
                 best, best_error = i, error
         indices[t] = best
@@ -112,55 +125,62 @@ def _delta_fits(a, b, mode):
 def _least_squares(targets, indices, a, b):
     """Endpoints minimising the squared error for fixed indices (pre-rounding domain)."""
     s00 = s01 = s11 = 0.0
-    r0 = np.zeros(3)
-    r1 = np.zeros(3)
     for t in range(16):
         w = WEIGHTS[indices[t]] / 64.0
         s00 += (1 - w) * (1 - w)
         s01 += (1 - w) * w
         s11 += w * w
-        for c in range(3):
-            r0[c] += (1 - w) * targets[t, c]
-            r1[c] += w * targets[t, c]
     det = s00 * s11 - s01 * s01
     if abs(det) < 1e-9:
         return False
     for c in range(3):
-        a[c] = min(max((s11 * r0[c] - s01 * r1[c]) / det, 0.0), 65535.0)
-        b[c] = min(max((s00 * r1[c] - s01 * r0[c]) / det, 0.0), 65535.0)
+        r0 = r1 = 0.0
+        for t in range(16):
+            w = WEIGHTS[indices[t]] / 64.0
+            r0 += (1 - w) * targets[t, c]
+            r1 += w * targets[t, c]
+        a[c] = min(max((s11 * r0 - s01 * r1) / det, 0.0), 65535.0)
+        b[c] = min(max((s00 * r1 - s01 * r0) / det, 0.0), 65535.0)
     return True
 
 
 @numba.njit(cache=True)
 def _principal_endpoints(targets, a, b):
-    mean = np.zeros(3)
+    """Endpoints at the extremes of the texels along their principal axis."""
+    m0 = m1 = m2 = 0.0
     for t in range(16):
-        for c in range(3):
-            mean[c] += targets[t, c] / 16.0
-    cov = np.zeros((3, 3))
+        m0 += targets[t, 0] / 16.0
+        m1 += targets[t, 1] / 16.0
+        m2 += targets[t, 2] / 16.0
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for t in range(16):
-        for i in range(3):
-            for j in range(3):
-                cov[i, j] += (targets[t, i] - mean[i]) * (targets[t, j] - mean[j])
-    axis = np.ones(3)
+        x0, x1, x2 = targets[t, 0] - m0, targets[t, 1] - m1, targets[t, 2] - m2
+        c00 += x0 * x0
+        c01 += x0 * x1
+        c02 += x0 * x2
+        c11 += x1 * x1
+        c12 += x1 * x2
+        c22 += x2 * x2
+    v0 = v1 = v2 = 1.0
     for _ in range(8):
-        nxt = cov @ axis
-        norm = np.sqrt((nxt * nxt).sum())
+        n0 = c00 * v0 + c01 * v1 + c02 * v2
+        n1 = c01 * v0 + c11 * v1 + c12 * v2
+        n2 = c02 * v0 + c12 * v1 + c22 * v2
+        norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         if norm < 1e-12:
             break
-        axis = nxt / norm
+        v0, v1, v2 = n0 / norm, n1 / norm, n2 / norm
     low, high = 1e30, -1e30
     for t in range(16):
-        p = 0.0
-        for c in range(3):
-            p += (targets[t, c] - mean[c]) * axis[c]
+        p = (targets[t, 0] - m0) * v0 + (targets[t, 1] - m1) * v1 + (targets[t, 2] - m2) * v2
         low = min(low, p)
         high = max(high, p)
-    if low > high:
-        low = high = 0.0
-    for c in range(3):
-        a[c] = min(max(mean[c] + low * axis[c], 0.0), 65535.0)
-        b[c] = min(max(mean[c] + high * axis[c], 0.0), 65535.0)
+    a[0] = min(max(m0 + low * v0, 0.0), 65535.0)
+    a[1] = min(max(m1 + low * v1, 0.0), 65535.0)
+    a[2] = min(max(m2 + low * v2, 0.0), 65535.0)
+    b[0] = min(max(m0 + high * v0, 0.0), 65535.0)
+    b[1] = min(max(m1 + high * v1, 0.0), 65535.0)
+    b[2] = min(max(m2 + high * v2, 0.0), 65535.0)
 
 
 @numba.njit(cache=True)
@@ -199,20 +219,25 @@ def _encode_block(halves, quality, out):
             targets[t, c] = (halves[t, c] + 0.5) * 64.0 / 31.0
     a = np.empty(3)
     b = np.empty(3)
+    principal_a = np.empty(3)
+    principal_b = np.empty(3)
     q0 = np.empty(3, np.int64)
     q1 = np.empty(3, np.int64)
-    indices = np.empty(16, np.int64)
     best_q0 = np.empty(3, np.int64)
     best_q1 = np.empty(3, np.int64)
+    indices = np.empty(16, np.int64)
     best_indices = np.empty(16, np.int64)
+    palette = np.empty((16, 3), np.int64)
+    _principal_endpoints(targets, principal_a, principal_b)
     best_error, best_mode = 1 << 62, 0
     for mode in range(QUALITY_MODES[quality]):
-        _principal_endpoints(targets, a, b)
+        a[:] = principal_a
+        b[:] = principal_b
         if mode and not _delta_fits(a, b, mode):
             continue
         for step in range(QUALITY_REFINES[quality] + 1):
             _quantize_pair(a, b, mode, q0, q1)
-            error = _fit(halves, q0, q1, MODES[mode, 1], indices)
+            error = _fit(halves, q0, q1, MODES[mode, 1], palette, indices)
             if error < best_error:
                 best_error, best_mode = error, mode
                 best_q0[:] = q0

@@ -229,6 +229,21 @@ def test_padding_repeats_the_edge_and_is_never_read_back():
     assert decoded.shape == (3, 5, 1) and np.all(np.rint(decoded * 255) == 64)
 
 
+def test_bc7_bytes_do_not_depend_on_the_worker_count():
+    # 1024^2 is above the size where BC7 goes to worker processes
+    from texbake.formats.blocks import bc
+
+    rng = np.random.default_rng(2)
+    yy, xx = np.mgrid[0:1024, 0:1024] / 1024
+    image = np.clip(np.stack([xx, yy, 0.5 + 0.4 * np.sin(30 * xx * yy), (xx > 0.5) * 1.0], -1)
+                    + rng.normal(0, 0.03, (1024, 1024, 4)), 0, 1).astype(np.float32)
+    assert image.shape[0] * image.shape[1] >= bc.PARALLEL_TEXELS
+    one, _ = encode_blocks(image, get_block_format("bc7"), "fast", threads=1)
+    two, _ = encode_blocks(image, get_block_format("bc7"), "fast", threads=2)
+    three, _ = encode_blocks(image, get_block_format("bc7"), "fast", threads=3)
+    assert one == two == three and len(one) == 1024 * 1024
+
+
 def test_block_bytes_do_not_depend_on_the_thread_count(tmp_path):
     code = (
         "import sys, numpy as np\n"

@@ -20,6 +20,7 @@ cropped on decode and never read back as data.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,6 +156,18 @@ def check_quality(quality: str) -> str:
     return value
 
 
+def worker_count(threads: int = 0) -> int:
+    """Encoder workers: ``threads``, else ``NUMBA_NUM_THREADS`` (which ``-j`` and the
+    cluster set per process), else every core."""
+    if threads:
+        return int(threads)
+    try:
+        configured = int(os.environ.get("NUMBA_NUM_THREADS", "0"))
+    except ValueError:
+        configured = 0
+    return configured if configured > 0 else (os.cpu_count() or 1)
+
+
 def pad_to_blocks(image: np.ndarray, block) -> np.ndarray:
     """Repeat the last row and column so both sides are whole blocks."""
     height, width = image.shape[:2]
@@ -177,7 +190,8 @@ def encode_blocks(level: np.ndarray, fmt: BlockFormat, quality: str = DEFAULT_QU
     quality : {'fast', 'normal', 'best'}
         Encoder effort (see ``QUALITY_NOTES``).
     threads : int
-        Worker threads, 0 for all cores; the bytes do not depend on it.
+        Workers (threads; processes for BC7, whose encoder holds Python's lock), 0 for
+        ``NUMBA_NUM_THREADS`` or all cores; the bytes do not depend on it.
 
     Returns
     -------
@@ -201,7 +215,7 @@ def encode_blocks(level: np.ndarray, fmt: BlockFormat, quality: str = DEFAULT_QU
         return encode_astc(stored, fmt, quality, threads), stats
     from .bc import encode_bc
 
-    return encode_bc(stored, fmt, quality), stats
+    return encode_bc(stored, fmt, quality, threads), stats
 
 
 def decode_blocks(payload: bytes, fmt: BlockFormat, width: int, height: int) -> np.ndarray:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from ...errors import ConfigError
+from . import worker_count
 
 #: astcenc quality presets per texbake quality.
 PRESETS = {"fast": "FAST", "normal": "MEDIUM", "best": "THOROUGH"}
@@ -25,7 +24,7 @@ def _context(fmt, quality: str, threads: int):
     profile = astc.ASTCProfile.HDR if fmt.suffix == "sfloat" else (
         astc.ASTCProfile.LDR_SRGB if fmt.suffix == "srgb" else astc.ASTCProfile.LDR)
     config = astc.ASTCConfig(profile, fmt.block[0], fmt.block[1], 1, getattr(astc.ASTCQualityPreset, PRESETS[quality]))
-    return astc, astc.ASTCContext(config, threads or os.cpu_count() or 1)
+    return astc, astc.ASTCContext(config, worker_count(threads))
 
 
 def encode_astc(stored: np.ndarray, fmt, quality: str, threads: int = 0) -> bytes:

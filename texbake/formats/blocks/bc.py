@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...errors import BakeError, ConfigError
 from ..pixels import decode, get_format
-from . import pad_to_blocks
+from . import pad_to_blocks, worker_count
 
 #: bc7enc settings per quality: (max partitions, uber level).
 BC7_SETTINGS = {"fast": (16, 0), "normal": (64, 0), "best": (64, 2)}
 #: bc7enc's RGBA error weights when a texture has alpha.
 ALPHA_WEIGHTS = (1, 1, 1, 16)
+#: Below this many texels BC7 encodes in this process (starting a worker costs about 0.2 s).
+PARALLEL_TEXELS = 1 << 20
 
 
 def _etcpak():
@@ -84,20 +86,65 @@ def _exact_solids(payload: bytes, rgba: np.ndarray) -> bytes:
     return bytes(out)
 
 
-def encode_bc(stored: np.ndarray, fmt, quality: str) -> bytes:
+def _bc7(rgba: np.ndarray, quality: str, weighted: bool) -> bytes:
+    """bc7enc on whole-block RGBA8 (also the entry point of the BC7 worker processes)."""
+    etcpak = _etcpak()
+    params = etcpak.BC7CompressBlockParams()
+    params.m_max_partitions, params.m_uber_level = BC7_SETTINGS[quality]
+    if weighted:
+        params.m_weights = list(ALPHA_WEIGHTS)
+    height, width = rgba.shape[:2]
+    return etcpak.compress_bc7(np.ascontiguousarray(rgba).tobytes(), width, height, params)
+
+
+def _bc7_parallel(rgba: np.ndarray, quality: str, weighted: bool, threads: int) -> bytes:
+    """BC7 over horizontal strips of whole block rows, one worker process per strip.
+
+    etcpak holds Python's lock while it encodes, so threads would not run in
+    parallel.  The workers are plain ``python -m`` processes fed through pipes (a
+    multiprocessing pool would re-import the caller's main module).  Every block is
+    encoded on its own, so the strips' bytes joined are the whole image's: the
+    output does not depend on the number of workers.
+    """
+    import multiprocessing
+    import struct
+    import subprocess
+    import sys
+
+    block_rows = rgba.shape[0] // 4
+    workers = min(worker_count(threads), block_rows)
+    if workers < 2 or rgba.shape[0] * rgba.shape[1] < PARALLEL_TEXELS or multiprocessing.current_process().daemon:
+        return _bc7(rgba, quality, weighted)
+    bounds = np.linspace(0, block_rows, workers + 1).astype(int) * 4
+    processes = []
+    for top, bottom in zip(bounds[:-1], bounds[1:]):
+        strip = np.ascontiguousarray(rgba[top:bottom])
+        process = subprocess.Popen([sys.executable, "-m", "texbake.formats.blocks.bc7_worker"],
+                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        header = struct.pack("<II?", strip.shape[1], strip.shape[0], weighted) + quality.encode().ljust(8)
+        processes.append((process, header + strip.tobytes(), strip.shape[0] * strip.shape[1]))
+    from concurrent.futures import ThreadPoolExecutor
+
+    # every worker gets its input at once: communicate() one after another would run them in turn
+    with ThreadPoolExecutor(len(processes)) as feeders:
+        replies = list(feeders.map(lambda job: job[0].communicate(job[1]), processes))
+    for (process, _, texels), (out, err) in zip(processes, replies):
+        if process.returncode or len(out) != texels:  # BC7: one byte a texel
+            raise BakeError(f"BC7 worker failed (exit {process.returncode}): {err.decode(errors='replace').strip()}")
+    return b"".join(out for out, _ in replies)
+
+
+def encode_bc(stored: np.ndarray, fmt, quality: str, threads: int = 0) -> bytes:
     """Encode ``(H, W, C)`` uint8 twin components; see :func:`texbake.formats.blocks.encode_blocks`."""
     etcpak = _etcpak()
     rgba = np.ascontiguousarray(pad_to_blocks(_rgba8(stored), fmt.block))
     height, width = rgba.shape[:2]
     data = rgba.tobytes()
     if fmt.name.startswith("bc7"):
-        params = etcpak.BC7CompressBlockParams()
-        params.m_max_partitions, params.m_uber_level = BC7_SETTINGS[quality]
-        if (rgba[..., 3] < 255).any():
-            # equal weights let bc7enc trade alpha for colour: cut-out edges came back off by
-            # up to 173 codes; weighted 16x they stay within 4 codes of 0 and 255
-            params.m_weights = list(ALPHA_WEIGHTS)
-        return _exact_solids(etcpak.compress_bc7(data, width, height, params), rgba)
+        # equal weights let bc7enc trade alpha for colour: cut-out edges came back off by
+        # up to 173 codes; weighted 16x they stay within 4 codes of 0 and 255
+        weighted = bool((rgba[..., 3] < 255).any())
+        return _exact_solids(_bc7_parallel(rgba, quality, weighted, threads), rgba)
     if fmt.name.startswith("bc1"):
         return etcpak.compress_bc1(data, width, height)
     if fmt.name == "bc4":

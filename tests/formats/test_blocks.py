@@ -109,6 +109,61 @@ def test_bc6h_blocks_decode_as_the_spec_says_in_every_mode(mode):
         assert np.abs(bgra[:, [2, 1, 0]] - np.clip(as_float, 0, 1) * 255).max() <= 1.0
 
 
+SPEC_WEIGHTS3 = [0, 9, 18, 27, 37, 46, 55, 64]
+#: two-region modes: mode header, endpoint bits, delta bits (0: direct)
+SPEC_MODES2 = {1: (0x00, 10, 5), 2: (0x01, 7, 6), 10: (0x1E, 6, 0)}
+
+
+@pytest.mark.parametrize("mode", sorted(SPEC_MODES2))
+def test_bc6h_two_region_blocks_decode_as_the_spec_says(mode):
+    # OIIO's bcdec uses its own partition and anchor tables: a wrong entry in ours would show
+    from texbake.formats.blocks.bc6h import decode_bc6h
+    from texbake.kernels import bc6h
+
+    header, bits, delta_bits = SPEC_MODES2[mode]
+    mode_index = [m[0] for m in bc6h.MODES2].index(header)
+    rng = np.random.default_rng(100 + mode)
+    for trial in range(64):
+        shape = trial % 32
+        q = np.empty((4, 3), np.int64)
+        q[0] = rng.integers(0, 1 << bits, 3)
+        for k in range(1, 4):
+            if delta_bits:
+                limit = (1 << (delta_bits - 1)) - 1
+                q[k] = np.clip(q[0] + rng.integers(-limit, limit + 1, 3), 0, (1 << bits) - 1)
+            else:
+                q[k] = rng.integers(0, 1 << bits, 3)
+        regions = [(int(bc6h.PARTITIONS[shape]) >> t) & 1 for t in range(16)]
+        indices = rng.integers(0, 8, 16)
+        indices[0] = rng.integers(0, 4)
+        indices[int(bc6h.ANCHORS[shape])] = rng.integers(0, 4)
+        block = np.empty(16, np.uint8)
+        bc6h._pack_two_regions(mode_index, shape, q, indices.astype(np.int64), block)
+        expected = np.empty((16, 3), np.int64)
+        for t in range(16):
+            w = SPEC_WEIGHTS3[indices[t]]
+            for c in range(3):
+                u0 = _spec_unquantize(int(q[2 * regions[t], c]), bits)
+                u1 = _spec_unquantize(int(q[2 * regions[t] + 1, c]), bits)
+                expected[t, c] = ((((64 - w) * u0 + w * u1 + 32) >> 6) * 31) >> 6
+        decoded = decode_bc6h(block.tobytes(), 4, 4).reshape(16, 3)
+        assert np.array_equal(decoded.astype(np.float16).view(np.uint16), expected.astype(np.uint16)), (mode, shape)
+
+
+def test_bc6h_two_regions_follow_an_edge_one_region_cannot():
+    # four colours, no three on a line through RGB; columns 0-1 and 2-3 (partition 0) are each a
+    # pair, all within mode 1's reach (a 10-bit endpoint, deltas of +-15 steps)
+    fmt = get_block_format("bc6h")
+    block = np.empty((4, 4, 3), np.float32)
+    for column, colour in enumerate(([1.0, 1.1, 0.95], [1.05, 1.0, 0.97], [1.2, 0.95, 1.15], [1.15, 1.02, 1.25])):
+        block[:, column] = colour
+    payload, _ = encode_blocks(block, fmt, "normal")
+    assert payload[0] & 0x3 == 0  # mode 1
+    assert np.abs(np.log(decode_blocks(payload, fmt, 4, 4)[..., :3] / block)).max() < 0.011
+    fast, _ = encode_blocks(block, fmt, "fast")  # one region only
+    assert np.abs(np.log(decode_blocks(fast, fmt, 4, 4)[..., :3] / block)).max() > 0.04
+
+
 def test_bc6h_on_a_real_panorama_is_within_3_percent_of_rgba16f(tmp_path):
     sky = REPO / "data" / "real" / "bellparkpier_arboretum.exr"
     for fmt in ("rgba16f", "bc6h"):

@@ -125,7 +125,9 @@ BLOCK_BY_VK_FORMAT = {f.vk_format: f for f in BLOCK_FORMATS.values()}
 QUALITY_NOTES = {
     "bc": "BC7: bc7enc fast = 16 partitions, normal = 64, best = 64 + uber level 2; BC1/BC4/BC5: etcpak has one level",
     "astc": "astcenc presets fast, medium, thorough",
-    "bc6h": "fast = mode 11 + 1 refinement, normal = modes 11-14 + 2 refinements, best = 4 refinements",
+    "bc6h": "fast = mode 11 + 1 refinement; normal = the most precise of modes 11-14 that fits + 2 refinements, "
+            "and where one region leaves a large error the best-ranked partition in modes 1 and 10; "
+            "best = every one-region mode + 4 refinements, 6 partitions in modes 1, 2 and 10",
 }
 
 

@@ -272,7 +272,8 @@ def write(texture, path, format: str | None = None, *, overflow: str = "clamp", 
     -------
     WriteResult
     """
-    from .bakers.common import check_quality_field, check_zstd
+    from .bakers.common import check_zstd
+    from .formats.blocks import check_quality
     from .formats import write_texture
     from .formats.atomic import output_transaction, prepare_output
 
@@ -282,7 +283,7 @@ def write(texture, path, format: str | None = None, *, overflow: str = "clamp", 
     if overflow not in ("clamp", "error"):
         raise ConfigError(f"overflow: expected one of clamp, error, got {overflow!r}")
     check_zstd(zstd)
-    quality = check_quality_field(quality)
+    quality = check_quality(quality)
     target = prepare_output(path)
     with output_transaction() as transaction:
         stats = write_texture(texture, target, format, overflow=overflow, zstd_level=zstd, ktx_metadata=ktx_metadata,

@@ -14,6 +14,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..errors import ConfigError
+from ..formats.blocks import BLOCK_FORMATS
 
 
 QUALITY_HELP = "Block-compression effort: fast, normal or best (block formats only)."
@@ -25,17 +26,8 @@ def value_format(name: str) -> str:
     A block format stores the values of its twin (``bc5`` those of ``rg8``), so a
     baker prepares them exactly as for the twin.
     """
-    from ..formats.blocks import BLOCK_FORMATS
-
     block = BLOCK_FORMATS.get(str(name).lower())
     return block.twin if block else name
-
-
-def check_quality_field(value) -> str:
-    """Validate a spec's ``quality`` field; raise ConfigError ``quality: ...``."""
-    from ..formats.blocks import check_quality
-
-    return check_quality(value)
 
 
 def option(default=dataclasses.MISSING, *, help: str, metavar: str | None = None, choices=None, cli: bool = True,

@@ -16,7 +16,8 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, first_nonfinite, option, parse_memory
+from ..formats.blocks import DEFAULT_QUALITY, QUALITIES, check_quality
+from .common import QUALITY_HELP, check_zstd, check_memory, first_nonfinite, option, parse_memory
 
 CUBE_FILTERS = ("nearest", "bilinear", "area")
 CUBE_FORMATS = ("rgba16f", "rgba32f", "rgb9e5", "b10g11r11", "bc6h", "astc-4x4", "astc-6x6", "astc-4x4-hdr", "astc-6x6-hdr")
@@ -105,7 +106,7 @@ class CubeSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
-    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
+    quality: str = option(DEFAULT_QUALITY, help=QUALITY_HELP, choices=QUALITIES)
     specular: str = option("none", help="ggx: level l holds the GGX-prefiltered radiance for roughness l/(levels-1).",
                            choices=SPECULAR_MODELS)
     min_face: int = option(16, help="Smallest face of the GGX chain.", metavar="N")
@@ -124,7 +125,7 @@ class CubeSpec:
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
         if isinstance(self.format, str):
             self.format = CUBE_FORMAT_ALIASES.get(self.format.lower(), self.format)
-        self.quality = check_quality_field(self.quality)
+        self.quality = check_quality(self.quality)
         for name, choices in (("filter", CUBE_FILTERS), ("latlong", conventions.LATLONG_PRESETS),
                               ("format", CUBE_FORMATS), ("overflow", OVERFLOW_POLICIES),
                               ("nonfinite", NONFINITE_POLICIES), ("specular", SPECULAR_MODELS),

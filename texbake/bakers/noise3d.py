@@ -25,7 +25,8 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError
 from ..texture import Texture
-from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, option, parse_memory, parse_triple, value_format
+from ..formats.blocks import DEFAULT_QUALITY, QUALITIES, check_quality
+from .common import QUALITY_HELP, check_zstd, check_memory, option, parse_memory, parse_triple, value_format
 
 NOISE_KINDS = ("perlin", "simplex")
 NOISE_FRACTALS = ("none", "fbm", "turbulence", "ridged")
@@ -106,7 +107,7 @@ class Noise3DSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
-    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
+    quality: str = option(DEFAULT_QUALITY, help=QUALITY_HELP, choices=QUALITIES)
 
     def validate(self) -> "Noise3DSpec":
         """Check and normalise every field; ConfigError ``field: ...`` on the first bad one."""
@@ -152,7 +153,7 @@ class Noise3DSpec:
             self.ramp = _validate_ramp(self.ramp)
         parse_memory(self.max_memory)
         check_zstd(self.zstd)
-        self.quality = check_quality_field(self.quality)
+        self.quality = check_quality(self.quality)
         return self
 
 

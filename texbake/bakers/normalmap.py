@@ -32,7 +32,8 @@ import numpy as np
 from .. import conventions
 from ..errors import ConfigError, InputError
 from ..texture import Texture
-from .common import QUALITY_HELP, check_quality_field, check_zstd, check_memory, first_nonfinite, option, parse_memory, value_format
+from ..formats.blocks import DEFAULT_QUALITY, QUALITIES, check_quality
+from .common import QUALITY_HELP, check_zstd, check_memory, first_nonfinite, option, parse_memory, value_format
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -106,7 +107,7 @@ class NormalMapSpec:
     max_memory: str = option("8G", help="Memory budget, e.g. 8G or 512M.", metavar="BYTES")
     ktx_metadata: bool = option(False, help="Write texbake.* keys into KTX2 (a ktx validate warning).")
     zstd: int = option(0, help="Zstandard supercompression level for KTX2 (1-22), 0 for none.", metavar="LEVEL")
-    quality: str = option("normal", help=QUALITY_HELP, choices=("fast", "normal", "best"))
+    quality: str = option(DEFAULT_QUALITY, help=QUALITY_HELP, choices=QUALITIES)
 
     def validate(self) -> "NormalMapSpec":
         """Check every field; raise ConfigError ``field: ...`` on the first bad one."""
@@ -126,7 +127,7 @@ class NormalMapSpec:
             raise ConfigError("world_size: height_range and world_size must be positive")
         parse_memory(self.max_memory)
         check_zstd(self.zstd)
-        self.quality = check_quality_field(self.quality)
+        self.quality = check_quality(self.quality)
         return self
 
     def texel_strength(self, width: int) -> float:

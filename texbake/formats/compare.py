@@ -51,14 +51,25 @@ def psnr(test: np.ndarray, reference: np.ndarray) -> float:
 
 
 def metric_for(reference) -> str:
-    """``angle``, ``log_rms`` or ``psnr``: the metric for a reference Texture."""
+    """``angle``, ``log_rms`` or ``psnr``: the metric for a reference Texture.
+
+    Colour is HDR when its format stores floats (``rgba16f``, ``rgb9e5``, ``bc6h``,
+    ``astc-*-hdr``...); a file that does not name its format (EXR) counts as HDR when
+    a value exceeds 1.
+    """
     if reference.semantic == "normal":
         return "angle"
-    fmt = reference.metadata.get("format", "")
-    hdr_formats = ("16f", "32f", "rgb9e5", "b10g11r11", "bc6h", "-hdr")
-    if reference.semantic == "color" and any(fmt.endswith(tag) or tag in fmt for tag in hdr_formats):
-        return "log_rms"
-    return "psnr"
+    if reference.semantic != "color":
+        return "psnr"
+    from .ktx2 import format_by_name
+
+    try:
+        fmt = format_by_name(reference.metadata.get("format", ""))
+    except ConfigError:
+        hdr = any(float(level.max()) > 1.0 for level in reference.levels)
+    else:
+        hdr = getattr(fmt, "suffix", fmt.encoding) in ("sfloat", "ufloat", "packed")
+    return "log_rms" if hdr else "psnr"
 
 
 def level_error(test: np.ndarray, reference: np.ndarray, metric: str, *, biased: bool = True,

@@ -297,7 +297,6 @@ def _quantize_regions(a, b, mode, q):
 @numba.njit(cache=True)
 def _pack_two_regions(mode, shape, q, indices, out):
     words = np.zeros(2, np.uint64)
-    bits = MODES2[mode, 1]
     delta_bits = MODES2[mode, 2]
     for position in range(82):
         field = LAYOUTS[mode, position, 0]

@@ -121,14 +121,6 @@ BLOCK_FORMATS = {
     )
 }
 BLOCK_BY_VK_FORMAT = {f.vk_format: f for f in BLOCK_FORMATS.values()}
-#: What each family's encoder does at each quality (for ``--help`` and the README).
-QUALITY_NOTES = {
-    "bc": "BC7: bc7enc fast = 16 partitions, normal = 64, best = 64 + uber level 2; BC1/BC4/BC5: etcpak has one level",
-    "astc": "astcenc presets fast, medium, thorough",
-    "bc6h": "fast = mode 11 + 1 refinement; normal = the most precise of modes 11-14 that fits + 2 refinements, "
-            "and where one region leaves a large error the best-ranked partition in modes 1 and 10; "
-            "best = every one-region mode + 4 refinements, 6 partitions in modes 1, 2 and 10",
-}
 
 
 def is_block_format(name) -> bool:
@@ -190,7 +182,7 @@ def encode_blocks(level: np.ndarray, fmt: BlockFormat, quality: str = DEFAULT_QU
     fmt : BlockFormat
         Target format.
     quality : {'fast', 'normal', 'best'}
-        Encoder effort (see ``QUALITY_NOTES``).
+        Encoder effort (the README's "GPU block-compressed formats" says what each does).
     threads : int
         Workers (threads; processes for BC7, whose encoder holds Python's lock), 0 for
         ``NUMBA_NUM_THREADS`` or all cores; the bytes do not depend on it.

@@ -865,61 +865,121 @@ def _block_inputs(quick: bool) -> dict:
     for label, sky in (("real photograph", repo / "data" / "real" / "bellparkpier_arboretum.exr"),
                        ("synthetic sky", repo / "data" / "demo_sky.exr")):
         inputs[label] = api.cube(str(sky), size=face, mips=True)
+    from scipy.ndimage import zoom
+
     from texbake.formats.image import read_image
 
     height, _ = read_image(repo / "data" / "rock_height.png", role="data")
     side = 256 if quick else 1024
-    height = np.kron(height[..., 0], np.ones((side // height.shape[0],) * 2))  # nearest-upsampled detail
+    height = zoom(height[..., 0].astype(np.float64), side / height.shape[0], order=3, mode="grid-wrap")
+    pano, _ = read_image(repo / "data" / "real" / "bellparkpier_arboretum.exr", role="color")
+    luminance = pano[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    luminance = np.log1p(luminance) / np.log1p(luminance).max()  # a detailed real-world height field
+    inputs["heights"] = {f"rock height (synthetic) {side}^2": height,
+                         f"photograph luminance (real) {2 * luminance.shape[1]}x{2 * luminance.shape[0]}":
+                             np.clip(zoom(luminance, 2, order=3, mode="grid-wrap"), 0, 1)}
     inputs["rock normal map"] = api.normalmap(height[..., None], colorspace="linear", format="rg8", strength=6.0)
     inputs["rock normal map rgba8"] = api.normalmap(height[..., None], colorspace="linear", format="rgba8",
                                                     strength=6.0)
     return inputs
 
 
-def _peer_rows(normal_png: Path, hdr_exr: Path, folder: Path, reference_rg, reference_hdr, repeats: int) -> list:
-    """nvcompress -bc5 and astcenc, whole processes, decoded by texbake's decoders."""
-    from texbake.formats.blocks import decode_blocks, get_block_format
-    from texbake.formats.compare import level_error
+def _dds_payload(path: Path) -> bytes:
+    """The data of a DDS file nvcompress wrote (128-byte header, plus 20 with DX10)."""
+    data = path.read_bytes()
+    return data[148:] if data[84:88] == b"DX10" else data[128:]
+
+
+def _unit_from_rgb(rgb: np.ndarray) -> np.ndarray:
+    """Normals from biased x, y (z rebuilt when only two channels come)."""
+    v = rgb[..., :2].astype(np.float64) * 2 - 1
+    z = np.sqrt(np.maximum(0.0, 1 - (v ** 2).sum(-1, keepdims=True))) if rgb.shape[-1] < 3 else \
+        rgb[..., 2:3].astype(np.float64) * 2 - 1
+    n = np.concatenate([v, z], -1)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+
+
+def _block_peer_rows(heights: dict, normal_png: Path, face_exr: Path, folder: Path, repeats: int) -> list:
+    """texbake and its peers in the same rounds (interleaved medians), each error against
+    the same tool's uncompressed output:
+
+    * BC5 normal maps from a height field, whole processes: ``texbake normalmap
+      --format bc5`` and ``nvcompress -tonormal -bc5 -nocuda`` (NVTT 2.0);
+    * ASTC 4x4 of a normal map PNG: texbake's encoder in process, ``astcenc -cl`` whole;
+    * HDR ASTC 4x4 of a cube face: texbake in process, ``astcenc -ch`` whole.
+    """
+    from texbake.formats import read_texture
+    from texbake.formats.blocks import decode_blocks, encode_blocks, get_block_format
+    from texbake.formats.compare import level_error, normal_angles
+    from texbake.formats.image import read_image
 
     rows = []
-    height, width = reference_rg.shape[:2]
-    peers = []
-    if shutil.which("nvcompress"):
-        peers.append(("nvcompress -bc5 -normal -nocuda (NVTT 2.0)", "bc5", normal_png,
-                      ["nvcompress", "-bc5", "-normal", "-nocuda", "-nomips", str(normal_png), str(folder / "nv.dds")],
-                      folder / "nv.dds", 128))
-    if shutil.which("astcenc"):
-        peers.append(("astcenc -cl 4x4 -medium", "astc-4x4", normal_png,
-                      ["astcenc", "-cl", str(normal_png), str(folder / "n.astc"), "4x4", "-medium", "-silent"],
-                      folder / "n.astc", 16))
-        peers.append(("astcenc -ch 4x4 -medium (HDR)", "astc-4x4-hdr", hdr_exr,
-                      ["astcenc", "-ch", str(hdr_exr), str(folder / "h.astc"), "4x4", "-medium", "-silent"],
-                      folder / "h.astc", 16))
-    for label, name, source, argv, output, header in peers:
-        seconds = median_time(lambda: subprocess.run(argv, check=True, capture_output=True), repeats)
-        fmt = get_block_format(name)
-        payload = output.read_bytes()[header:]
-        reference = reference_hdr if name.endswith("hdr") else reference_rg
-        h, w = reference.shape[:2]
-        decoded = decode_blocks(payload[:fmt.level_bytes(w, h)], fmt, w, h)
-        if name == "bc5":
-            error = level_error(decoded[..., :2], reference, "angle")
-        elif name.endswith("hdr"):
-            error = level_error(decoded, reference, "log_rms")
-        else:
-            error = level_error(decoded[..., :3], np.concatenate(
-                [reference, np.sqrt(np.maximum(0, 1 - ((reference * 2 - 1) ** 2).sum(-1, keepdims=True))) * 0.5 + 0.5],
-                -1), "angle")
-        rows.append(dict(error, input="rock normal map" if source == normal_png else "real photograph, face +X",
-                         format=name, quality=label, bytes=len(payload), seconds=seconds,
-                         mpixels_per_s=w * h / seconds / 1e6, whole_process=True))
+    bc5 = get_block_format("bc5")
+    for label, height_png in heights.items():
+        side_h, side_w = read_image(height_png, role="data")[0].shape[:2]
+        ours = [sys.executable, "-m", "texbake.cli", "normalmap", str(height_png), "-o", str(folder / "t.ktx2"),
+                "--format", "bc5", "--strength", "6"]
+        cases = {"texbake normalmap --format bc5": lambda: subprocess.run(ours, check=True, capture_output=True)}
+        nv = ["nvcompress", "-tonormal", "-bc5", "-nocuda", "-nomips", str(height_png), str(folder / "nv.dds")]
+        if shutil.which("nvcompress"):
+            cases["nvcompress -tonormal -bc5 -nocuda (NVTT 2.0)"] = lambda: subprocess.run(
+                nv, check=True, capture_output=True)
+        medians = interleaved_medians(cases, repeats)
+        subprocess.run(ours[:6] + [str(folder / "t-rg8.ktx2"), "--format", "rg8", "--strength", "6"], check=True,
+                       capture_output=True)
+        error = level_error(read_texture(folder / "t.ktx2").levels[0], read_texture(folder / "t-rg8.ktx2").levels[0],
+                            "angle")
+        for name, seconds in medians.items():
+            row = dict(input=label, format="bc5", tool=name, seconds=seconds, whole_process=True,
+                       mpixels_per_s=side_w * side_h / seconds / 1e6)
+            if name.startswith("texbake"):
+                row.update(error, against="texbake rg8")
+            else:
+                subprocess.run(nv[:2] + ["-rgb", "-nocuda", "-nomips", str(height_png), str(folder / "nv-rgb.dds")],
+                               check=True, capture_output=True)
+                plain = np.frombuffer(_dds_payload(folder / "nv-rgb.dds"), np.uint8)[:side_w * side_h * 4]
+                plain = plain.reshape(side_h, side_w, 4)[..., [2, 1, 0]] / 255.0
+                blocks = decode_blocks(_dds_payload(folder / "nv.dds")[:bc5.level_bytes(side_w, side_h)], bc5,
+                                       side_w, side_h)
+                angles = np.degrees(np.arccos(np.clip((_unit_from_rgb(blocks) * _unit_from_rgb(plain)).sum(-1), -1, 1)))
+                row.update(mean_degrees=float(angles.mean()), p99_degrees=float(np.percentile(angles, 99)),
+                           max_degrees=float(angles.max()), against="nvcompress -rgb")
+            rows.append(row)
+    normal = read_image(normal_png, role="data")[0]
+    face = read_image(face_exr, role="data")[0]
+    for fmt_name, source, argv, output in (
+            ("astc-4x4", normal, ["astcenc", "-cl", str(normal_png), str(folder / "n.astc"), "4x4", "-medium",
+                                  "-silent"], folder / "n.astc"),
+            ("astc-4x4-hdr", face, ["astcenc", "-ch", str(face_exr), str(folder / "h.astc"), "4x4", "-medium",
+                                    "-silent"], folder / "h.astc")):
+        fmt = get_block_format(fmt_name)
+        height, width = source.shape[:2]
+        cases = {f"texbake {fmt_name} normal (in process)": lambda: encode_blocks(source, fmt, "normal")}
+        if shutil.which("astcenc"):
+            cases[" ".join(argv[:2] + argv[4:6]) + " (whole process)"] = lambda: subprocess.run(
+                argv, check=True, capture_output=True)
+        medians = interleaved_medians(cases, repeats)
+        for name, seconds in medians.items():
+            if name.startswith("texbake"):
+                payload = encode_blocks(source, fmt, "normal")[0]
+            else:
+                payload = output.read_bytes()[16:]  # .astc: 16-byte header
+            decoded = decode_blocks(payload[:fmt.level_bytes(width, height)], fmt, width, height)
+            if fmt_name.endswith("hdr"):
+                error = level_error(decoded, source.astype(np.float16).astype(np.float32), "log_rms")
+            else:
+                angles = normal_angles(decoded[..., :3], source[..., :3], True)
+                error = {"mean_degrees": float(angles.mean()), "p99_degrees": float(np.percentile(angles, 99))}
+            rows.append(dict(error, input="rock normal map PNG" if source is normal else "real photograph, cube face",
+                             format=fmt_name, tool=name, seconds=seconds, whole_process="whole" in name,
+                             mpixels_per_s=width * height / seconds / 1e6, against="the input"))
     return rows
 
 
 def bench_blocks(quick: bool) -> dict:
     """Block-compressed formats: error against the uncompressed bake, bytes, encode speed;
     the uncompressed 4-byte HDR formats as reference rows; nvcompress and astcenc beside."""
-    from texbake.formats.blocks import QUALITIES, encode_blocks, get_block_format
+    from texbake.formats.blocks import QUALITIES, decode_blocks, encode_blocks, get_block_format
     from texbake.formats.compare import level_error
     from texbake.formats.ktx2 import encode_ktx2, decode_ktx2
 
@@ -941,6 +1001,21 @@ def bench_blocks(quick: bool) -> dict:
                 rows.append({"input": f"{label}, cube {cube.levels[0].shape[1]} + mips", "format": name,
                              "quality": quality, "log_rms": errors[0], "worst_level_log_rms": max(errors),
                              "bytes": len(payload), "seconds": seconds, "mpixels_per_s": texels / seconds / 1e6})
+    if not quick:  # the issue's speed case: a 1024 cube with mips
+        from texbake import api
+
+        for label in ("real photograph", "synthetic sky"):
+            sky = {"real photograph": "real/bellparkpier_arboretum.exr", "synthetic sky": "demo_sky.exr"}[label]
+            cube = api.cube(str(Path(__file__).resolve().parents[1] / "data" / sky), size=1024, mips=True)
+            texels = sum(level.shape[0] * level.shape[1] * level.shape[2] for level in cube.levels)
+            reference = [level.astype(np.float16).astype(np.float32) for level in cube.levels]
+            for quality in ("fast", "normal"):
+                seconds = median_time(lambda: encode_ktx2(cube, "bc6h", quality=quality), repeats)
+                payload, _ = encode_ktx2(cube, "bc6h", quality=quality)
+                errors = [level_error(d, r, "log_rms")["log_rms"] for d, r in zip(decode_ktx2(payload).levels, reference)]
+                rows.append({"input": f"{label}, cube 1024 + mips", "format": "bc6h", "quality": quality,
+                             "log_rms": errors[0], "worst_level_log_rms": max(errors),
+                             "bytes": len(payload), "seconds": seconds, "mpixels_per_s": texels / seconds / 1e6})
     normal_rg = inputs["rock normal map"].levels[0]
     normal_rgba = inputs["rock normal map rgba8"].levels[0]
     reference_rg = np.rint(normal_rg * 255) / 255  # what rg8 stores
@@ -955,8 +1030,6 @@ def bench_blocks(quick: bool) -> dict:
                 fmt = get_block_format(name)
                 seconds = median_time(lambda: encode_blocks(source, fmt, quality), repeats)
                 payload, _ = encode_blocks(source, fmt, quality)
-                from texbake.formats.blocks import decode_blocks
-
                 decoded, size = decode_blocks(payload, fmt, side, side), len(payload)
             error = level_error(decoded, normal_rg if decoded.shape[-1] == 2 else normal_rgba, "angle")
             rows.append(dict(error, input=f"rock normal map {side}^2", format=name, quality=quality, bytes=size,
@@ -971,13 +1044,18 @@ def bench_blocks(quick: bool) -> dict:
             folder = Path(folder)
             png = folder / "normal.png"
             write_image(png, np.rint(normal_rgba * 255).astype(np.uint8))
-            face = inputs["real photograph"].levels[0][0]
             exr = folder / "face.exr"
-            write_exr(Texture("2d", [face]), exr, pixel_type="half")
-            peers = _peer_rows(png, exr, folder, reference_rg, face.astype(np.float16).astype(np.float32), repeats)
-    note = ("texbake rows time the encoder in process (KTX2 bytes for cubes, blocks for normal maps); peer rows "
-            "are whole processes reading a PNG/EXR and writing their container. The normal map comes from the "
-            "demo's synthetic height field; the cube rows include the real photograph.")
+            write_exr(Texture("2d", [inputs["real photograph"].levels[0][0]]), exr, pixel_type="half")
+            heights = {}
+            for label, height in inputs["heights"].items():
+                heights[label] = folder / f"height-{len(heights)}.png"
+                write_image(heights[label], np.rint(np.clip(height, 0, 1) * 65535).astype(np.uint16)[..., None])
+            peers = _block_peer_rows(heights, png, exr, folder, repeats)
+    note = ("The format rows time texbake's encoder in process (the whole KTX2 for cubes, the blocks for normal "
+            "maps). The peer rows are interleaved rounds: BC5 as whole processes from the same 16-bit height PNG, "
+            "each tool's BC5 measured against its own uncompressed normal map; ASTC with texbake in process and "
+            "astcenc as a whole process. Height fields: the demo's synthetic rock and the luminance of the real "
+            "photograph; the cube rows include the real photograph.")
     return {"formats": rows, "peers": peers, "note": note}
 
 def bench_cluster(quick: bool) -> dict:
@@ -1181,10 +1259,11 @@ def write_report(results: dict, folder: Path) -> None:
                      [("input", "input"), ("format", "format"), ("quality", "quality"), ("mean deg", "mean_degrees"),
                       ("p99 deg", "p99_degrees"), ("bytes", "bytes"), ("seconds", "seconds"),
                       ("M texels/s", "mpixels_per_s")]),
-              "", "Peers, whole processes:", "",
-              _table(blocks["peers"], [("input", "input"), ("peer", "quality"), ("format", "format"),
-                                       ("mean deg", "mean_degrees"), ("log RMS", "log_rms"), ("bytes", "bytes"),
-                                       ("seconds", "seconds"), ("M texels/s", "mpixels_per_s")]),
+              "", "Side by side with the peers (interleaved medians of 3):", "",
+              _table(blocks["peers"], [("input", "input"), ("tool", "tool"), ("format", "format"),
+                                       ("mean deg", "mean_degrees"), ("p99 deg", "p99_degrees"),
+                                       ("log RMS", "log_rms"), ("error against", "against"), ("seconds", "seconds"),
+                                       ("M texels/s", "mpixels_per_s")]),
               "", blocks.get("note", "")]
     parts += ["", "## preview (llvmpipe)", "",
               _table(results["preview"].get("renders", []), [("effect", "effect"), ("size", "size"),
@@ -1317,6 +1396,17 @@ def summary_table(results: dict) -> str:
     for row in results["normalmap"]["process"]:
         if row.get("seconds") is not None:
             lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
+    for row in results.get("blocks", {}).get("formats", []):
+        if row["format"] == "bc6h" and row["quality"] == "normal":
+            lines.append(f"| {row['format']} (normal), {row['input']} | log RMS {row['log_rms']:.3g} vs rgba16f "
+                         f"| {row['seconds']:.3g} s encode |")
+        if row["format"] == "bc5":
+            lines.append(f"| bc5, {row['input']} | mean {row['mean_degrees']:.3g} deg, p99 {row['p99_degrees']:.3g} deg "
+                         f"| {row['seconds'] * 1e3:.3g} ms encode |")
+    for row in results.get("blocks", {}).get("peers", []):
+        if row["format"] == "bc5":
+            lines.append(f"| {row['tool']}, {row['input']} (whole process) | mean {row['mean_degrees']:.3g} deg vs "
+                         f"{row['against']} | {row['seconds']:.3g} s |")
     for row in results.get("cluster", {}).get("runs", []):
         lines.append(f"| bake {row['scene']}, {row['mode']} | | {row['seconds']:.3g} s |")
     return "\n".join(lines)

@@ -524,12 +524,14 @@ def read_ktx2(path) -> Texture:
 
 
 def _decode_block_level(raw: bytes, fmt: BlockFormat, shape: tuple) -> np.ndarray:
-    """Decode a level's images (faces or z slices) one by one."""
+    """Decode a level's images (faces or z slices) in one call: padded to whole blocks,
+    images stacked one above the other are one taller image, block for block."""
     height, width = shape[-2:]
-    per_image = fmt.level_bytes(width, height)
-    images = [decode_blocks(raw[i * per_image:(i + 1) * per_image], fmt, width, height)
-              for i in range(len(raw) // per_image)]
-    return images[0] if len(shape) == 2 else np.stack(images)
+    padded = height + (-height % fmt.block[1])
+    count = len(raw) // fmt.level_bytes(width, height)
+    stacked = decode_blocks(raw, fmt, width, count * padded)
+    images = stacked.reshape((count, padded) + stacked.shape[1:])[:, :height]
+    return images[0] if len(shape) == 2 else np.ascontiguousarray(images)
 
 
 def decode_ktx2(payload: bytes, path="<bytes>") -> Texture:

@@ -314,6 +314,13 @@ def _area_on_real_skies() -> list:
             seconds = interleaved_medians(cases, 7)
             rows.append({"case": f"texbake area, {name} 1024x512 -> {size} ({label})", "seconds": seconds["area"],
                          "vs_bilinear": seconds["area"] / seconds["bilinear"]})
+    # cost follows the output: the same sky at 8x the resolution, to the same faces
+    for name, pano in list(real_skies().items())[:1]:
+        small, large = _upsampled(pano, 1024), _upsampled(pano, 8192)
+        seconds = interleaved_medians({"small": lambda: _bake_faces(small, 256, "area"),
+                                       "large": lambda: _bake_faces(large, 256, "area")}, 5)
+        rows.append({"case": f"texbake area, {name} 8192x4096 -> 256 (against 1024x512 -> 256)",
+                     "seconds": seconds["large"], "vs_1024x512": seconds["large"] / seconds["small"]})
     return rows
 
 
@@ -1169,6 +1176,7 @@ def write_report(results: dict, folder: Path) -> None:
         parts += ["", "### Speed: 4096x2048 RGB float -> 6 x 1024^2", "",
                   _table(results["cube"]["speed"], [("case", "case"), ("seconds", "seconds"),
                                                     ("area / bilinear", "vs_bilinear"),
+                                                    ("against 1024x512 -> 256", "vs_1024x512"),
                                                     ("py360convert / texbake bilinear", "texbake_bilinear_speedup"),
                                                     ("peak MiB", "peak_memory_mib")])]
         for row in results["cube"]["speed"]:
@@ -1374,6 +1382,8 @@ def summary_table(results: dict) -> str:
                 value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
             elif "vs_bilinear" in row:
                 value += f" ({row['vs_bilinear']:.3g}x bilinear)"
+            elif "vs_1024x512" in row:
+                value += f" ({row['vs_1024x512']:.3g}x the 1024x512 input)"
             where = "cube" if "->" in row["case"] else "cube 4096x2048 -> 6x1024^2"
             lines.append(f"| {where}: {row['case']} | | {value} |")
     for row in results.get("ibl", {}).get("estimators", []):

@@ -35,15 +35,24 @@ Filters
       panorama the box mean is linear interpolation, not blocks.
 
     Rows are weighted by their solid angle and partial pixels by their overlap,
-    so a constant panorama gives that constant exactly.  Sub-texels, each with
-    its own box and weighted by its solid angle, replace the single box in three
-    places: texels taller than three rows (sub-texels about two rows tall, so
-    rotated footprints on the pole faces are followed); texels reaching within
-    four rows of a pole (a tenth of a row, since meridians converge there); and
-    texels whose neighbourhood holds a concentration of energy (a pixel whose
+    so a constant panorama gives that constant exactly.  A panorama at least
+    64 times as wide as the faces is first shrunk by a power of two (each pixel
+    the solid-angle-weighted mean of those it replaces, so row bands keep their
+    energy) until it is 32 to 64 times as wide: a texel still spans eight or
+    more rows, so stars and lamps at the texels' edges stay where they were
+    (fewer rows let a box share out a star its texel alone should hold).  Sub-texels, each with
+    its own box and weighted by its solid angle, replace the single box in two
+    places: texels taller than six rows (sub-texels about four rows tall, so
+    rotated footprints on the pole faces are followed) and texels reaching within
+    four rows of a pole (a tenth of a row, since meridians converge there).
+    Texels whose neighbourhood holds a concentration of energy (a pixel whose
     channel magnitudes sum to over 4x the panorama's mean, next to one under half
-    of it: a sun's or lamp's edge; exact boxes a quarter row tall).  Small bright sources keep their energy
-    within 1% at the matched size, at a pole, a cube corner or the u = 0/1 seam.
+    of it: a sun's or lamp's edge, but also the sky's edge on a detailed photo)
+    are refined: from face size 64 up and away from the poles, by the exact mean
+    over the parallelogram the texel's Jacobian maps it to (every pixel weighted
+    by its exact overlap); otherwise by exact sub-texel boxes a quarter row tall.
+    Small bright sources keep their energy within 1% from the matched size down
+    to W/64, at a pole, a cube corner or the u = 0/1 seam.
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
     size up) are read from a per-yaw plan of float32 weights, like bilinear taps
     (relative error about 1e-6 against the float64 sums); the rest are summed.
@@ -67,9 +76,9 @@ FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
 TILE = 32
 #: Texels taller than this many panorama rows are split into sub-texels.
-SPLIT_ROWS = 3.0
+SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
-SPLIT_TARGET_ROWS = 2.0
+SPLIT_TARGET_ROWS = 4.0
 MAX_SUBTEXELS = 64
 #: A texel is refined when its neighbourhood's brightest pixel (sum of channel magnitudes)
 #: exceeds this multiple of the panorama's mean and its darkest is below CONTRAST times that.
@@ -83,6 +92,17 @@ REFINE_MIN_ROWS = 0.5
 #: when it is small (a bright source touching a pole needs about a tenth of a row).
 POLE_ROWS = 4.0
 POLE_SUB_ROWS = 0.1
+#: A refined texel farther from a pole than this many of its own sizes is integrated exactly
+#: over the parallelogram its centre's Jacobian maps it to; nearer, meridians bend the
+#: footprint too much for a parallelogram.
+FLAT_POLE_RATIO = 10.0
+#: ... and only when the texel is small enough for the face-to-sphere map to be nearly linear
+#: across it (face size 64 and up): larger parallelograms overlap and leave gaps near the cube's
+#: corners, which moves a sun's energy by percents (sub-texels keep it there).
+FOOTPRINT_MAX_HALF = 1.0 / 64
+#: The area filter shrinks a panorama (by powers of two) while it stays this many times the
+#: face size wide.
+REDUCED_COLUMNS_PER_TEXEL = 32
 #: Side, in pixels, of the blocks whose minimum and maximum drive refinement.
 BLOCK = 8
 #: Bilinear tap records: the top-left tap's pixel index in the low 32 bits, then the x and y
@@ -544,9 +564,130 @@ def _area_plan(boxes, u_shift, height, width, row_weight, pixels, weights, reach
         reach[face, tile, 3] = reach_y1
 
 
+@numba.njit(cache=True, inline="always")
+def _ramp_integral(f, column):
+    """Integral over x up to ``f`` of the share of pixel column ``column`` left of x."""
+    d = f - column
+    if d <= 0.0:
+        return 0.0
+    if d >= 1.0:
+        return d - 0.5
+    return 0.5 * d * d
+
+
+@numba.njit(cache=True, inline="always")
+def _mean_share(f0, f1, column):
+    """Mean, over a strip whose edge runs linearly from x = f0 to x = f1, of the share of
+    pixel column ``column`` left of the edge."""
+    if abs(f1 - f0) < 1e-7:
+        return min(max(0.5 * (f0 + f1) - column, 0.0), 1.0)
+    return (_ramp_integral(f1, column) - _ramp_integral(f0, column)) / (f1 - f0)
+
+
+@numba.njit(cache=True, inline="always")
+def _cross_section(dy, ax, ay, bx, by, shear, x_c):
+    """x interval of the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2, |ay| >= |by|) at
+    row offset ``dy`` from its centre."""
+    t0 = -0.5
+    t1 = 0.5
+    if by != 0.0:
+        first = (dy - 0.5 * ay) / by
+        second = (dy + 0.5 * ay) / by
+        t0 = max(t0, min(first, second))
+        t1 = min(t1, max(first, second))
+    if t1 < t0:  # a corner, within rounding
+        t0 = t1 = 0.5 * (t0 + t1)
+    x_mid = x_c + dy * ax / ay
+    return x_mid + min(t0 * shear, t1 * shear), x_mid + max(t0 * shear, t1 * shear)
+
+
+@numba.njit(cache=True)
+def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc):
+    """Mean over the texel's footprint, taken as the parallelogram its centre's Jacobian maps the
+    face-plane square to, in panorama pixels; each pixel weighted by its exact overlap and its
+    row's solid angle.
+
+    ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
+    phi = atan2(x, z).  Returns False (``acc`` untouched) where a parallelogram is not a fair
+    stand-in for the footprint: near a pole, whose meridians bend it.  Within each row the two
+    sides of the parallelogram's cross-section move linearly between its corners' rows, so a
+    pixel's overlap is the integral of a clamped linear function: exact, without clipping.
+    """
+    height, width, channels = pano.shape
+    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
+    r2 = dx * dx + dy * dy + dz * dz
+    rho2 = dx * dx + dz * dz
+    rho = math.sqrt(rho2)
+    along_u = dx * axis_u[face, 0] + dy * axis_u[face, 1] + dz * axis_u[face, 2]
+    along_v = dx * axis_v[face, 0] + dy * axis_v[face, 1] + dz * axis_v[face, 2]
+    # the texel's edge vectors in pixels: d(phi)/da = (z U_x - x U_z) / rho^2, and theta as in _box
+    x_scale = u_sign * 2.0 * half * width / (2.0 * math.pi * rho2)
+    y_scale = 2.0 * half * height / (math.pi * r2 * rho)
+    ax = (dz * axis_u[face, 0] - dx * axis_u[face, 2]) * x_scale
+    bx = (dz * axis_v[face, 0] - dx * axis_v[face, 2]) * x_scale
+    ay = (dy * along_u - axis_u[face, 1] * r2) * y_scale
+    by = (dy * along_v - axis_v[face, 1] * r2) * y_scale
+    reach_y = 0.5 * (abs(ay) + abs(by))
+    # the footprint's half-size in rows of arc (a pixel's width is sin(theta) rows of arc)
+    extent = max(reach_y, 0.5 * (abs(ax) + abs(bx)) * rho / math.sqrt(r2))
+    if min(y_c, height - y_c) < FLAT_POLE_RATIO * 2.0 * extent:
+        return False
+    # the row direction's parameter: the edge with the larger row extent (never zero off a pole)
+    if abs(ay) < abs(by):
+        ax, ay, bx, by = bx, by, ax, ay
+    # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
+    shear = bx - by * ax / ay
+    # between the corners' rows both sides of the cross-section move linearly
+    inner = 0.5 * abs(abs(ay) - abs(by))
+    for c in range(channels):
+        acc[c] = 0.0
+    total = 0.0
+    for row in range(int(math.floor(y_c - reach_y)), int(math.floor(y_c + reach_y)) + 1):
+        y_low = max(float(row), y_c - reach_y)
+        y_high = min(row + 1.0, y_c + reach_y)
+        if y_high <= y_low:
+            continue
+        for piece in range(3):
+            # the row's pieces between the corners' rows y_c -+ inner
+            if piece == 0:
+                ya, yb = y_low, min(y_high, y_c - inner)
+            elif piece == 1:
+                ya, yb = max(y_low, y_c - inner), min(y_high, y_c + inner)
+            else:
+                ya, yb = max(y_low, y_c + inner), y_high
+            if yb <= ya:
+                continue
+            left0, right0 = _cross_section(ya - y_c, ax, ay, bx, by, shear, x_c)
+            left1, right1 = _cross_section(yb - y_c, ax, ay, bx, by, shear, x_c)
+            piece_w = (yb - ya) * row_weight[row]
+            # columns wholly between the two edges are covered all the way down the piece
+            left_end = max(left0, left1)
+            right_start = min(right0, right1)
+            for col in range(int(math.floor(min(left0, left1))), int(math.floor(max(right0, right1))) + 1):
+                share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, col)
+                if col < left_end:
+                    share -= _mean_share(left0, left1, col)
+                if share <= 0.0:
+                    continue
+                weight = piece_w * share
+                wrapped = _wrap_column(col, width)
+                if channels == 3:
+                    for c in range(3):
+                        acc[c] += weight * pano[row, wrapped, c]
+                else:
+                    for c in range(channels):
+                        acc[c] += weight * pano[row, wrapped, c]
+                total += weight
+    if not total > 0.0:
+        return False
+    for c in range(channels):
+        acc[c] /= total
+    return True
+
+
 @numba.njit(parallel=True, cache=True)
 def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
-          half, boxes, pixels, weights, reach_table, u_shift, refine, bright, out):
+          half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, out):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -595,7 +736,7 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 if split:
                     rows = _texel_rows(a0, b0, half, height)
                     if pole_split:
-                        k = min(max(int(math.ceil(rows / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
+                        k = min(max(int(math.ceil(rows * reduction / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
                         minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
                     else:
                         k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
@@ -662,12 +803,36 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 if not _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
                     continue
                 rows = _texel_rows(a0, b0, half, height)
-                if rows >= REFINE_MIN_ROWS:
-                    k = min(max(int(math.ceil(refine * rows)), 2), MAX_SUBTEXELS)
+                if rows < REFINE_MIN_ROWS:
+                    continue
+                flat = not split and half <= FOOTPRINT_MAX_HALF
+                if not (flat and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                                 x_centre, 0.5 * (y0 + y1), acc)):
+                    k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
                     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
                                  1e-6, acc, scratch)
+                for c in range(channels):
+                    out[face, j, i, c] = acc[c]
+
+
+@numba.njit(parallel=True, cache=True)
+def _reduce(pano, factor, row_weight, out):
+    height, width, channels = out.shape
+    for reduced_row in numba.prange(height):
+        # float64 sums: the mean of finite float32 values stays finite, the sum might not
+        sums = np.zeros((width, channels))
+        band = 0.0
+        for row in range(reduced_row * factor, (reduced_row + 1) * factor):
+            weight = row_weight[row]
+            band += weight
+            for column in range(width):
+                for k in range(column * factor, (column + 1) * factor):
                     for c in range(channels):
-                        out[face, j, i, c] = acc[c]
+                        sums[column, c] += weight * pano[row, k, c]
+        scale = 1.0 / (band * factor)
+        for column in range(width):
+            for c in range(channels):
+                out[reduced_row, column, c] = sums[column, c] * scale
 
 
 @numba.njit(parallel=True, cache=True)
@@ -825,6 +990,45 @@ def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
     return shift - math.floor(shift)
 
 
+def row_solid_angles(height: int) -> np.ndarray:
+    """Solid angle, over 2 pi, of each of a panorama's ``height`` rows (float64)."""
+    theta = np.linspace(0.0, np.pi, height + 1)
+    return np.cos(theta[:-1]) - np.cos(theta[1:])
+
+
+def reduction_factor(height: int, width: int, size: int) -> int:
+    """The power of two the area filter shrinks a panorama by before it meets ``size`` faces.
+
+    As long as the panorama stays at least REDUCED_COLUMNS_PER_TEXEL times the face size wide
+    (and both sides stay whole), a texel spans several reduced pixels, so its box mean moves by
+    a small part of a pixel while its cost stops growing with the input.
+    """
+    factor = 1
+    while (height % (2 * factor) == 0 and width % (2 * factor) == 0
+           and width // (2 * factor) >= REDUCED_COLUMNS_PER_TEXEL * size):
+        factor *= 2
+    return factor
+
+
+def reduced_panorama(pano: np.ndarray, factor: int) -> np.ndarray:
+    """``pano`` shrunk by ``factor`` in both directions: each pixel the solid-angle-weighted mean
+    of the ``factor x factor`` pixels it replaces, so every row band keeps its energy exactly."""
+    if factor == 1:
+        return pano
+    height, width, channels = pano.shape
+    out = np.empty((height // factor, width // factor, channels), np.float32)
+    _reduce(pano, factor, row_solid_angles(height), out)
+    return out
+
+
+def _u_sign(preset_id: int) -> float:
+    """The sign of du / dphi under a preset, phi = atan2(x, z) the azimuth about +Y."""
+    u_east, _ = latlong_uv(preset_id, 0.01, 0.0, 1.0)
+    u_centre, _ = latlong_uv(preset_id, 0.0, 0.0, 1.0)
+    step = u_east - u_centre
+    return 1.0 if step - math.floor(step + 0.5) > 0.0 else -1.0
+
+
 def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.ndarray, major: np.ndarray,
                    axis_u: np.ndarray, axis_v: np.ndarray, scale: float, offset: float, half: float,
                    filter_name: str, out: np.ndarray | None = None, refine: float = 4.0) -> np.ndarray:
@@ -881,9 +1085,11 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         if general[0].size:
             _gather_general(pano32, *general, out)
         return out
+    factor = reduction_factor(height, width, size)
+    pano32 = reduced_panorama(pano32, factor)
+    height, width, channels = pano32.shape
     boxes = box_tables(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale, offset, half)
-    theta = np.linspace(0.0, np.pi, height + 1)
-    row_weight = np.cos(theta[:-1]) - np.cos(theta[1:])
+    row_weight = row_solid_angles(height)
     block_shape = (-(-height // BLOCK), -(-width // BLOCK))
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)
@@ -899,8 +1105,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     previous = numba.set_parallel_chunksize(max(1, -(-size // TILE)))
     try:
         _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), major64, axis_u64,
-              axis_v64, float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift, float(refine),
-              bright, out)
+              axis_v64, float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift,
+              _u_sign(preset_id), float(refine), float(factor), bright, out)
     finally:
         numba.set_parallel_chunksize(previous)
     return out

@@ -1,0 +1,181 @@
+"""The area filter's exact footprint refinement and its panorama reduction, against
+independent computations: polygon clipping in plain Python, finite differences of the
+conventions' lat-long map, exact band sums."""
+
+import math
+
+import numpy as np
+import pytest
+
+from texbake import conventions
+from texbake.bakers import cube
+from texbake.kernels import resample, sphere
+
+
+def clip(polygon, keep):
+    """Sutherland-Hodgman against one half-plane, ``keep(point) -> signed distance <= 0``."""
+    out = []
+    for k, p in enumerate(polygon):
+        q = polygon[(k + 1) % len(polygon)]
+        sp, sq = keep(p), keep(q)
+        if sp <= 0:
+            out.append(p)
+        if (sp < 0 < sq) or (sq < 0 < sp):
+            t = sp / (sp - sq)
+            out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+    return out
+
+
+def shoelace(polygon):
+    return 0.5 * abs(sum(p[0] * q[1] - q[0] * p[1] for p, q in zip(polygon, polygon[1:] + polygon[:1])))
+
+
+def clipped_mean(pano, row_weight, corners):
+    """Mean of ``pano`` over a convex polygon in pixel coordinates, each pixel weighted by its
+    clipped area times its row's solid angle."""
+    xs, ys = zip(*corners)
+    total, acc = 0.0, np.zeros(pano.shape[2])
+    for row in range(math.floor(min(ys)), math.floor(max(ys)) + 1):
+        for col in range(math.floor(min(xs)), math.floor(max(xs)) + 1):
+            cell = corners
+            for keep in (lambda p: col - p[0], lambda p: p[0] - col - 1, lambda p: row - p[1],
+                         lambda p: p[1] - row - 1):
+                cell = clip(cell, keep) if cell else cell
+            if len(cell) < 3:
+                continue
+            weight = shoelace(cell) * row_weight[row]
+            acc += weight * pano[row, col % pano.shape[1]]
+            total += weight
+    return acc / total
+
+
+def parallelogram(face, a, b, half, height, width):
+    """The texel's footprint to first order, from central differences of the conventions' map."""
+    def pixel(da, db):
+        d = conventions.FACE_MAJOR[face] + (a + da) * conventions.FACE_U[face] + (b + db) * conventions.FACE_V[face]
+        u, v = conventions.openexr_dir_to_uv(*d)
+        return np.array([u * width, v * height])
+
+    step = 1e-6
+    centre = pixel(0.0, 0.0)
+    jac_a = (pixel(step, 0.0) - pixel(-step, 0.0)) / (2 * step) * 2 * half
+    jac_b = (pixel(0.0, step) - pixel(0.0, -step)) / (2 * step) * 2 * half
+    for jac in (jac_a, jac_b):  # the short way round the u = 0/1 seam
+        jac[0] -= width * round(jac[0] / width)
+    return centre, [tuple(centre + sa * jac_a + sb * jac_b) for sa, sb in
+                    ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))]
+
+
+@pytest.mark.parametrize("face, a, b", [(4, 0.1, -0.3), (0, -0.83, 0.77), (2, 0.6, -0.55), (5, 0.97, 0.02),
+                                        (3, -0.4, 0.9)])
+def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
+    rng = np.random.default_rng(face)
+    height, width = 128, 256
+    pano = rng.random((height, width, 3)).astype(np.float32) * np.float32(10.0)
+    row_weight = resample.row_solid_angles(height)
+    half = 1.0 / 48  # a texel of about 1.7 rows
+    centre, corners = parallelogram(face, a, b, half, height, width)
+    acc = np.empty(3)
+    ok = resample._footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
+                                  conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
+                                  face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
+                                  float(centre[0]), float(centre[1]), acc)
+    assert ok
+    np.testing.assert_allclose(acc, clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
+
+
+def test_footprint_mean_declines_near_a_pole():
+    height, width = 128, 256
+    pano = np.ones((height, width, 1), np.float32)
+    acc = np.zeros(1)
+    # +Y face centre region: a few rows from the pole
+    d = conventions.FACE_MAJOR[2] + 0.05 * conventions.FACE_U[2]
+    u, v = conventions.openexr_dir_to_uv(*d)
+    ok = resample._footprint_mean(pano, resample.row_solid_angles(height), conventions.FACE_MAJOR.astype(np.float64),
+                                  conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64), 2,
+                                  0.05, 0.0, 1.0 / 48, -1.0, u * width, v * height, acc)
+    assert not ok and acc[0] == 0.0
+
+
+def band_sums(pano, height_factor):
+    weights = resample.row_solid_angles(pano.shape[0])
+    weighted = pano.astype(np.float64) * weights[:, None, None]
+    return weighted.reshape(pano.shape[0] // height_factor, height_factor, *pano.shape[1:]).sum(axis=(1, 2))
+
+
+@pytest.mark.parametrize("factor", [2, 4, 8])
+def test_reduction_keeps_every_band_energy(factor):
+    rng = np.random.default_rng(factor)
+    pano = np.exp(rng.normal(0.0, 2.0, (64, 128, 3))).astype(np.float32)
+    pano[3, 7] = 3e38  # near float32's limit: the float64 sums must not overflow
+    reduced = resample.reduced_panorama(pano, factor)
+    assert reduced.shape == (64 // factor, 128 // factor, 3) and np.isfinite(reduced).all()
+    np.testing.assert_allclose(band_sums(reduced, 1) * factor, band_sums(pano, factor), rtol=1e-6)
+    constant = np.full((64, 128, 2), 0.7, np.float32)
+    np.testing.assert_allclose(resample.reduced_panorama(constant, factor), 0.7, rtol=1e-6)
+
+
+@pytest.mark.parametrize("shape, size, factor", [((512, 1024), 256, 1), ((512, 1024), 32, 1), ((512, 1024), 16, 2),
+                                                 ((4096, 8192), 256, 1), ((4096, 8192), 64, 4),
+                                                 ((500, 1000), 8, 2), ((1000, 2000), 8, 4), ((251, 502), 4, 1)])
+def test_reduction_factor(shape, size, factor):
+    """Shrink while at least 32 columns per texel stay and both sides stay whole."""
+    assert resample.reduction_factor(*shape, size) == factor
+
+
+def sun_panorama(where, height, width):
+    pano = np.full((height, width, 3), 0.01, np.float32)
+    s = width // 1024 * 3
+    if where == "pole":
+        pano[:s, 100:100 + s] = 1e5
+    elif where == "seam":
+        pano[height // 2 - 1:height // 2 - 1 + s, np.r_[width - s // 2 - 1:width, 0:s - s // 2 - 1]] = 1e5
+    else:
+        u, v = conventions.direction_to_latlong(np.ones(3) / math.sqrt(3), "openexr")
+        c, r = int(u * width), int(v * height)
+        pano[r - 1:r - 1 + s, c - 1:c - 1 + s] = 1e5
+    return pano
+
+
+@pytest.mark.parametrize("where", ["pole", "corner", "seam"])
+@pytest.mark.parametrize("size", [16, 32])
+def test_sun_energy_kept_on_a_reduced_panorama(where, size):
+    """W/128 and W/64 of a 2048-wide panorama (shrunk 4x or 2x first): the sun keeps its energy
+    within 1%, at a pole at W/128 within 2% (the full panorama gives 2.0% there, the shrunk one
+    1.5%)."""
+    pano = sun_panorama(where, 1024, 2048)
+    assert resample.reduction_factor(1024, 2048, size) > 1
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= (0.02 if where == "pole" and size == 16 else 0.01)
+
+
+def test_reduction_leaves_accuracy_unchanged(monkeypatch):
+    """Against a converged reference, the reduced panorama's area cube is nearly as close as the
+    full one's (a sharp lat-long checker on a tinted sky, W/64, shrunk 2x)."""
+    from texbake.kernels import mips
+
+    height, width, size = 1024, 2048, 32
+    rows, cols = np.meshgrid(np.arange(height) * 12 // height, np.arange(width) * 24 // width, indexing="ij")
+    pano = np.repeat(np.where((rows + cols) % 2 == 0, 1.0, 0.2)[..., None], 3, -1).astype(np.float32)
+    pano *= np.linspace(0.5, 2.0, width, dtype=np.float32)[None, :, None]
+
+    def faces(filter_name, s):
+        spec = cube.CubeSpec(input="x", size=s, filter=filter_name).validate()
+        return cube.bake(spec, pano).levels[0].astype(np.float64)
+
+    reference = mips.cube_mip_chain(faces("nearest", 8 * size), 4)[-1]
+    omega = sphere.texel_solid_angles(size)[None, :, :, None]
+
+    def error(values):
+        return math.sqrt(float((omega * (values - reference) ** 2).sum() / (omega * reference ** 2).sum()))
+
+    reduced = error(faces("area", size))
+    monkeypatch.setattr(resample, "REDUCED_COLUMNS_PER_TEXEL", 10 ** 6)
+    resample._TABLES.clear()
+    full = error(faces("area", size))
+    assert reduced <= 1.25 * full, (reduced, full)
+    assert reduced <= 0.15 * error(faces("bilinear", size))

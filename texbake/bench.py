@@ -275,6 +275,7 @@ def bench_cube_speed() -> list:
                          "note": "opencv-python-headless not installed (pip install -e '.[bench]')"})
     rows.extend(_area_on_real_skies())
     rows.extend(_cli_cube_process(pano))
+    rows.extend(_cli_cube_against_py360(pano))
     return rows
 
 
@@ -364,6 +365,83 @@ def _cli_cube_process(pano) -> list:
             stages = {k: float(np.median([r[k] for r in reports])) for k in reports[0]}
             rows.append({"case": f"CLI: read 4096x2048 EXR, {filter_name}, write KTX2 with mips",
                          "seconds": float(np.median(times)), "stages": stages, "peak_memory_mib": peak})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+_PY360_SCRIPT = """
+import sys
+import numpy as np
+import OpenImageIO as oiio
+import py360convert
+for source, target in zip(sys.argv[1::2], sys.argv[2::2]):
+    pano = oiio.ImageInput.open(source).read_image("float")
+    faces = py360convert.e2c(pano, face_w=1024, mode="bilinear", cube_format="list")
+    np.save(target, np.stack(faces).astype(np.float16))
+"""
+
+
+def _installed_python(folder) -> dict:
+    """The environment of an installed package: modules compiled to bytecode once, as pip
+    does at install time (into ``folder``, never beside the sources), even where the shell
+    sets PYTHONDONTWRITEBYTECODE."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(Path(folder) / "pycache")
+    return env
+
+
+def _cli_cube_against_py360(pano) -> list:
+    """Whole processes, interleaved: ``texbake cube`` 4096x2048 -> 1024 bilinear without mips
+    (tables loaded from the store, and built), a py360convert script (OpenCV when installed:
+    its fastest path) doing the same, and three panoramas in one call against three scripts."""
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        sources = [folder / f"pano{k}.exr" for k in range(3)]
+        for k, src in enumerate(sources):
+            _write_half_exr(src, np.roll(pano, k * 512, axis=1))
+        texbake = [sys.executable, "-m", "texbake.cli", "cube", "--size", "1024", "--filter", "bilinear", "--no-mips"]
+        env = dict(_installed_python(folder), TEXBAKE_TABLE_CACHE=str(folder / "tables"))
+        cases = {
+            "texbake cube -> 1024 bilinear --no-mips (tables from the store)":
+                (texbake + [str(sources[0]), "-o", str(folder / "one.ktx2")], env),
+            "texbake cube, same, tables built (TEXBAKE_TABLE_CACHE=off)":
+                (texbake + [str(sources[0]), "-o", str(folder / "one.ktx2")], dict(env, TEXBAKE_TABLE_CACHE="off")),
+            "texbake cube a.exr b.exr c.exr -o out/ (three panoramas, one process)":
+                (texbake + [*map(str, sources), "-o", str(folder / "out")], env),
+        }
+        py360, missing = _peer("py360convert")
+        opencv = py360 is not None and _py360_opencv(py360) is not None
+        if py360 is not None:
+            peer = "py360convert e2c bilinear" + (" with OpenCV" if opencv else " (no OpenCV)")
+            cases[f"{peer}: a script reading the EXR with OpenImageIO, writing float16 .npy"] = (
+                [sys.executable, "-c", _PY360_SCRIPT, str(sources[0]), str(folder / "peer.npy")],
+                _installed_python(folder))
+            cases[f"{peer}: three script processes"] = "three"
+        (folder / "out").mkdir()
+
+        def run(case):
+            command, environment = cases[case]
+            subprocess.run(command, check=True, capture_output=True, env=environment)
+
+        functions = {}
+        for case, value in cases.items():
+            if value == "three":
+                functions[case] = lambda: [subprocess.run([sys.executable, "-c", _PY360_SCRIPT, str(src),
+                                                           str(folder / f"peer{k}.npy")], check=True,
+                                                          capture_output=True, env=_installed_python(folder))
+                                           for k, src in enumerate(sources)]
+            else:
+                functions[case] = lambda case=case: run(case)
+        medians = interleaved_medians(functions, 5)
+        names = list(medians)
+        rows = [{"case": f"CLI: {name}", "seconds": medians[name]} for name in names]
+        if py360 is not None:
+            one, three = medians[names[0]], medians[names[2]]
+            rows[3]["peer_over_texbake"] = medians[names[3]] / one
+            rows[4]["peer_over_texbake"] = medians[names[4]] / three
+        else:
+            rows.append({"case": "CLI: py360convert script", "seconds": None, "note": missing})
         return rows
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -1178,6 +1256,7 @@ def write_report(results: dict, folder: Path) -> None:
                                                     ("area / bilinear", "vs_bilinear"),
                                                     ("against 1024x512 -> 256", "vs_1024x512"),
                                                     ("py360convert / texbake bilinear", "texbake_bilinear_speedup"),
+                                                    ("peer process / texbake process", "peer_over_texbake"),
                                                     ("peak MiB", "peak_memory_mib")])]
         for row in results["cube"]["speed"]:
             if "stages" in row:
@@ -1386,6 +1465,11 @@ def summary_table(results: dict) -> str:
                 value += f" ({row['vs_1024x512']:.3g}x the 1024x512 input)"
             where = "cube" if "->" in row["case"] else "cube 4096x2048 -> 6x1024^2"
             lines.append(f"| {where}: {row['case']} | | {value} |")
+    for row in results["cube"]["speed"]:
+        if row["case"].startswith("CLI: texbake cube") or "peer_over_texbake" in row:
+            extra = f" (texbake {row['peer_over_texbake']:.3g}x faster)" if "peer_over_texbake" in row else ""
+            lines.append(f"| cube 4096x2048 EXR -> 1024, whole process: {row['case'][5:]} | | "
+                         f"{row['seconds']:.3g} s{extra} |")
     for row in results.get("ibl", {}).get("estimators", []):
         if "default" in row["estimator"]:
             lines.append(f"| GGX chain, {row['sky']}, adaptive (default), all rough levels | worst level rel RMS "

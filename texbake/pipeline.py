@@ -27,6 +27,31 @@ def _clamp_text(stats) -> str:
     return text + f" and {stats.negative} negative" if stats.negative else text
 
 
+_TABLE_STORE_SET = [False]
+
+
+def _use_table_store() -> dict:
+    """Point the cube kernels at the on-disk table store (once per process); return the
+    table counts so far, for ``_table_use_since``."""
+    from .kernels import resample
+
+    if not _TABLE_STORE_SET[0]:
+        from . import conventions
+        from .formats.tables import default_store
+        from .kernels import sphere
+
+        resample.set_table_store(default_store([resample.__file__, sphere.__file__, conventions.__file__]))
+        _TABLE_STORE_SET[0] = True
+    return dict(resample.TABLE_COUNTS)
+
+
+def _table_use_since(before: dict) -> dict:
+    """Tables built and loaded from the store since ``before``."""
+    from .kernels import resample
+
+    return {key: resample.TABLE_COUNTS[key] - before[key] for key in before}
+
+
 def run_cube(spec, output, timer) -> dict:
     """Read a panorama, bake a cube map (and its IBL stages), write the outputs; return the report."""
     from .bakers import cube
@@ -55,6 +80,7 @@ def run_cube(spec, output, timer) -> dict:
         pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
+    tables_before = _use_table_store()
     baked = ibl_stages.bake_cube_set(spec, pano, __version__, storage="ktx" if container == "ktx2" else "openexr",
                                      sh=bool(spec.sh), irradiance=bool(spec.irradiance), timer=timer)
     texture, irradiance, report = baked.cube, baked.irradiance, baked.report
@@ -83,6 +109,7 @@ def run_cube(spec, output, timer) -> dict:
         "format": spec.format,
         "input": {"file": str(spec.input), "width": info["width"], "height": info["height"], "bits": info["bits"]},
         "counts": dict(counts, **_stats_dict(stats)),
+        "tables": _table_use_since(tables_before),
         "summary": f"cube {size}x{size} x6, {len(texture.levels)} level(s){specular}, {spec.filter}, {spec.latlong}, "
                    f"{'three.js layout, ' if spec.layout == 'threejs' else ''}{spec.format}, {_clamp_text(stats)}, non-finite {counts['nonfinite']}",
     })

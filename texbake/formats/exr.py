@@ -104,7 +104,9 @@ def write_exr(texture: Texture, path, *, pixel_type: str = "half", compression: 
             raise ConfigError(
                 f"{stats.clamped} value(s) exceed the half-float range +-65504; set overflow to clamp (--overflow clamp) or use a float format"
             )
-        image = np.clip(image, -HALF_MAX, HALF_MAX).astype(np.float16)
+        from ..kernels.halves import to_float16
+
+        image = to_float16(np.clip(image, -HALF_MAX, HALF_MAX) if stats.clamped else image)
     header = {
         "compression": {"zip": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION,
                         "none": OpenEXR.NO_COMPRESSION}[compression],

@@ -166,7 +166,9 @@ def read_image(path, role: str = "color", max_bytes: int | None = None):
             raise ConfigError(f"max_memory: decoding {p} ({spec.width}x{spec.height}x{spec.nchannels}) needs about "
                               f"{decoded / 2**30:.2f} GiB, above the memory budget of {max_bytes / 2**30:.2f} GiB; "
                               "raise max_memory (--max-memory) to allow it")
-        pixels = _read_pixels(inp, spec.nchannels, "float")
+        # half files decode as half (OpenImageIO's own half -> float conversion is slower than numpy's)
+        stored_half = str(spec.format) == "half" and all(str(f) == "half" for f in spec.channelformats)
+        pixels = _read_pixels(inp, spec.nchannels, "half" if stored_half else "float")
         error = oiio_error(inp)
         if pixels is None or error:
             raise InputError(f"{p}: cannot decode image ({error or oiio_error() or 'truncated or corrupt'})")

@@ -176,7 +176,8 @@ def _level_payload(level: np.ndarray, fmt, overflow: str, quality: str):
     """Bytes of one level (face -> z slice -> data) and what the conversion clamped."""
     if not isinstance(fmt, BlockFormat):
         data, stats = encode(level, fmt, overflow)
-        return np.ascontiguousarray(data).tobytes(), stats
+        # a view, not a copy: the file is assembled in one join
+        return memoryview(np.ascontiguousarray(data)).cast("B"), stats
     stats = EncodeStats()
     images = level.reshape((-1,) + level.shape[-3:]) if level.ndim == 4 else level[None]
     parts = []
@@ -254,13 +255,13 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
     alignment = 1 if scheme else _lcm4(fmt.texel_bytes)
 
     offsets = [0] * n_levels
-    body = bytearray()
+    body = []
     cursor = end
     for index in reversed(range(n_levels)):
         start = _align(cursor, alignment)
-        body += b"\0" * (start - cursor)
+        body.append(b"\0" * (start - cursor))
         offsets[index] = start
-        body += stored[index]
+        body.append(stored[index])
         cursor = start + len(stored[index])
 
     header = IDENTIFIER + struct.pack(
@@ -270,7 +271,7 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
     index_bytes = b"".join(
         struct.pack("<QQQ", offsets[i], len(stored[i]), len(raw_levels[i])) for i in range(n_levels)
     )
-    return header + index_bytes + dfd + kvd + bytes(body), stats
+    return b"".join([header, index_bytes, dfd, kvd, *body]), stats
 
 
 def write_ktx2(texture: Texture, path, format_name: str, **options) -> EncodeStats:

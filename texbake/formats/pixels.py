@@ -161,8 +161,10 @@ def fit_channels(values: np.ndarray, channels: int, format_name: str, dtype=None
         raise ConfigError(f"format {format_name} stores {channels} channel(s), the texture has {have}")
     if have == channels:
         return values.astype(dtype, copy=False)
-    out = np.zeros(values.shape[:-1] + (channels,), dtype=dtype)
+    # empty, then every channel written once: zeros would touch the whole array twice
+    out = np.empty(values.shape[:-1] + (channels,), dtype=dtype)
     out[..., :have] = values
+    out[..., have:] = 0.0
     if channels == 4:
         out[..., 3] = 1.0
     return out
@@ -254,6 +256,11 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
                     f"(largest {np.abs(values).max():.6g}); set overflow to clamp (--overflow clamp) or use a 32-bit format"
                 )
             values = np.clip(values, -HALF_MAX, HALF_MAX)
+        if fmt.type_size == 2 and values.dtype == np.float32 and values.ndim and values.shape[-1] <= fmt.channels:
+            # numpy's float16 conversion is serial software; this one rounds the same, on all cores
+            from ..kernels.halves import to_float16
+
+            return to_float16(values, fmt.channels), stats
         # Pad straight into the output: one allocation, and float32 -> float16 rounds once,
         # exactly as through float64.
         return fit_channels(values, fmt.channels, fmt.name, fmt.component_dtype), stats

@@ -876,13 +876,39 @@ def _block_flags(block_max, block_min, bright, flags):
 
 _TABLES = {}
 MAX_CACHED_TABLES = 4
+#: Tables kept between processes: an object with ``load(key) -> tuple | None`` and
+#: ``save(key, arrays)``, installed by the callers that own files (see ``set_table_store``).
+_STORE = [None]
+#: How many tables this process built and how many it loaded from the store.
+TABLE_COUNTS = {"built": 0, "loaded": 0}
+
+
+def set_table_store(store) -> None:
+    """Keep built tables in ``store`` and look there before building one (None: memory only).
+
+    Parameters
+    ----------
+    store : object or None
+        With ``load(key)`` returning a tuple of arrays or None, and ``save(key, arrays)``.
+    """
+    _STORE[0] = store
 
 
 def _cached(key, build):
+    """The tuple of arrays ``build()`` makes for ``key``: from memory, the store, or built."""
     if key not in _TABLES:
         if len(_TABLES) >= MAX_CACHED_TABLES:
             _TABLES.pop(next(iter(_TABLES)))
-        _TABLES[key] = build()
+        store = _STORE[0]
+        value = store.load(key) if store is not None else None
+        if value is None:
+            value = build()
+            TABLE_COUNTS["built"] += 1
+            if store is not None:
+                store.save(key, value)
+        else:
+            TABLE_COUNTS["loaded"] += 1
+        _TABLES[key] = value
     return _TABLES[key]
 
 
@@ -917,9 +943,11 @@ def tap_records(size: int, preset_id: int, pano_shape, layout_key, major, axis_u
         u = np.empty(texels.size, np.float64)
         v = np.empty(texels.size, np.float64)
         _general_uv(texels, int(size), *geometry, u, v)
-        return records, (texels, u, v)
+        return records, texels, u, v
 
-    return _cached(("taps", int(size), int(preset_id), height, width, layout_key, float(u_shift), int(mode)), build)
+    records, texels, u, v = _cached(("taps", int(size), int(preset_id), height, width, layout_key, float(u_shift),
+                                     int(mode)), build)
+    return records, (texels, u, v)
 
 
 def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset, half):
@@ -936,9 +964,9 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u,
         _box_tables(int(size), int(preset_id), height, width, np.ascontiguousarray(major, np.float64),
                     np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
                     float(scale), float(offset), float(half), omega, boxes)
-        return boxes
+        return (boxes,)
 
-    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, half), build)
+    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, half), build)[0]
 
 
 def box_table_key(size, preset_id, pano_shape, layout_key, half):

@@ -1,0 +1,47 @@
+"""float32 -> float16 on all cores: bit for bit numpy's rounding, padding like fit_channels."""
+
+import numpy as np
+import pytest
+
+from texbake.formats.pixels import FORMATS, encode, fit_channels
+from texbake.kernels.halves import to_float16
+
+
+def numpy_half(values):
+    with np.errstate(over="ignore", invalid="ignore"):
+        return values.astype(np.float16)
+
+
+@pytest.mark.parametrize("base", [0x00000000, 0x33000000, 0x38000000, 0x387FC000, 0x3F800000, 0x477FE000,
+                                  0x47800000, 0x7F800000])
+def test_every_float_around_the_rounding_edges(base):
+    """All float32 bit patterns within 2^17 of each edge of half's range (zero, the smallest
+    subnormal, the smallest normal, 1, the largest finite, overflow, inf/NaN), both signs."""
+    offsets = np.arange(-(1 << 17), 1 << 17, dtype=np.int64)
+    bits = np.clip(base + offsets, 0, 0x7FFFFFFF).astype(np.uint32)
+    for sign in (0, 0x80000000):
+        values = (bits | np.uint32(sign)).view(np.float32)
+        np.testing.assert_array_equal(to_float16(values[:, None]).view(np.uint16),
+                                      numpy_half(values[:, None]).view(np.uint16))
+
+
+def test_random_bit_patterns_match_numpy():
+    bits = np.random.default_rng(4).integers(0, 2**32, (200_000, 3), dtype=np.uint64).astype(np.uint32)
+    values = bits.view(np.float32)
+    np.testing.assert_array_equal(to_float16(values).view(np.uint16), numpy_half(values).view(np.uint16))
+
+
+@pytest.mark.parametrize("have, channels", [(1, 1), (1, 4), (2, 4), (3, 4), (4, 4), (3, 3), (2, 3)])
+def test_padding_matches_fit_channels(have, channels):
+    values = np.random.default_rng(have).normal(0.0, 100.0, (5, 7, have)).astype(np.float32)
+    np.testing.assert_array_equal(to_float16(values, channels).view(np.uint16),
+                                  fit_channels(values, channels, "test", np.float16).view(np.uint16))
+
+
+def test_rgba16f_encode_is_the_reference_conversion():
+    faces = np.random.default_rng(2).lognormal(0.0, 3.0, (6, 9, 9, 3)).astype(np.float32)
+    faces[0, 0, 0] = 7e4  # clamped to 65504 first
+    data, stats = encode(faces, FORMATS["rgba16f"])
+    expected = fit_channels(np.clip(faces, -65504, 65504), 4, "rgba16f", np.float16)
+    assert stats.clamped == int((faces > 65504).sum()) >= 1 and data.dtype == np.float16
+    np.testing.assert_array_equal(data.view(np.uint16), expected.view(np.uint16))

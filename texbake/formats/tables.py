@@ -1,0 +1,167 @@
+"""Precomputed kernel tables (cube tap records, area boxes and plans) kept on disk between runs.
+
+Every CLI call is a new process; without this it rebuilds the tables its first bake of a
+face size needs (0.15-0.3 s at 1024 faces, more than the gather they serve).  The store lives
+beside numba's compiled kernels (``$NUMBA_CACHE_DIR/texbake-tables``; ``TEXBAKE_TABLE_CACHE``
+names another folder, or ``off``).  It is a cache, never a source of truth: a file that is
+missing, truncated, written by another version or for another key is rebuilt, a write that
+fails (full or read-only disk) is dropped, and the folder is trimmed to ``MAX_BYTES``, oldest
+use first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = b"texbake-table 1\n"
+#: The folder's size cap; past it the least recently used tables go.
+MAX_BYTES = 2 << 30
+
+
+class TableStore:
+    """Tables by key, one file each, written atomically.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Where the files live (created on first save).
+    salt : str
+        Mixed into every key: the version and kernel sources the tables come from, so a
+        changed kernel never reads an old table.
+    max_bytes : int
+        Size cap of the folder.
+    """
+
+    def __init__(self, folder, salt: str, max_bytes: int = MAX_BYTES):
+        self.folder = Path(folder)
+        self.salt = salt
+        self.max_bytes = int(max_bytes)
+
+    def _identity(self, key) -> tuple[str, Path]:
+        text = repr((self.salt, key))
+        return text, self.folder / (hashlib.sha256(text.encode()).hexdigest()[:40] + ".tbl")
+
+    def load(self, key) -> tuple | None:
+        """The arrays saved under ``key``, or None when there is no complete, matching file.
+
+        Parameters
+        ----------
+        key : tuple
+            Any value with a deterministic ``repr`` (ints, floats, strings, bytes).
+
+        Returns
+        -------
+        tuple of numpy.ndarray or None
+        """
+        text, path = self._identity(key)
+        try:
+            with open(path, "rb") as handle:
+                if handle.read(len(MAGIC)) != MAGIC:
+                    return None
+                (length,) = struct.unpack("<Q", handle.read(8))
+                header = json.loads(handle.read(length).decode())
+                if header.get("key") != text:
+                    return None
+                arrays = []
+                for dtype, shape in header["arrays"]:
+                    count = int(np.prod(shape, dtype=np.int64))
+                    array = np.fromfile(handle, dtype=np.dtype(dtype), count=count)
+                    if array.size != count:
+                        return None
+                    arrays.append(array.reshape(shape))
+                if handle.read(1):
+                    return None
+            os.utime(path)  # most recently used, for the trimming
+        except (OSError, ValueError, KeyError, TypeError, struct.error):
+            return None
+        return tuple(arrays)
+
+    def save(self, key, arrays) -> bool:
+        """Keep ``arrays`` under ``key``; False (and nothing left behind) if the disk refuses.
+
+        Parameters
+        ----------
+        key : tuple
+            As for :meth:`load`.
+        arrays : sequence of numpy.ndarray
+
+        Returns
+        -------
+        bool
+        """
+        text, path = self._identity(key)
+        arrays = [np.ascontiguousarray(a) for a in arrays]
+        header = json.dumps({"key": text, "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
+        expected = len(MAGIC) + 8 + len(header) + sum(a.nbytes for a in arrays)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as handle:
+                handle.write(MAGIC + struct.pack("<Q", len(header)) + header)
+                for array in arrays:
+                    handle.write(memoryview(array).cast("B"))
+                handle.flush()
+                os.fsync(handle.fileno())
+                written = os.fstat(handle.fileno()).st_size
+            if written != expected:
+                raise OSError(f"wrote {written} of {expected} bytes")
+            os.replace(tmp, path)
+        except OSError:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            return False
+        self._trim()
+        return True
+
+    def _trim(self) -> None:
+        try:
+            files = []
+            for entry in os.scandir(self.folder):
+                if entry.name.endswith(".tbl"):
+                    stat = entry.stat()
+                    files.append((stat.st_mtime, stat.st_size, entry.path))
+        except OSError:
+            return
+        total = sum(size for _, size, _ in files)
+        for _, size, name in sorted(files):
+            if total <= self.max_bytes:
+                break
+            try:
+                os.unlink(name)
+                total -= size
+            except OSError:
+                pass
+
+
+def default_store(sources) -> TableStore | None:
+    """The store for this environment, or None when ``TEXBAKE_TABLE_CACHE=off``.
+
+    Parameters
+    ----------
+    sources : iterable of str or os.PathLike
+        Files whose contents decide the tables (the kernels that build them); any change
+        to them starts over.
+
+    Returns
+    -------
+    TableStore or None
+    """
+    from .. import __version__
+
+    setting = os.environ.get("TEXBAKE_TABLE_CACHE", "")
+    if setting.lower() in ("off", "0", "no", "false"):
+        return None
+    folder = setting or os.path.join(os.environ.get("NUMBA_CACHE_DIR") or os.path.expanduser("~/.cache/texbake"),
+                                     "texbake-tables")
+    digest = hashlib.sha256(__version__.encode())
+    for source in sources:
+        digest.update(Path(source).read_bytes())
+    return TableStore(folder, digest.hexdigest()[:16])

@@ -600,31 +600,44 @@ def bench_normalmap(quick: bool) -> dict:
 
 
 def _normal_process() -> list:
+    """Whole processes from the same 16-bit height PNG (the demo rock tiled) at 2048^2 and
+    4096^2: texbake to PNG and KTX2 against nvcompress -tonormal (when on PATH), interleaved,
+    with each one's peak memory."""
     from texbake.formats.image import write_image
 
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
-        # a realistic height field: the demo rock (16-bit, tileable) repeated to 2048^2
         from texbake.demo import rock
 
-        height = np.tile(np.rint(rock() * 65535).astype(np.uint16), (8, 8))
-        src = folder / "h.png"
-        write_image(src, height[..., None])
         rows = []
-        ours = [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.png")]
-        subprocess.run(ours, check=True, capture_output=True)
-        texbake_seconds = median_time(lambda: subprocess.run(ours, check=True, capture_output=True), 3, 0)
-        rows.append({"case": "texbake normalmap 2048^2 16-bit PNG (tiled demo rock) -> rgba8 PNG (whole process)",
-                     "seconds": texbake_seconds})
+        env = _installed_python(folder)
         nvcompress = shutil.which("nvcompress")
+        for side in (2048, 4096):
+            height = np.tile(np.rint(rock() * 65535).astype(np.uint16), (side // 256, side // 256))
+            src = folder / f"h{side}.png"
+            write_image(src, height[..., None])
+            commands = {
+                f"texbake normalmap {side}^2 16-bit PNG -> rgba8 PNG":
+                    [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.png")],
+                f"texbake normalmap {side}^2 16-bit PNG -> rgba8 KTX2":
+                    [sys.executable, "-m", "texbake.cli", "normalmap", str(src), "-o", str(folder / "n.ktx2")],
+            }
+            if nvcompress:
+                commands[f"nvcompress -tonormal -rgb -nomips -nocuda {side}^2 (DDS)"] = [
+                    nvcompress, "-tonormal", "-rgb", "-nomips", "-nocuda", str(src), str(folder / "n.dds")]
+            medians = interleaved_medians({name: (lambda c=c: subprocess.run(c, check=True, capture_output=True,
+                                                                             env=env))
+                                           for name, c in commands.items()}, 3)
+            peer = next((medians[name] for name in medians if name.startswith("nvcompress")), None)
+            for name, command in commands.items():
+                row = {"case": f"{name} (whole process)", "seconds": medians[name],
+                       "peak_memory_mib": _peak_memory_mib(command)}
+                if peer is not None and name.startswith("texbake"):
+                    row["texbake_speedup"] = peer / medians[name]
+                rows.append(row)
         if nvcompress is None:
             rows.append({"case": "nvcompress -tonormal", "seconds": None,
                          "note": "missing (Debian package libnvtt-bin)"})
-        else:
-            theirs = [nvcompress, "-tonormal", "-rgb", "-nomips", "-nocuda", str(src), str(folder / "n.dds")]
-            seconds = median_time(lambda: subprocess.run(theirs, check=True, capture_output=True), 3, 0)
-            rows.append({"case": "nvcompress -tonormal -rgb -nomips -nocuda (whole process)", "seconds": seconds,
-                         "texbake_speedup": seconds / texbake_seconds})
         return rows
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -1321,6 +1334,7 @@ def write_report(results: dict, folder: Path) -> None:
     if results["normalmap"]["process"]:
         parts += ["", _table(results["normalmap"]["process"], [("case", "case"), ("seconds", "seconds"),
                                                                ("nvcompress / texbake", "texbake_speedup"),
+                                                               ("peak MiB", "peak_memory_mib"),
                                                                ("note", "note")])]
     cluster = results.get("cluster", {"runs": []})
     parts += ["", "## bake on a cluster (whole processes, interleaved medians of 3)", "",
@@ -1489,7 +1503,8 @@ def summary_table(results: dict) -> str:
                          f"p99 {row['p99_deg']:.3g} deg | {row['seconds'] * 1e3:.3g} ms |")
     for row in results["normalmap"]["process"]:
         if row.get("seconds") is not None:
-            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
+            memory = f", peak {row['peak_memory_mib']:.0f} MiB" if "peak_memory_mib" in row else ""
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s{memory} |")
     for row in results.get("blocks", {}).get("formats", []):
         if row["format"] == "bc6h" and row["quality"] == "normal":
             lines.append(f"| {row['format']} (normal), {row['input']} | log RMS {row['log_rms']:.3g} vs rgba16f "

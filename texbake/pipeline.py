@@ -169,8 +169,10 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         pixels, info = read_image(spec.input, role="data", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         height = normalmap.prepare_height(pixels, spec, spec.input)
+        del pixels  # the float64 heights replace the decoded image: the peak is the bake's, not both
         texture, facts = normalmap.bake(spec, height)
         disp, disp_clamped = normalmap.bake_displacement(spec, height) if displacement_output else (None, 0)
+        del height
     with timer.stage("write"):
         stats = write_texture(texture, output, spec.format, overflow="clamp", ktx_metadata=spec.ktx_metadata,
                               zstd_level=spec.zstd, quality=spec.quality)

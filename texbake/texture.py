@@ -62,6 +62,25 @@ def full_chain_length(*sizes: int) -> int:
     return int(max(sizes)).bit_length()
 
 
+#: Values per slab when a large array is scanned (a boolean temporary of 4 MiB, not the array's size).
+SCAN_CHUNK = 1 << 22
+
+
+def all_finite(values: np.ndarray) -> bool:
+    """Whether every value of ``values`` is finite, scanned in slabs.
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+
+    Returns
+    -------
+    bool
+    """
+    flat = np.asarray(values).reshape(-1)
+    return all(np.isfinite(flat[start:start + SCAN_CHUNK]).all() for start in range(0, flat.size, SCAN_CHUNK))
+
+
 @dataclass
 class Texture:
     """A baked texture: kind, float32 mip levels, semantic, colour space, metadata.
@@ -127,7 +146,7 @@ class Texture:
             expected = self.level_shape(index)
             if level.shape != expected:
                 raise BakeError(f"mip level {index} has shape {level.shape}, expected {expected}")
-            if not self.allow_nonfinite and not np.isfinite(level).all():
+            if not self.allow_nonfinite and not all_finite(level):
                 count = int((~np.isfinite(level)).sum())
                 raise BakeError(f"mip level {index} holds {count} NaN/Inf values")
 

@@ -138,7 +138,9 @@ class NormalMapSpec:
 
 
 def prepare_height(pixels: np.ndarray, spec: NormalMapSpec, source: str = "input") -> np.ndarray:
-    """Pick the height channel, check it, apply ``invert``; float64 ``(H, W)``.
+    """Pick the height channel, check it, apply ``invert``: ``(H, W)``, the decoded float32 values
+    themselves for a one-channel file (no copy; every kernel widens them to float64 exactly),
+    float64 where luma or ``invert`` computes new ones.
 
     Raises
     ------
@@ -148,8 +150,10 @@ def prepare_height(pixels: np.ndarray, spec: NormalMapSpec, source: str = "input
     channels = pixels.shape[2]
     if channels >= 3:
         height = pixels[..., :3].astype(np.float64) @ LUMA
-    else:
+    elif spec.invert:
         height = pixels[..., 0].astype(np.float64)
+    else:
+        height = np.ascontiguousarray(pixels[..., 0])
     count, first = first_nonfinite(height)
     if count:
         raise InputError(f"{source}: height map holds {count} NaN/Inf value(s), first at pixel (x={first[0]}, y={first[1]})")
@@ -166,7 +170,7 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     spec : NormalMapSpec
         Validated options.
     height : numpy.ndarray
-        ``(H, W)`` float64 from :func:`prepare_height`.
+        ``(H, W)`` heights from :func:`prepare_height`.
 
     Returns
     -------
@@ -184,21 +188,23 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     check_memory(int(rows * cols * (8 + 12 + 8 * 3 * levels_estimate + 4 * channels * levels_estimate)),
                  parse_memory(spec.max_memory), f"a {cols}x{rows} normal map")
     strength = spec.texel_strength(cols)
-    normals = gradient.height_to_normals(height, spec.kernel, strength, spec.convention, spec.wrap)
-    if spec.mips:
-        levels = mips.normal_mip_chain(normals, keep_length=spec.mip_length_alpha)
-    else:
-        levels = [normals]
     biased = stored_format in ("rgba8", "rgba16", "rg8")
-    stored = []
-    for level in levels:
-        xyz = level[..., :3]
-        value = xyz * np.float32(0.5) + np.float32(0.5) if biased else xyz
-        if channels == 2:
-            stored.append(np.ascontiguousarray(value[..., :2]))
-        else:
-            alpha = level[..., 3:4] if level.shape[-1] == 4 else np.ones(level.shape[:2] + (1,), np.float32)
-            stored.append(np.concatenate([value, alpha], axis=-1))
+    if spec.mips:
+        normals, lowest_z = gradient.stored_normals(height, spec.kernel, strength, spec.convention, spec.wrap)
+        stored = []
+        for level in mips.normal_mip_chain(normals, keep_length=spec.mip_length_alpha):
+            xyz = level[..., :3]
+            value = xyz * np.float32(0.5) + np.float32(0.5) if biased else xyz
+            if channels == 2:
+                stored.append(np.ascontiguousarray(value[..., :2]))
+            else:
+                alpha = level[..., 3:4] if level.shape[-1] == 4 else np.ones(level.shape[:2] + (1,), np.float32)
+                stored.append(np.concatenate([value, alpha], axis=-1))
+    else:
+        # one level: the kernel writes the stored values (bias, alpha, steepest slope) itself
+        level, lowest_z = gradient.stored_normals(height, spec.kernel, strength, spec.convention, spec.wrap,
+                                                  channels, biased)
+        stored = [level]
     metadata = {
         "convention": spec.convention,
         "kernel": spec.kernel,
@@ -210,7 +216,7 @@ def bake(spec: NormalMapSpec, height: np.ndarray):
     if channels == 2:
         metadata["z"] = "sqrt(max(0, 1 - x^2 - y^2))"
     facts = {"strength": strength, "kernel": spec.kernel, "convention": spec.convention,
-             "max_slope_degrees": float(np.degrees(np.arccos(np.clip(float(normals[..., 2].min()), -1.0, 1.0))))}
+             "max_slope_degrees": float(np.degrees(np.arccos(np.clip(lowest_z, -1.0, 1.0))))}
     return Texture("2d", stored, semantic="normal", colorspace="linear", metadata=metadata), facts
 
 

@@ -318,6 +318,16 @@ def verify_decodes(path, tmp, width: int, height: int) -> None:
         raise OutputError(f"{path}: written file does not read back ({error or 'wrong size'}); is the disk full?")
 
 
+def _same_values(back, expected: np.ndarray) -> bool:
+    """Whether the decoded ``back`` holds exactly ``expected``, compared in slabs (no copies)."""
+    back = np.asarray(back)
+    if back.size != expected.size or back.dtype != expected.dtype:
+        return False
+    back, expected = back.reshape(-1), np.ascontiguousarray(expected).reshape(-1)
+    step = 1 << 22
+    return all(np.array_equal(back[k:k + step], expected[k:k + step]) for k in range(0, back.size, step))
+
+
 def _verify_image(path, tmp, expected: np.ndarray) -> None:
     """Decode the written file and compare it with what was meant to be written."""
     inp = _open_input(tmp)
@@ -328,5 +338,5 @@ def _verify_image(path, tmp, expected: np.ndarray) -> None:
         error = oiio_error(inp)
     finally:
         inp.close()
-    if back is None or error or np.asarray(back).reshape(expected.shape).tobytes() != expected.tobytes():
+    if back is None or error or not _same_values(back, expected):
         raise OutputError(f"{path}: written file does not read back ({error or 'pixels differ'}); is the disk full?")

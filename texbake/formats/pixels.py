@@ -120,6 +120,10 @@ class EncodeStats:
         self.negative += other.negative
 
 
+#: Values per slab when unorm/sRGB encoding works through a large array (8 MiB of float64).
+UNORM_CHUNK_VALUES = 1 << 20
+
+
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """Linear [0, 1] -> sRGB-encoded [0, 1] (IEC 61966-2-1 piecewise curve)."""
     x = np.clip(linear, 0.0, 1.0).astype(np.float64)
@@ -233,6 +237,18 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
     """
     stats = EncodeStats()
     if fmt.encoding in ("unorm", "srgb"):
+        values = np.asarray(values)
+        rows = UNORM_CHUNK_VALUES // max(1, int(np.prod(values.shape[1:], dtype=np.int64)))
+        if values.ndim > 1 and values.shape[0] > max(rows, 1):
+            # slabs of leading rows: the float64 working copy stays small, the bytes the same
+            if values.shape[-1] > fmt.channels:
+                fit_channels(values[:1], fmt.channels, fmt.name)  # the error, before any work
+            data = np.empty(values.shape[:-1] + (fmt.channels,), fmt.component_dtype)
+            step = max(rows, 1)
+            for start in range(0, values.shape[0], step):
+                data[start:start + step], part_stats = encode(values[start:start + step], fmt, overflow)
+                stats.add(part_stats)
+            return data, stats
         # float64 so values exactly halfway between codes round the same way everywhere
         x = fit_channels(np.array(values, dtype=np.float64), fmt.channels, fmt.name)
         negative = x < 0.0

@@ -49,21 +49,28 @@ def _index(i, n, wrap):
 # fastmath: the height is validated finite and the kernel has no reductions, so the
 # result does not depend on the thread count; it lets LLVM vectorise the row loop.
 @numba.njit(parallel=True, cache=True, fastmath=True)
-def _normals(height, smooth, gain, strength, green_sign, wrap, out):
+def _normals(height, smooth, gain, strength, green_sign, wrap, bias, out, lowest_z):
     rows, cols = height.shape
+    channels = out.shape[2]
     s0, s1, s2 = smooth[0], smooth[1], smooth[2]
     for r in numba.prange(rows):
+        lowest = np.float32(1.0)
         up = _index(r - 1, rows, wrap)
         down = _index(r + 1, rows, wrap)
         for c in range(cols):
             left = _index(c - 1, cols, wrap)
             right = _index(c + 1, cols, wrap)
-            gx = (s0 * (height[up, right] - height[up, left])
-                  + s1 * (height[r, right] - height[r, left])
-                  + s2 * (height[down, right] - height[down, left]))
-            grow = (s0 * (height[down, left] - height[up, left])
-                    + s1 * (height[down, c] - height[up, c])
-                    + s2 * (height[down, right] - height[up, right]))
+            # float64 differences whatever the stored type: float32 heights widen exactly
+            up_left, up_mid, up_right = np.float64(height[up, left]), np.float64(height[up, c]), \
+                np.float64(height[up, right])
+            down_left, down_mid, down_right = np.float64(height[down, left]), np.float64(height[down, c]), \
+                np.float64(height[down, right])
+            gx = (s0 * (up_right - up_left)
+                  + s1 * (np.float64(height[r, right]) - np.float64(height[r, left]))
+                  + s2 * (down_right - down_left))
+            grow = (s0 * (down_left - up_left)
+                    + s1 * (down_mid - up_mid)
+                    + s2 * (down_right - up_right))
             nx = -strength * (gx / gain)
             ny = green_sign * strength * (grow / gain)
             nz = 1.0
@@ -75,9 +82,23 @@ def _normals(height, smooth, gain, strength, green_sign, wrap, out):
                 ny /= m
                 nz /= m
             inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
-            out[r, c, 0] = nx * inv
-            out[r, c, 1] = ny * inv
-            out[r, c, 2] = nz * inv
+            x = np.float32(nx * inv)
+            y = np.float32(ny * inv)
+            z = np.float32(nz * inv)
+            lowest = min(lowest, z) if c else z
+            if bias:
+                # float32, like the numpy expression it replaces (x 0.5 is exact, so a fused
+                # multiply-add rounds the same)
+                x = x * np.float32(0.5) + np.float32(0.5)
+                y = y * np.float32(0.5) + np.float32(0.5)
+                z = z * np.float32(0.5) + np.float32(0.5)
+            out[r, c, 0] = x
+            out[r, c, 1] = y
+            if channels > 2:
+                out[r, c, 2] = z
+            if channels > 3:
+                out[r, c, 3] = np.float32(1.0)
+        lowest_z[r] = lowest
 
 
 def height_to_normals(height: np.ndarray, kernel: str = "sobel", strength: float = 1.0,
@@ -87,7 +108,7 @@ def height_to_normals(height: np.ndarray, kernel: str = "sobel", strength: float
     Parameters
     ----------
     height : numpy.ndarray
-        ``(H, W)`` heights (float64 for full precision), row 0 at the top.
+        ``(H, W)`` heights (float32 or float64, both read in float64), row 0 at the top.
     kernel : {'central', 'sobel', 'scharr', 'prewitt'}
         Gradient kernel, unit ramp gain.
     strength : float
@@ -104,10 +125,42 @@ def height_to_normals(height: np.ndarray, kernel: str = "sobel", strength: float
     """
     from ..conventions import NORMAL_CONVENTIONS
 
-    h = np.ascontiguousarray(height, dtype=np.float64)
-    out = np.empty(h.shape + (3,), dtype=np.float32)
-    _normals(h, KERNELS[kernel], ramp_gain(kernel), float(strength), NORMAL_CONVENTIONS[convention], bool(wrap), out)
-    return out
+    normals, _ = stored_normals(height, kernel, strength, convention, wrap)
+    return normals
+
+
+def stored_normals(height: np.ndarray, kernel: str = "sobel", strength: float = 1.0, convention: str = "opengl",
+                   wrap: bool = True, channels: int = 3, biased: bool = False):
+    """Normals as a normal map stores them, in one pass: biased to ``n / 2 + 1/2`` or not,
+    x and y only, or x, y, z and an alpha of 1.
+
+    Parameters
+    ----------
+    height, kernel, strength, convention, wrap
+        As for :func:`height_to_normals`.
+    channels : {2, 3, 4}
+        x, y (two), x, y, z (three), x, y, z, 1 (four).
+    biased : bool
+        Store ``n * 0.5 + 0.5`` (rounded in float32) instead of ``n``.
+
+    Returns
+    -------
+    values : numpy.ndarray
+        ``(H, W, channels)`` float32.
+    lowest_z : float
+        The smallest z of the unit normals (its arccos is the steepest slope).
+    """
+    from ..conventions import NORMAL_CONVENTIONS
+
+    if channels not in (2, 3, 4):
+        raise ValueError(f"stored_normals: channels must be 2, 3 or 4, got {channels}")
+    # float32 heights stay float32 (the kernel widens each one exactly); the rest float64
+    h = np.ascontiguousarray(height, dtype=np.float32 if np.asarray(height).dtype == np.float32 else np.float64)
+    out = np.empty(h.shape + (channels,), dtype=np.float32)
+    lowest = np.empty(h.shape[0], np.float32)
+    _normals(h, KERNELS[kernel], ramp_gain(kernel), float(strength), NORMAL_CONVENTIONS[convention], bool(wrap),
+             bool(biased), out, lowest)
+    return out, float(lowest.min()) if lowest.size else 1.0
 
 
 def displacement(height: np.ndarray, midlevel: float, scale: float) -> np.ndarray:

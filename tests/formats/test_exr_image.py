@@ -137,3 +137,38 @@ def test_reads_tiff_16bit_hdr_and_jpeg(tmp_path):
     _write_with_oiio(tmp_path / "c.jpg", grey, "uint8")
     pixels, _ = image.read_image(tmp_path / "c.jpg", role="color")
     np.testing.assert_allclose(pixels, ((188 / 255 + 0.055) / 1.055) ** 2.4, atol=0.01)  # sRGB-decoded
+
+
+def png_row_filters(path):
+    """The filter type byte of every row (PNG spec 9.2), from the decompressed IDAT stream."""
+    import struct
+    import zlib
+
+    data = path.read_bytes()
+    offset, idat, width, height, bytes_per_pixel = 8, b"", 0, 0, 0
+    while offset < len(data):
+        length, kind = struct.unpack(">I4s", data[offset:offset + 8])
+        body = data[offset + 8:offset + 8 + length]
+        if kind == b"IHDR":
+            width, height, depth, colour = struct.unpack(">IIBB", body[:10])
+            bytes_per_pixel = {6: 4, 2: 3, 4: 2, 0: 1}[colour] * depth // 8
+        elif kind == b"IDAT":
+            idat += body
+        offset += 12 + length
+    raw = zlib.decompress(idat)
+    stride = 1 + width * bytes_per_pixel
+    assert len(raw) == stride * height
+    return {raw[row * stride] for row in range(height)}
+
+
+def test_normal_map_pngs_use_the_paeth_filter(tmp_path):
+    from texbake.formats import write_texture
+    from texbake.texture import Texture
+
+    rng = np.random.default_rng(8)
+    normals = Texture("2d", [rng.random((64, 48, 4)).astype(np.float32)], semantic="normal")
+    write_texture(normals, tmp_path / "n.png", "rgba8")
+    assert png_row_filters(tmp_path / "n.png") == {4}
+    colour = Texture("2d", [rng.random((64, 48, 4)).astype(np.float32)], semantic="color")
+    write_texture(colour, tmp_path / "c.png", "rgba8")
+    assert png_row_filters(tmp_path / "c.png") != {4}  # others keep libpng's adaptive choice

@@ -111,7 +111,7 @@ def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", z
             where = ".ktx2 or .png" if texture.kind == "2d" else ".ktx2"
             raise ConfigError(f"{path}: EXR stores half or float; format {fmt.name} needs {where}")
         return write_exr(texture, path, pixel_type="half" if fmt.type_size == 2 else "float", overflow=overflow)
-    from .image import write_image
+    from .image import PNG_FILTER_PAETH, write_image
 
     if texture.kind != "2d":
         raise ConfigError(f"{path}: PNG/TIFF hold 2d textures only; use .ktx2 or .exr for {texture.kind}")
@@ -121,7 +121,8 @@ def write_texture(texture, path, format_name: str, *, overflow: str = "clamp", z
     if data.ndim == 2:
         data = data[..., None]
     metadata = dict(texture.metadata, semantic=texture.semantic, format=fmt.name)
-    write_image(path, np.ascontiguousarray(data), metadata)
+    write_image(path, np.ascontiguousarray(data), metadata,
+                png_filter=PNG_FILTER_PAETH if texture.semantic == "normal" else None)
     return stats
 
 

@@ -135,7 +135,7 @@ def warmup():
     from .kernels import ASSET_KERNELS, cold_modules
     from .warmup import warm_up
 
-    cold = cold_modules(sorted({m for modules in ASSET_KERNELS.values() for m in modules} | {"ggx"}))
+    cold = cold_modules(sorted({m for modules in ASSET_KERNELS.values() for m in modules} | {"ggx", "halves"}))
     click.echo(f"texbake: warmup: compiling {', '.join(cold)} (a one-time cost; cached in "
                f"{os.environ.get('NUMBA_CACHE_DIR')})" if cold else "texbake: warmup: every kernel module is cached; "
                "checking each specialisation", err=True)

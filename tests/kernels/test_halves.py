@@ -1,4 +1,4 @@
-"""float32 -> float16 on all cores: bit for bit numpy's rounding, padding like fit_channels."""
+"""float32 -> float16, compiled: bit for bit numpy's rounding, padding like fit_channels."""
 
 import numpy as np
 import pytest

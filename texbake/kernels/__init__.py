@@ -14,7 +14,8 @@ os.environ.setdefault(
 
 
 #: Rough first-run compile time per kernel module on a 2-core machine (seconds).
-COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3, "bc6h": 11}
+COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3, "bc6h": 11,
+                   "halves": 1}
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
@@ -27,6 +28,8 @@ def asset_kernels(asset_type: str, spec=None) -> tuple:
         modules = modules + ("ggx",)
     if spec is not None and getattr(spec, "format", "") == "bc6h":
         modules = modules + ("bc6h",)
+    if spec is not None and any(str(getattr(spec, key, "")).endswith("16f") for key in ("format", "disp_format")):
+        modules = modules + ("halves",)
     return modules
 
 

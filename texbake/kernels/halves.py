@@ -1,8 +1,9 @@
-"""float32 -> IEEE half conversion on all cores.
+"""float32 -> IEEE half conversion, compiled.
 
-numpy converts to float16 one value at a time in software (about 6 ns a value here: a fifth
-of a 1024 cube's whole process); this is the same rounding (to nearest, ties to even, with
-numpy's NaN and subnormal handling, so the bits are identical) in parallel integer code.
+numpy converts to float16 through a generic per-value routine (about 6 ns a value here, a
+sixth of a 1024 cube's whole process); this is the same rounding (to nearest, ties to even,
+with numpy's NaN and subnormal handling, so the bits are identical) in straight integer code,
+about 3x faster.
 """
 
 from __future__ import annotations
@@ -40,11 +41,13 @@ def _half_bits(f):
     return sign + np.uint16((significand >> np.uint32(13)) + half_exponent)
 
 
-@numba.njit(parallel=True, cache=True)
+# one thread: the conversion is as fast as the fresh output's pages can be touched, and a
+# parallel loop would cost another half second of first-run compilation
+@numba.njit(cache=True)
 def _to_half_bits(bits, alpha, out):
     have = bits.shape[1]
     channels = out.shape[1]
-    for k in numba.prange(bits.shape[0]):
+    for k in range(bits.shape[0]):
         for c in range(have):
             out[k, c] = _half_bits(bits[k, c])
         for c in range(have, channels):

@@ -159,3 +159,15 @@ def test_second_process_loads_the_tables(tmp_path):
     assert reports[1] == {"built": 0, "loaded": reports[0]["built"]}
     assert payloads[0] == payloads[1]
     assert len(list(Path(tmp_path / "tables").glob("*.tbl"))) == reports[0]["built"]
+
+
+def test_concurrent_saves_of_one_key(tmp_path):
+    """Eight threads saving the same tables at once: one whole file, nothing else left."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    store = TableStore(tmp_path, "salt")
+    big = (np.arange(1 << 20, dtype=np.uint64),)
+    with ThreadPoolExecutor(8) as pool:
+        assert all(pool.map(lambda _: store.save(KEY, big), range(8)))
+    assert np.array_equal(store.load(KEY)[0], big[0])
+    assert len(list(tmp_path.iterdir())) == 1

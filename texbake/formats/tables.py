@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import struct
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -99,10 +100,13 @@ class TableStore:
         arrays = [np.ascontiguousarray(a) for a in arrays]
         header = json.dumps({"key": text, "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
         expected = len(MAGIC) + 8 + len(header) + sum(a.nbytes for a in arrays)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp = None
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as handle:
+            # a unique temporary, so threads and processes saving one key never share a file
+            descriptor, name = tempfile.mkstemp(dir=self.folder, prefix=f".{path.name}.", suffix=".tmp")
+            tmp = Path(name)
+            with os.fdopen(descriptor, "wb") as handle:
                 handle.write(MAGIC + struct.pack("<Q", len(header)) + header)
                 for array in arrays:
                     handle.write(memoryview(array).cast("B"))
@@ -114,7 +118,8 @@ class TableStore:
             os.replace(tmp, path)
         except OSError:
             try:
-                tmp.unlink()
+                if tmp is not None:
+                    tmp.unlink()
             except OSError:
                 pass
             return False

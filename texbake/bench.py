@@ -1481,7 +1481,10 @@ def summary_table(results: dict) -> str:
             lines.append(f"| {where}: {row['case']} | | {value} |")
     for row in results["cube"]["speed"]:
         if row["case"].startswith("CLI: texbake cube") or "peer_over_texbake" in row:
-            extra = f" (texbake {row['peer_over_texbake']:.3g}x faster)" if "peer_over_texbake" in row else ""
+            extra = ""
+            if "peer_over_texbake" in row:
+                ratio = row["peer_over_texbake"]
+                extra = f" (texbake {ratio:.3g}x faster)" if ratio >= 1 else f" (texbake {1 / ratio:.3g}x slower)"
             lines.append(f"| cube 4096x2048 EXR -> 1024, whole process: {row['case'][5:]} | | "
                          f"{row['seconds']:.3g} s{extra} |")
     for row in results.get("ibl", {}).get("estimators", []):

@@ -401,45 +401,33 @@ def _cli_cube_against_py360(pano) -> list:
         for k, src in enumerate(sources):
             _write_half_exr(src, np.roll(pano, k * 512, axis=1))
         texbake = [sys.executable, "-m", "texbake.cli", "cube", "--size", "1024", "--filter", "bilinear", "--no-mips"]
-        env = dict(_installed_python(folder), TEXBAKE_TABLE_CACHE=str(folder / "tables"))
+        plain = _installed_python(folder)
+        env = dict(plain, TEXBAKE_TABLE_CACHE=str(folder / "tables"))
+        one = texbake + [str(sources[0]), "-o", str(folder / "one.ktx2")]
+        (folder / "out").mkdir()
+        # each case: the processes it runs, one after the other
         cases = {
-            "texbake cube -> 1024 bilinear --no-mips (tables from the store)":
-                (texbake + [str(sources[0]), "-o", str(folder / "one.ktx2")], env),
-            "texbake cube, same, tables built (TEXBAKE_TABLE_CACHE=off)":
-                (texbake + [str(sources[0]), "-o", str(folder / "one.ktx2")], dict(env, TEXBAKE_TABLE_CACHE="off")),
+            "texbake cube -> 1024 bilinear --no-mips (tables from the store)": [(one, env)],
+            "texbake cube, same, tables built (TEXBAKE_TABLE_CACHE=off)": [(one, dict(env, TEXBAKE_TABLE_CACHE="off"))],
             "texbake cube a.exr b.exr c.exr -o out/ (three panoramas, one process)":
-                (texbake + [*map(str, sources), "-o", str(folder / "out")], env),
+                [(texbake + [*map(str, sources), "-o", str(folder / "out")], env)],
         }
         py360, missing = _peer("py360convert")
-        opencv = py360 is not None and _py360_opencv(py360) is not None
         if py360 is not None:
-            peer = "py360convert e2c bilinear" + (" with OpenCV" if opencv else " (no OpenCV)")
-            cases[f"{peer}: a script reading the EXR with OpenImageIO, writing float16 .npy"] = (
-                [sys.executable, "-c", _PY360_SCRIPT, str(sources[0]), str(folder / "peer.npy")],
-                _installed_python(folder))
-            cases[f"{peer}: three script processes"] = "three"
-        (folder / "out").mkdir()
-
-        def run(case):
-            command, environment = cases[case]
-            subprocess.run(command, check=True, capture_output=True, env=environment)
-
-        functions = {}
-        for case, value in cases.items():
-            if value == "three":
-                functions[case] = lambda: [subprocess.run([sys.executable, "-c", _PY360_SCRIPT, str(src),
-                                                           str(folder / f"peer{k}.npy")], check=True,
-                                                          capture_output=True, env=_installed_python(folder))
-                                           for k, src in enumerate(sources)]
-            else:
-                functions[case] = lambda case=case: run(case)
+            peer = "py360convert e2c bilinear" + (" with OpenCV" if _py360_opencv(py360) is not None else " (no OpenCV)")
+            scripts = [([sys.executable, "-c", _PY360_SCRIPT, str(src), str(folder / f"peer{k}.npy")], plain)
+                       for k, src in enumerate(sources)]
+            cases[f"{peer}: a script reading the EXR with OpenImageIO, writing float16 .npy"] = scripts[:1]
+            cases[f"{peer}: three script processes"] = scripts
+        functions = {name: (lambda runs=runs: [subprocess.run(c, check=True, capture_output=True, env=e)
+                                               for c, e in runs])
+                     for name, runs in cases.items()}
         medians = interleaved_medians(functions, 5)
         names = list(medians)
         rows = [{"case": f"CLI: {name}", "seconds": medians[name]} for name in names]
         if py360 is not None:
-            one, three = medians[names[0]], medians[names[2]]
-            rows[3]["peer_over_texbake"] = medians[names[3]] / one
-            rows[4]["peer_over_texbake"] = medians[names[4]] / three
+            rows[3]["peer_over_texbake"] = medians[names[3]] / medians[names[0]]
+            rows[4]["peer_over_texbake"] = medians[names[4]] / medians[names[2]]
         else:
             rows.append({"case": "CLI: py360convert script", "seconds": None, "note": missing})
         return rows

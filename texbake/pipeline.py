@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -27,21 +28,21 @@ def _clamp_text(stats) -> str:
     return text + f" and {stats.negative} negative" if stats.negative else text
 
 
-_TABLE_STORE_SET = [False]
+@functools.cache
+def _install_table_store() -> None:
+    """Point the cube kernels at the on-disk table store, once per process."""
+    from . import conventions
+    from .formats.tables import default_store
+    from .kernels import resample, sphere
+
+    resample.set_table_store(default_store([resample.__file__, sphere.__file__, conventions.__file__]))
 
 
 def _use_table_store() -> dict:
-    """Point the cube kernels at the on-disk table store (once per process); return the
-    table counts so far, for ``_table_use_since``."""
+    """Install the table store; return the table counts so far, for ``_table_use_since``."""
     from .kernels import resample
 
-    if not _TABLE_STORE_SET[0]:
-        from . import conventions
-        from .formats.tables import default_store
-        from .kernels import sphere
-
-        resample.set_table_store(default_store([resample.__file__, sphere.__file__, conventions.__file__]))
-        _TABLE_STORE_SET[0] = True
+    _install_table_store()
     return dict(resample.TABLE_COUNTS)
 
 
@@ -169,7 +170,7 @@ def run_normalmap(spec, output, timer, displacement_output=None) -> dict:
         pixels, info = read_image(spec.input, role="data", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):
         height = normalmap.prepare_height(pixels, spec, spec.input)
-        del pixels  # the float64 heights replace the decoded image: the peak is the bake's, not both
+        del pixels  # where the heights are a new array (luma, invert), the decoded image goes now
         texture, facts = normalmap.bake(spec, height)
         disp, disp_clamped = normalmap.bake_displacement(spec, height) if displacement_output else (None, 0)
         del height

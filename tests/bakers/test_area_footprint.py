@@ -72,7 +72,7 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     rng = np.random.default_rng(face)
     height, width = 128, 256
     pano = rng.random((height, width, 3)).astype(np.float32) * np.float32(10.0)
-    row_weight = resample.row_solid_angles(height)
+    row_weight = sphere.latlong_row_bands(height)
     half = 1.0 / 48  # a texel of about 1.7 rows
     centre, corners = parallelogram(face, a, b, half, height, width)
     acc = np.empty(3)
@@ -91,14 +91,14 @@ def test_footprint_mean_declines_near_a_pole():
     # +Y face centre region: a few rows from the pole
     d = conventions.FACE_MAJOR[2] + 0.05 * conventions.FACE_U[2]
     u, v = conventions.openexr_dir_to_uv(*d)
-    ok = resample._footprint_mean(pano, resample.row_solid_angles(height), conventions.FACE_MAJOR.astype(np.float64),
+    ok = resample._footprint_mean(pano, sphere.latlong_row_bands(height), conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64), 2,
                                   0.05, 0.0, 1.0 / 48, -1.0, u * width, v * height, acc)
     assert not ok and acc[0] == 0.0
 
 
 def band_sums(pano, height_factor):
-    weights = resample.row_solid_angles(pano.shape[0])
+    weights = sphere.latlong_row_bands(pano.shape[0])
     weighted = pano.astype(np.float64) * weights[:, None, None]
     return weighted.reshape(pano.shape[0] // height_factor, height_factor, *pano.shape[1:]).sum(axis=(1, 2))
 

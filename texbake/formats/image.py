@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, InputError, OutputError
+from ..texture import SCAN_CHUNK
 from .atomic import atomic_path
 from .pixels import srgb_decode
 
@@ -333,8 +334,8 @@ def _same_values(back, expected: np.ndarray) -> bool:
     if back.size != expected.size or back.dtype != expected.dtype:
         return False
     back, expected = back.reshape(-1), np.ascontiguousarray(expected).reshape(-1)
-    step = 1 << 22
-    return all(np.array_equal(back[k:k + step], expected[k:k + step]) for k in range(0, back.size, step))
+    return all(np.array_equal(back[k:k + SCAN_CHUNK], expected[k:k + SCAN_CHUNK])
+               for k in range(0, back.size, SCAN_CHUNK))
 
 
 def _verify_image(path, tmp, expected: np.ndarray) -> None:

@@ -238,13 +238,12 @@ def encode(values: np.ndarray, fmt: PixelFormat, overflow: str = "clamp"):
     stats = EncodeStats()
     if fmt.encoding in ("unorm", "srgb"):
         values = np.asarray(values)
-        rows = UNORM_CHUNK_VALUES // max(1, int(np.prod(values.shape[1:], dtype=np.int64)))
-        if values.ndim > 1 and values.shape[0] > max(rows, 1):
+        step = max(1, UNORM_CHUNK_VALUES // max(1, int(np.prod(values.shape[1:], dtype=np.int64))))
+        if values.ndim > 1 and values.shape[0] > step:
             # slabs of leading rows: the float64 working copy stays small, the bytes the same
             if values.shape[-1] > fmt.channels:
                 fit_channels(values[:1], fmt.channels, fmt.name)  # the error, before any work
             data = np.empty(values.shape[:-1] + (fmt.channels,), fmt.component_dtype)
-            step = max(rows, 1)
             for start in range(0, values.shape[0], step):
                 data[start:start + step], part_stats = encode(values[start:start + step], fmt, overflow)
                 stats.add(part_stats)

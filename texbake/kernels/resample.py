@@ -70,7 +70,7 @@ import math
 import numba
 import numpy as np
 
-from .sphere import latlong_uv, rectangle_solid_angle
+from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
@@ -808,6 +808,7 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 flat = not split and half <= FOOTPRINT_MAX_HALF
                 if not (flat and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
                                                  x_centre, 0.5 * (y0 + y1), acc)):
+                    # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
                     k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
                     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
                                  1e-6, acc, scratch)
@@ -1018,12 +1019,6 @@ def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
     return shift - math.floor(shift)
 
 
-def row_solid_angles(height: int) -> np.ndarray:
-    """Solid angle, over 2 pi, of each of a panorama's ``height`` rows (float64)."""
-    theta = np.linspace(0.0, np.pi, height + 1)
-    return np.cos(theta[:-1]) - np.cos(theta[1:])
-
-
 def reduction_factor(height: int, width: int, size: int) -> int:
     """The power of two the area filter shrinks a panorama by before it meets ``size`` faces.
 
@@ -1045,7 +1040,7 @@ def reduced_panorama(pano: np.ndarray, factor: int) -> np.ndarray:
         return pano
     height, width, channels = pano.shape
     out = np.empty((height // factor, width // factor, channels), np.float32)
-    _reduce(pano, factor, row_solid_angles(height), out)
+    _reduce(pano, factor, latlong_row_bands(height), out)
     return out
 
 
@@ -1117,7 +1112,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     pano32 = reduced_panorama(pano32, factor)
     height, width, channels = pano32.shape
     boxes = box_tables(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale, offset, half)
-    row_weight = row_solid_angles(height)
+    row_weight = latlong_row_bands(height)
     block_shape = (-(-height // BLOCK), -(-width // BLOCK))
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)

@@ -72,11 +72,17 @@ def texel_solid_angles(size: int) -> np.ndarray:
     return out
 
 
+def latlong_row_bands(height: int) -> np.ndarray:
+    """``cos theta0 - cos theta1`` of each row of a lat-long image: its solid angle over 2 pi,
+    ``(H,)`` float64 (row j spans polar angles ``[pi j / H, pi (j+1) / H]``)."""
+    theta = np.linspace(0.0, np.pi, height + 1)
+    return np.cos(theta[:-1]) - np.cos(theta[1:])
+
+
 def latlong_pixel_solid_angles(height: int, width: int) -> np.ndarray:
     """Solid angle of each row's pixels of a lat-long image, ``(H,)`` float64.
 
     Row j spans polar angles ``[pi j / H, pi (j+1) / H]``; each of its W pixels
     covers ``2 pi / W * (cos theta0 - cos theta1)``.
     """
-    theta = np.linspace(0.0, np.pi, height + 1)
-    return (2.0 * np.pi / width) * (np.cos(theta[:-1]) - np.cos(theta[1:]))
+    return (2.0 * np.pi / width) * latlong_row_bands(height)

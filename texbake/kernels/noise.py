@@ -16,7 +16,9 @@ of 1e9 or 2^62 give exactly the same statistics and periodicity.
 
 Hash: corner (a, b, c) in [0, P) of octave o gets
 ``fmix64(seed_o ^ a K1 ^ b K2 ^ c K3)`` (MurmurHash3's finaliser, uint64); the top
-four bits pick one of 16 gradients (the 12 cube edges plus four repeats).
+four bits pick one of 16 gradients (the 12 cube edges plus four repeats).  The simplex
+grid kernel hashes each corner of the tile once into a per-octave table where that is
+cheaper than hashing every voxel's four corners; the bytes are the same either way.
 
 Fractals: octave o has frequency ``L^o`` (integer lacunarity, so its period
 ``P L^o`` tiles), amplitude ``gain^o`` and, for o >= 1, a sub-cell offset hashed
@@ -43,6 +45,8 @@ PERLIN_BOUND = 1.03635
 SIMPLEX_ENVELOPE_MAX = 0.0319901538594
 SIMPLEX_SCALE = 1.0 / SIMPLEX_ENVELOPE_MAX
 SIMPLEX_BOUND = 1.0
+#: Largest per-octave simplex gradient table (int8 entries): periods up to about 128.
+SIMPLEX_TABLE_ENTRIES = 1 << 24
 FRACTALS = {"none": 0, "fbm": 1, "turbulence": 2, "ridged": 3}
 
 _GRADIENTS = np.array(
@@ -230,6 +234,19 @@ def _wrap(value, period):
 
 
 @numba.njit(cache=True, inline="always")
+def _corner_hash(iu, iv, iw, px, py, pz, seed):
+    """Gradient index of uvw corner (iu, iv, iw): wrapped into the tile, then hashed."""
+    cx = 0.5 * (-iu + iv + iw)
+    cy = 0.5 * (iu - iv + iw)
+    cz = 0.5 * (iu + iv - iw)
+    # Corners are half-integers within a cell or two of [0, P), so shifting by whole
+    # periods gives the same value as cx - P floor(cx / P) without a division; wy + wz is
+    # then a whole number, exactly
+    wx, wy, wz = _wrap(cx, px), _wrap(cy, py), _wrap(cz, pz)
+    return _gradient_index(seed, np.int64(wy + wz), np.int64(wx + wz), np.int64(wx + wy))
+
+
+@numba.njit(cache=True, inline="always")
 def _simplex_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     u = y + z
     v = x + z
@@ -259,43 +276,137 @@ def _simplex_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
         else:
             iu, iv, iw = i0u + 1.0, i0v + 1.0, i0w + 1.0
         # corner in x-space (M^-1 uvw), offset, falloff
-        vx = 0.5 * (-iu + iv + iw)
-        vy = 0.5 * (iu - iv + iw)
-        vz = 0.5 * (iu + iv - iw)
-        dx = x - vx
-        dy = y - vy
-        dz = z - vz
+        dx = x - 0.5 * (-iu + iv + iw)
+        dy = y - 0.5 * (iu - iv + iw)
+        dz = z - 0.5 * (iu + iv - iw)
         weight = 0.5 - (dx * dx + dy * dy + dz * dz)
         if weight <= 0.0:
             continue
-        # wrap the corner into the tile and map back to integer uvw for hashing.  Corners
-        # are half-integers within a cell or two of [0, P), so shifting by whole periods
-        # gives the same value as vx - P floor(vx / P) without a division; wy + wz is then
-        # a whole number, exactly
-        wx, wy, wz = _wrap(vx, px), _wrap(vy, py), _wrap(vz, pz)
-        hu = np.int64(wy + wz)
-        hv = np.int64(wx + wz)
-        hw = np.int64(wx + wy)
-        g = _gradient_index(seed, hu, hv, hw)
+        g = _corner_hash(iu, iv, iw, px, py, pz, seed)
         w3 = weight * weight * weight
         total += w3 * (gx_t[g] * dx + gy_t[g] * dy + gz_t[g] * dz)
     return total
 
 
+@numba.njit(cache=True)
+def _simplex_cell(xc, yc, zc, i0u, fu):
+    """The voxel's uvw cube and the offsets of its Kuhn simplex's two middle corners."""
+    v = xc + zc
+    w = xc + yc
+    i0v = np.floor(v)
+    i0w = np.floor(w)
+    fv = v - i0v
+    fw = w - i0w
+    # Kuhn simplex of the unit uvw cube: step along axes in decreasing fraction order
+    # (ties: u before v before w).  Each axis's rank among the three fractions picks the
+    # corners without branching.  Whole numbers in float64 throughout, so the loops
+    # vectorise (AVX2 packs no float64 -> int64 conversion).
+    rank_u = np.float64(fu >= fv) + np.float64(fu >= fw)
+    rank_v = np.float64(fv > fu) + np.float64(fv >= fw)
+    rank_w = np.float64(fw > fu) + np.float64(fw > fv)
+    return (i0v, i0w, np.float64(rank_u >= 2.0), np.float64(rank_v >= 2.0), np.float64(rank_w >= 2.0),
+            np.float64(rank_u >= 1.0), np.float64(rank_v >= 1.0), np.float64(rank_w >= 1.0))
+
+
+@numba.njit(cache=True)
+def _corner_gradient(iu, iv, iw, px, py, pz, seed, gx_t, gy_t, gz_t):
+    """A uvw corner's gradient, packed as three 2-bit fields (component + 1)."""
+    g = _corner_hash(iu, iv, iw, px, py, pz, seed)
+    return (np.int8(gx_t[g]) + 1) | ((np.int8(gy_t[g]) + 1) << 2) | ((np.int8(gz_t[g]) + 1) << 4)
+
+
+@numba.njit(cache=True)
+def _simplex_gradient_table(px, py, pz, seed, gx_t, gy_t, gz_t, table):
+    # Positions are reduced into [0, P) before the kernel, so every uvw corner a voxel
+    # can use has 0 <= u <= Py + Pz, 0 <= v <= Px + Pz, 0 <= w <= Px + Py.
+    for iu in range(table.shape[0]):
+        for iv in range(table.shape[1]):
+            for iw in range(table.shape[2]):
+                table[iu, iv, iw] = _corner_gradient(np.float64(iu), np.float64(iv), np.float64(iw), px, py, pz,
+                                                     seed, gx_t, gy_t, gz_t)
+
+
+@numba.njit(cache=True)
+def _simplex_lookups(x_row, yc, zc, i0u, fu, table, stride_u, stride_v, period, seed, gx_t, gy_t, gz_t, packed):
+    width = x_row.shape[0]
+    if table.shape[0] == 0:
+        # octaves too fine for a table: hash each corner
+        px, py, pz = np.float64(period[0]), np.float64(period[1]), np.float64(period[2])
+        for x in range(width):
+            i0v, i0w, a1, b1, c1, a2, b2, c2 = _simplex_cell(x_row[x], yc, zc, i0u, fu)
+            packed[0, x] = _corner_gradient(i0u, i0v, i0w, px, py, pz, seed, gx_t, gy_t, gz_t)
+            packed[1, x] = _corner_gradient(i0u + a1, i0v + b1, i0w + c1, px, py, pz, seed, gx_t, gy_t, gz_t)
+            packed[2, x] = _corner_gradient(i0u + a2, i0v + b2, i0w + c2, px, py, pz, seed, gx_t, gy_t, gz_t)
+            packed[3, x] = _corner_gradient(i0u + 1.0, i0v + 1.0, i0w + 1.0, px, py, pz, seed, gx_t, gy_t, gz_t)
+        return
+    # Pass 1 (vectorised) writes each corner's table index; pass 2 is the scalar gather
+    # (LLVM emits no gathers for this CPU family).
+    for x in range(width):
+        i0v, i0w, a1, b1, c1, a2, b2, c2 = _simplex_cell(x_row[x], yc, zc, i0u, fu)
+        base = (i0u * stride_u + i0v) * stride_v + i0w
+        packed[0, x] = base
+        packed[1, x] = base + (a1 * stride_u + b1) * stride_v + c1
+        packed[2, x] = base + (a2 * stride_u + b2) * stride_v + c2
+        packed[3, x] = base + (stride_u + 1.0) * stride_v + 1.0
+    for k in range(4):
+        for x in range(width):
+            packed[k, x] = table[np.int64(packed[k, x])]
+
+
+@numba.njit(cache=True)
+def _corner_term(x, y, z, iu, iv, iw, packed):
+    # the table holds each gradient as three 2-bit fields (component + 1)
+    g = np.int32(packed)
+    gx = np.float64((g & 3) - 1)
+    gy = np.float64(((g >> 2) & 3) - 1)
+    gz = np.float64(((g >> 4) & 3) - 1)
+    dx = x - 0.5 * (-iu + iv + iw)
+    dy = y - 0.5 * (iu - iv + iw)
+    dz = z - 0.5 * (iu + iv - iw)
+    # a corner beyond the falloff radius adds an exact zero (the sum never holds -0.0)
+    weight = max(0.5 - (dx * dx + dy * dy + dz * dz), 0.0)
+    return weight * weight * weight * (gx * dx + gy * dy + gz * dz)
+
+
+@numba.njit(cache=True)
+def _simplex_sums(x_row, yc, zc, i0u, fu, packed, values):
+    for x in range(x_row.shape[0]):
+        xc = x_row[x]
+        i0v, i0w, a1, b1, c1, a2, b2, c2 = _simplex_cell(xc, yc, zc, i0u, fu)
+        value = _corner_term(xc, yc, zc, i0u, i0v, i0w, packed[0, x])
+        value += _corner_term(xc, yc, zc, i0u + a1, i0v + b1, i0w + c1, packed[1, x])
+        value += _corner_term(xc, yc, zc, i0u + a2, i0v + b2, i0w + c2, packed[2, x])
+        value += _corner_term(xc, yc, zc, i0u + 1.0, i0v + 1.0, i0w + 1.0, packed[3, x])
+        values[x] = value
+
+
 @numba.njit(parallel=True, cache=True)
-def _simplex_grid(x_pos, y_pos, z_pos, periods, seeds, amplitudes, fractal, scale, gx_t, gy_t, gz_t, out):
-    octaves = periods.shape[0]
+def _simplex_grid(x_pos, y_pos, z_pos, tables, layout, periods, seeds, fractal, amplitudes, scale, gx_t, gy_t, gz_t,
+                  out):
+    octaves = amplitudes.shape[0]
     depth, height, width = out.shape
     for z in numba.prange(depth):
+        row = np.empty(width)
+        values = np.empty(width)
+        packed = np.empty((4, width))
         for y in range(height):
             for x in range(width):
-                acc = 0.0
-                for o in range(octaves):
-                    value = scale * _simplex_point(x_pos[o, x], y_pos[o, y], z_pos[o, z], float(periods[o, 0]),
-                                                   float(periods[o, 1]), float(periods[o, 2]), seeds[o],
-                                                   gx_t, gy_t, gz_t)
-                    acc += amplitudes[o] * _shape(value, fractal)
-                out[z, y, x] = acc
+                row[x] = 0.0
+            for o in range(octaves):
+                zc = z_pos[o, z]
+                yc = y_pos[o, y]
+                # u = y + z is constant along the row
+                u = yc + zc
+                i0u = np.floor(u)
+                table = tables[layout[o, 0]:layout[o, 0] + layout[o, 1] * layout[o, 2] * layout[o, 3]]
+                _simplex_lookups(x_pos[o], yc, zc, i0u, u - i0u, table, np.float64(layout[o, 2]),
+                                 np.float64(layout[o, 3]), periods[o], seeds[o], gx_t, gy_t, gz_t, packed)
+                _simplex_sums(x_pos[o], yc, zc, i0u, u - i0u, packed, values)
+                amp = amplitudes[o]
+                for x in range(width):
+                    row[x] += amp * _shape(scale * values[x], fractal)
+            for x in range(width):
+                out[z, y, x] = row[x]
 
 
 @numba.njit(cache=True)
@@ -356,6 +467,36 @@ def _points(points, kind, periods, offsets, shifts, seeds, amplitudes, lacunarit
         out[i] = acc
 
 
+def _simplex_tables(periods, seeds, voxels: int):
+    """Per-octave gradient tables of every uvw corner in the tile, where they pay off.
+
+    An octave whose table would exceed ``SIMPLEX_TABLE_ENTRIES`` or cost more hashes than
+    hashing each voxel's four corners gets none (the kernel then hashes); both give the
+    same gradients, so the choice never changes a byte.
+
+    Returns
+    -------
+    tables : numpy.ndarray
+        int8, every octave's table flattened, one after another.
+    layout : numpy.ndarray
+        ``(K, 4)`` int64: start in ``tables`` and shape (u, v, w); all zero where the
+        octave hashes.
+    """
+    layout = np.zeros((len(periods), 4), np.int64)
+    parts = []
+    start = 0
+    for o, ((px, py, pz), seed) in enumerate(zip(periods, seeds)):
+        shape = (int(py + pz + 1), int(px + pz + 1), int(px + py + 1))
+        entries = shape[0] * shape[1] * shape[2]
+        if entries <= min(SIMPLEX_TABLE_ENTRIES, 4 * voxels):
+            table = np.empty(shape, np.int8)
+            _simplex_gradient_table(float(px), float(py), float(pz), seed, GX, GY, GZ, table)
+            parts.append(table.reshape(-1))
+            layout[o] = start, *shape
+            start += entries
+    return (np.concatenate(parts) if parts else np.zeros(0, np.int8)), layout
+
+
 def noise_grid(kind: str, size, plan: OctavePlan, fractal: str, region=None) -> np.ndarray:
     """Bake the fractal noise on the voxel-centre grid of an ``size = (X, Y, Z)`` tile.
 
@@ -401,8 +542,9 @@ def noise_grid(kind: str, size, plan: OctavePlan, fractal: str, region=None) -> 
         _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal_id, GX, GY, GZ, out)
     else:
         positions = [np.ascontiguousarray(c + f) for c, f in axes]
-        _simplex_grid(positions[0], positions[1], positions[2], periods, seeds, amplitudes, fractal_id,
-                      SIMPLEX_SCALE, GX, GY, GZ, out)
+        tables, layout = _simplex_tables(periods, seeds, out.size)
+        _simplex_grid(positions[0], positions[1], positions[2], tables, layout, periods, seeds, fractal_id,
+                      amplitudes, SIMPLEX_SCALE, GX, GY, GZ, out)
     return out
 
 

@@ -179,3 +179,28 @@ def test_reduction_leaves_accuracy_unchanged(monkeypatch):
     full = error(faces("area", size))
     assert reduced <= 1.25 * full, (reduced, full)
     assert reduced <= 0.15 * error(faces("bilinear", size))
+
+
+@pytest.mark.parametrize("where, bound", [("seam", 1e-3), ("mid", 1e-3), ("corner", 0.01)])
+@pytest.mark.parametrize("size", [128, 256])
+def test_sun_energy_kept_by_tall_texels(where, bound, size):
+    """A 4096-wide panorama to 128 and 256 faces: texels are about 8 and 4 rows tall, and the
+    tall ones are integrated over their parallelograms.  A 3-pixel sun keeps its energy within
+    0.1% (measured: 0.05% and 0.002% at the seam, where sub-texel boxes lost none), at the cube's
+    corner within 1% as everywhere (0.92% and 0.21%, the same as with sub-texels)."""
+    height, width = 2048, 4096
+    pano = np.full((height, width, 3), 0.01, np.float32)
+    if where == "seam":
+        pano[height // 2 - 1:height // 2 + 2][:, [width - 1, 0, 1]] = 1e5
+    elif where == "mid":
+        pano[750:753, 1500:1503] = 1e5
+    else:
+        u, v = conventions.direction_to_latlong(np.ones(3) / math.sqrt(3), "openexr")
+        c, r = int(u * width), int(v * height)
+        pano[r - 1:r + 2, c - 1:c + 2] = 1e5
+    weights = sphere.latlong_pixel_solid_angles(height, width)
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= bound

@@ -43,8 +43,10 @@ Filters
     (fewer rows let a box share out a star its texel alone should hold).  Sub-texels, each with
     its own box and weighted by its solid angle, replace the single box in two
     places: texels taller than six rows (sub-texels about four rows tall, so
-    rotated footprints on the pole faces are followed) and texels reaching within
-    four rows of a pole (a tenth of a row, since meridians converge there).
+    rotated footprints on the pole faces are followed; from face size 128 up and
+    away from the poles such a texel is instead integrated exactly over its
+    parallelogram, see below) and texels reaching within four rows of a pole (a
+    tenth of a row, since meridians converge there).
     Texels whose neighbourhood holds a concentration of energy (a pixel whose
     channel magnitudes sum to over 4x the panorama's mean, next to one under half
     of it: a sun's or lamp's edge, but also the sky's edge on a detailed photo)
@@ -100,6 +102,10 @@ FLAT_POLE_RATIO = 10.0
 #: across it (face size 64 and up): larger parallelograms overlap and leave gaps near the cube's
 #: corners, which moves a sun's energy by percents (sub-texels keep it there).
 FOOTPRINT_MAX_HALF = 1.0 / 64
+#: Texels taller than SPLIT_ROWS are integrated over their parallelogram (instead of split into
+#: sub-texel boxes) from face size 128 up: a sun of a few pixels between two such texels loses
+#: 0.06% of its energy at 128 and 0.24% at 64, where sub-texels lose none.
+TALL_FOOTPRINT_MAX_HALF = 1.0 / 128
 #: The area filter shrinks a panorama (by powers of two) while it stays this many times the
 #: face size wide.
 REDUCED_COLUMNS_PER_TEXEL = 32
@@ -696,6 +702,7 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
         face, tile, j_start, i_start = _tile_origin(task, tiles)
         acc = np.empty(channels)
         scratch = np.empty(channels)
+        exact = np.zeros((TILE, TILE), np.bool_)
         j_stop = min(size, j_start + TILE)
         i_stop = min(size, i_start + TILE)
         for j in range(j_start, j_stop):
@@ -733,7 +740,13 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                 first = int(math.floor(x0))
                 last = int(math.floor(x1))
                 pole_split = split and _near_pole(major, face, a0, b0, half, reach)
-                if split:
+                if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
+                        pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
+                        0.5 * (y0 + y1), acc):
+                    # a tall texel's parallelogram is exact where sub-texel boxes only approach it,
+                    # and it needs no refinement
+                    exact[j - j_start, i - i_start] = True
+                elif split:
                     rows = _texel_rows(a0, b0, half, height)
                     if pole_split:
                         k = min(max(int(math.ceil(rows * reduction / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
@@ -795,6 +808,8 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
         for j in range(j_start, j_stop):
             b0 = j * scale + offset
             for i in range(i_start, i_stop):
+                if exact[j - j_start, i - i_start]:
+                    continue
                 a0 = i * scale + offset
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 # (texels around a pole are split finer than any refinement already)

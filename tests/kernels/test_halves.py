@@ -45,3 +45,17 @@ def test_rgba16f_encode_is_the_reference_conversion():
     expected = fit_channels(np.clip(faces, -65504, 65504), 4, "rgba16f", np.float16)
     assert stats.clamped == int((faces > 65504).sum()) >= 1 and data.dtype == np.float16
     np.testing.assert_array_equal(data.view(np.uint16), expected.view(np.uint16))
+
+
+def test_every_half_widens_exactly():
+    """All 65536 half bit patterns: bit for bit numpy's widening (NaN payloads kept in the
+    top mantissa bits, as numpy's npy_halfbits_to_floatbits keeps them)."""
+    from texbake.kernels.halves import from_float16
+
+    bits = np.arange(65536, dtype=np.uint32).astype(np.uint16)
+    widened = from_float16(bits.view(np.float16).reshape(256, 256)).reshape(-1).view(np.uint32)
+    expected = bits.view(np.float16).astype(np.float32).view(np.uint32)
+    nan = np.isnan(expected.view(np.float32))
+    np.testing.assert_array_equal(widened[~nan], expected[~nan])
+    payload = (bits[nan].astype(np.uint32) & 0x83FF)
+    np.testing.assert_array_equal(widened[nan], ((payload & 0x8000) << 16) | 0x7F800000 | ((payload & 0x3FF) << 13))

@@ -297,15 +297,16 @@ def _finish(tmp: Path, target: Path, digest: str) -> str:
     return digest
 
 
-def write_bytes_atomic(target, payload: bytes) -> str:
+def write_bytes_atomic(target, payload) -> str:
     """Write ``payload`` to ``target`` atomically.
 
     Parameters
     ----------
     target : str or os.PathLike
         Output path.
-    payload : bytes
-        The whole file.
+    payload : bytes or list of bytes-like
+        The whole file, or its consecutive pieces (written in order, never joined into one
+        more copy of the file).
 
     Returns
     -------
@@ -319,15 +320,20 @@ def write_bytes_atomic(target, payload: bytes) -> str:
     """
     path = prepare_output(target)
     tmp = temporary_path(path)
+    pieces = [payload] if isinstance(payload, (bytes, bytearray, memoryview)) else list(payload)
+    expected = sum(memoryview(piece).nbytes for piece in pieces)
     try:
+        hasher = hashlib.sha256()
         with open(tmp, "wb") as handle:
-            handle.write(payload)
+            for piece in pieces:
+                handle.write(piece)
+                hasher.update(piece)
             handle.flush()
             os.fsync(handle.fileno())
             written = os.fstat(handle.fileno()).st_size
-        if written != len(payload):
-            raise OutputError(f"{path}: cannot write (wrote {written} of {len(payload)} bytes)")
-        return _finish(tmp, path, hashlib.sha256(payload).hexdigest())
+        if written != expected:
+            raise OutputError(f"{path}: cannot write (wrote {written} of {expected} bytes)")
+        return _finish(tmp, path, hasher.hexdigest())
     except OSError as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()

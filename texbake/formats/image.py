@@ -167,7 +167,8 @@ def read_image(path, role: str = "color", max_bytes: int | None = None):
             raise ConfigError(f"max_memory: decoding {p} ({spec.width}x{spec.height}x{spec.nchannels}) needs about "
                               f"{decoded / 2**30:.2f} GiB, above the memory budget of {max_bytes / 2**30:.2f} GiB; "
                               "raise max_memory (--max-memory) to allow it")
-        # half files decode as half (OpenImageIO's own half -> float conversion is slower than numpy's)
+        # half files decode as half, widened by texbake's kernel (OpenImageIO's own conversion is
+        # slower than numpy's, and numpy's than that)
         stored_half = str(spec.format) == "half" and all(str(f) == "half" for f in spec.channelformats)
         pixels = _read_pixels(inp, spec.nchannels, "half" if stored_half else "float")
         error = oiio_error(inp)
@@ -178,6 +179,10 @@ def read_image(path, role: str = "color", max_bytes: int | None = None):
         names = list(spec.channelnames)
     finally:
         inp.close()
+    if getattr(pixels, "dtype", None) == np.float16:
+        from ..kernels.halves import from_float16
+
+        pixels = from_float16(pixels)
     pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     bits = {"uint8": 8, "uint16": 16, "half": "half", "float": 32}.get(fmt, fmt)
     integer = fmt.startswith("uint") or fmt.startswith("int")

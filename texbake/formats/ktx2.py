@@ -188,10 +188,34 @@ def _level_payload(level: np.ndarray, fmt, overflow: str, quality: str):
     return b"".join(parts), stats
 
 
-def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
-                zstd_level: int = 0, ktx_metadata: bool = False, primaries: int | None = None,
-                quality: str = DEFAULT_QUALITY):
+def encode_ktx2(texture: Texture, format_name: str, **options):
     """Encode a texture as KTX2 bytes.
+
+    Parameters
+    ----------
+    texture : Texture
+        What to store; its levels are written largest first in the index.
+    format_name : str
+        A storage format name (see ``pixels.FORMATS``).
+    **options
+        As :func:`ktx2_parts`.
+
+    Returns
+    -------
+    payload : bytes
+        The whole file.
+    stats : EncodeStats
+        What the conversion clamped.
+    """
+    parts, stats = ktx2_parts(texture, format_name, **options)
+    return b"".join(parts), stats
+
+
+def ktx2_parts(texture: Texture, format_name: str, *, overflow: str = "clamp",
+               zstd_level: int = 0, ktx_metadata: bool = False, primaries: int | None = None,
+               quality: str = DEFAULT_QUALITY):
+    """A texture's KTX2 file as the consecutive buffers it is made of (written one after
+    another, the level data is never copied into one more buffer).
 
     Parameters
     ----------
@@ -213,8 +237,8 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
 
     Returns
     -------
-    payload : bytes
-        The whole file.
+    parts : list
+        bytes-like buffers; concatenated, the whole file.
     stats : EncodeStats
         What the conversion clamped.
     """
@@ -271,7 +295,7 @@ def encode_ktx2(texture: Texture, format_name: str, *, overflow: str = "clamp",
     index_bytes = b"".join(
         struct.pack("<QQQ", offsets[i], len(stored[i]), len(raw_levels[i])) for i in range(n_levels)
     )
-    return b"".join([header, index_bytes, dfd, kvd, *body]), stats
+    return [header, index_bytes, dfd, kvd, *body], stats
 
 
 def write_ktx2(texture: Texture, path, format_name: str, **options) -> EncodeStats:
@@ -286,15 +310,15 @@ def write_ktx2(texture: Texture, path, format_name: str, **options) -> EncodeSta
     format_name : str
         Storage format.
     **options
-        Passed to :func:`encode_ktx2`.
+        Passed to :func:`ktx2_parts`.
 
     Returns
     -------
     EncodeStats
         What the conversion clamped.
     """
-    payload, stats = encode_ktx2(texture, format_name, **options)
-    digest = write_bytes_atomic(path, payload)
+    parts, stats = ktx2_parts(texture, format_name, **options)
+    digest = write_bytes_atomic(path, parts)
     if needs_sidecar(texture.semantic, options.get("ktx_metadata", False)):
         record = {"texbake_sidecar": 1, "file": Path(path).name, "sha256": digest, "semantic": texture.semantic,
                   "metadata": {str(k): str(v) for k, v in sorted(texture.metadata.items())}}

@@ -23,8 +23,9 @@ spec's per-bit tables in ``LAYOUTS``; indices follow the header (bit 65 or 82).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from ._jit import numba
 
 WEIGHTS = np.array([0, 4, 9, 13, 17, 21, 26, 30, 34, 38, 43, 47, 51, 55, 60, 64], dtype=np.int64)
 WEIGHTS3 = np.array([0, 9, 18, 27, 37, 46, 55, 64], dtype=np.int64)

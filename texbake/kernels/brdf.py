@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ._jit import numba
 from .ggx import hammersley
 
 

@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ._jit import numba
 from .. import conventions
 from .sphere import texel_solid_angles
 

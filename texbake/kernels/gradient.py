@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from ._jit import numba
 
 DERIVATIVE = np.array([-1.0, 0.0, 1.0])
 KERNELS = {

@@ -8,9 +8,9 @@ one above and a constant stays exactly constant.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from ._jit import numba
 from ..texture import mip_extent
 from .sphere import texel_solid_angles
 

@@ -34,8 +34,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from ._jit import numba
 
 PERLIN_BOUND = 1.03635
 #: Simplex: 1 / sup over x of sum_k max(0, 0.5 - |x_k|^2)^3 (|x_k,a| + |x_k,b|), the

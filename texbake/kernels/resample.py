@@ -69,9 +69,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ._jit import numba
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}

@@ -6,9 +6,9 @@ with numba here rather than restated, so kernels and tests share one definition.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from ._jit import numba
 from .. import conventions
 
 PRESET_IDS = {name: index for index, name in enumerate(conventions.LATLONG_PRESETS)}

@@ -94,3 +94,37 @@ def test_update_docs_needs_a_source_checkout(bench, monkeypatch):
     monkeypatch.setattr(bench, "source_checkout", lambda: None)
     with pytest.raises(ConfigError, match="--update-docs: texbake is not running from a source checkout"):
         bench.run(quick=True, update_docs=True)
+
+
+def test_sections_update_the_previous_report_and_record_when(bench, tmp_path, monkeypatch):
+    from texbake.errors import ConfigError
+
+    calls = []
+    fake = {name: (lambda quick, name=name: calls.append(name) or {"measured": name}) for name in bench.SECTIONS}
+    monkeypatch.setattr(bench, "SECTIONS", fake)
+    monkeypatch.setattr(bench, "_machine", lambda: {"cpu": "test"})
+    written = []
+    monkeypatch.setattr(bench, "write_report", lambda results, folder: written.append(dict(results)))
+    with pytest.raises(ConfigError, match="holds no earlier report"):
+        bench.run(quick=True, output=tmp_path, sections=["noise"])
+    earlier = {name: {"old": name} for name in fake}
+    (tmp_path / "accuracy-vs-time.json").write_text(json.dumps(dict(earlier, quick=False)))
+    with pytest.raises(ConfigError, match="is not a quick report"):
+        bench.run(quick=True, output=tmp_path, sections=["noise"])
+    (tmp_path / "accuracy-vs-time.json").write_text(json.dumps(dict(earlier, quick=True)))
+    with pytest.raises(ConfigError, match="expected some of"):
+        bench.run(quick=True, output=tmp_path, sections=["nosuch"])
+    results = bench.run(quick=True, output=tmp_path, sections=["noise", "cube"])
+    assert calls == ["noise", "cube"]
+    assert results["noise"] == {"measured": "noise"} and results["ibl"] == {"old": "ibl"}
+    assert results["section_runs"]["ibl"] == "an earlier run"
+    assert results["section_runs"]["noise"] == results["section_runs"]["cube"] != "an earlier run"
+    assert "ibl an earlier run" in bench._section_dates(results)
+    assert bench._section_dates({"section_runs": {"a": "x", "b": "x"}}) == ""
+
+
+def test_the_cli_offers_every_section(bench):
+    from texbake.cli import bench as command
+
+    option = next(p for p in command.params if p.name == "sections")
+    assert list(option.type.choices) == list(bench.SECTIONS)

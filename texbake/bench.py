@@ -1221,6 +1221,15 @@ def _table(rows, columns):
     return "\n".join(lines)
 
 
+def _section_dates(results: dict) -> str:
+    """When each section was measured, if they were not all measured in one run."""
+    runs = results.get("section_runs") or {}
+    if len(set(runs.values())) <= 1:
+        return ""
+    return "Sections measured in different runs (each section's ratios come from its own interleaved rounds): " + \
+        ", ".join(f"{name} {date}" for name, date in runs.items()) + "."
+
+
 def write_report(results: dict, folder: Path) -> None:
     """Markdown tables, the JSON, and the error-vs-time plot."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -1236,6 +1245,7 @@ def write_report(results: dict, folder: Path) -> None:
         ("**This is a quick smoke run**: sizes are too small for the times to rank the methods (most cases take "
          "milliseconds, mostly overhead); run `texbake bench` without `--quick` for figures." if results["quick"]
          else "Full run."),
+        _section_dates(results),
         "",
         "## Cube maps: error against a converged reference",
         "",
@@ -1450,7 +1460,7 @@ def summary_table(results: dict) -> str:
     """The README's summary: one line per headline measurement, with the machine."""
     m = results["machine"]
     lines = [f"Measured by `texbake bench` on {m['cpu']}, {m['cores']} cores, numba {m['numba']} "
-             f"({'quick' if results['quick'] else 'full'} run).", "",
+             f"({'quick' if results['quick'] else 'full'} run). {_section_dates(results)}".rstrip(), "",
              "| what | error | time |", "|---|---|---|"]
     for row in results["cube"]["accuracy"]:
         if "W/4" in row["size"] and row["panorama"] == "sharp":
@@ -1529,8 +1539,12 @@ def source_checkout():
     return repo if (repo / "README.md").is_file() and (repo / "docs").is_dir() else None
 
 
-def run(quick: bool = False, output=None, update_docs: bool = False) -> dict:
-    """Run every section and write the report; returns the results.
+SECTIONS = {"cube": bench_cube, "ibl": bench_ibl, "noise": bench_noise, "normalmap": bench_normalmap,
+            "blocks": bench_blocks, "preview": bench_preview, "cluster": bench_cluster}
+
+
+def run(quick: bool = False, output=None, update_docs: bool = False, sections=None) -> dict:
+    """Run the sections and write the report; returns the results.
 
     Parameters
     ----------
@@ -1540,20 +1554,39 @@ def run(quick: bool = False, output=None, update_docs: bool = False) -> dict:
         Report folder, default ``./texbake-bench``.
     update_docs : bool
         Write ``docs/`` and the README's summary in the source checkout instead.
+    sections : list of str, optional
+        Only these (names of ``SECTIONS``): the report folder's previous full report keeps
+        the others, and ``section_runs`` records when each section was measured.
     """
     from texbake.errors import ConfigError
 
     repo = source_checkout()
     if update_docs and repo is None:
         raise ConfigError("--update-docs: texbake is not running from a source checkout (no README.md and docs/)")
-    results = {"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8}
-    for name, section in (("cube", bench_cube), ("ibl", bench_ibl), ("noise", bench_noise),
-                          ("normalmap", bench_normalmap), ("blocks", bench_blocks), ("preview", bench_preview),
-                          ("cluster", bench_cluster)):
-        start = time.perf_counter()
-        results[name] = section(quick)
-        print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     folder = repo / "docs" if update_docs else Path(output or "texbake-bench")
+    names = list(SECTIONS) if not sections else list(sections)
+    unknown = [name for name in names if name not in SECTIONS]
+    if unknown:
+        raise ConfigError(f"--section: expected some of {', '.join(SECTIONS)}, got {', '.join(unknown)}")
+    results = {}
+    if sections:
+        previous = folder / "accuracy-vs-time.json"
+        try:
+            results = json.loads(previous.read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"--section: {previous} holds no earlier report to update; run every section once") from None
+        if results.get("quick") != quick or any(name not in results for name in SECTIONS):
+            raise ConfigError(f"--section: {previous} is not a {'quick' if quick else 'full'} report of every "
+                              "section; run every section once")
+    now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    runs = results.get("section_runs") or {name: "an earlier run" for name in SECTIONS}
+    results.update({"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8})
+    for name in names:
+        start = time.perf_counter()
+        results[name] = SECTIONS[name](quick)
+        runs[name] = now
+        print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    results["section_runs"] = runs
     write_report(results, folder)
     if update_docs:
         update_readme(results, repo / "README.md")
@@ -1565,8 +1598,10 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="small sizes, no whole-process peers (a smoke run)")
     parser.add_argument("-o", "--output", help="output folder (default ./texbake-bench)")
     parser.add_argument("--update-docs", action="store_true", help="write docs/ and the README summary (maintainers)")
+    parser.add_argument("--section", action="append", choices=list(SECTIONS),
+                        help="only this section (repeatable); the previous report keeps the others")
     args = parser.parse_args(argv)
-    run(args.quick, args.output, args.update_docs)
+    run(args.quick, args.output, args.update_docs, args.section)
     return 0
 
 

@@ -353,12 +353,15 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
               help="Where the report goes.")
 @click.option("--update-docs", is_flag=True, help="Write docs/ and the README summary in the source checkout "
                                                   "(maintainers) instead of --output-dir.")
+@click.option("--section", "sections", multiple=True,
+              type=click.Choice(["cube", "ibl", "noise", "normalmap", "blocks", "preview", "cluster"]),
+              help="Only this section (repeatable); the previous full report in the output keeps the others.")
 @_guarded
-def bench(quick, output_dir, update_docs):
+def bench(quick, output_dir, update_docs, sections):
     """Measure error and time of every quality setting, peers side by side."""
     from . import bench as bench_module
 
-    bench_module.run(quick, output_dir, update_docs)
+    bench_module.run(quick, output_dir, update_docs, list(sections) or None)
     where = bench_module.source_checkout() / "docs" if update_docs else output_dir
     click.echo(f"texbake: bench -> {where}", err=True)
 

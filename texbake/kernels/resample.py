@@ -54,7 +54,9 @@ Filters
     over the parallelogram the texel's Jacobian maps it to (every pixel weighted
     by its exact overlap); otherwise by exact sub-texel boxes a quarter row tall.
     Small bright sources keep their energy within 1% from the matched size down
-    to W/64, at a pole, a cube corner or the u = 0/1 seam.
+    to W/64, at a pole, a cube corner or the u = 0/1 seam, for a sun of 3 pixels
+    per 1024 columns; a sun of 3 pixels on an 8192-wide panorama loses 1.6% at a
+    cube corner at W/64 (4% at W/128).
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
     size up) are read from a per-yaw plan of float32 weights, like bilinear taps
     (relative error about 1e-6 against the float64 sums); the rest are summed.

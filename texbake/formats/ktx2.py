@@ -193,11 +193,7 @@ def encode_ktx2(texture: Texture, format_name: str, **options):
 
     Parameters
     ----------
-    texture : Texture
-        What to store; its levels are written largest first in the index.
-    format_name : str
-        A storage format name (see ``pixels.FORMATS``).
-    **options
+    texture, format_name, **options
         As :func:`ktx2_parts`.
 
     Returns

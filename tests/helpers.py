@@ -1,5 +1,8 @@
 """Test helpers shared across folders (conftest modules shadow each other)."""
 
+import subprocess
+import sys
+
 import numpy as np
 
 
@@ -53,3 +56,12 @@ def real_panoramas():
         with OpenEXR.File(str(path)) as handle:
             out[path.stem] = np.ascontiguousarray(handle.channels()["RGB"].pixels, np.float32)
     return out
+
+
+def texbake_with_peak_memory(*args, timeout=120):
+    """Run texbake in a fresh parent, so the peak RSS measured is texbake's alone (KiB)."""
+    wrapper = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+               "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)")
+    result = subprocess.run([sys.executable, "-c", wrapper, sys.executable, "-m", "texbake.cli", *map(str, args)],
+                            capture_output=True, text=True, timeout=timeout)
+    return result, int(result.stdout)

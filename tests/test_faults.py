@@ -23,21 +23,14 @@ from texbake.errors import EXIT_CONFIG, EXIT_FAILED, EXIT_IO
 from texbake.formats import atomic
 from texbake.formats.image import write_image
 
+from helpers import texbake_with_peak_memory
+
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
 
 def texbake(*args, cwd=None, timeout=300, **kwargs):
     return subprocess.run([sys.executable, "-m", "texbake.cli", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=timeout, **kwargs)
-
-
-def texbake_with_peak_memory(*args, timeout=120):
-    """Run texbake in a fresh parent, so the peak RSS measured is texbake's alone (KiB)."""
-    wrapper = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
-               "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)")
-    result = subprocess.run([sys.executable, "-c", wrapper, sys.executable, "-m", "texbake.cli", *map(str, args)],
-                            capture_output=True, text=True, timeout=timeout)
-    return result, int(result.stdout)
 
 
 def one_error_line(result):

@@ -106,6 +106,7 @@ def cube_ibl(panorama, *, colorspace: str | None = None, sh: bool = False, irrad
     from . import __version__
     from .bakers import cube as cube_baker
     from .bakers import ibl
+    from .pipeline import install_table_store
 
     for key, value in (("sh", sh), ("irradiance", irradiance)):
         if not isinstance(value, bool):
@@ -114,6 +115,7 @@ def cube_ibl(panorama, *, colorspace: str | None = None, sh: bool = False, irrad
     spec = _spec("cube", options, input=options.get("input", ""))
     pixels, name = _pixels(panorama, colorspace, "color", "panorama", spec.max_memory)
     pano, _ = cube_baker.prepare_panorama(pixels, spec, name)
+    install_table_store()
     return ibl.bake_cube_set(spec, pano, __version__, sh=sh, irradiance=irradiance)
 
 

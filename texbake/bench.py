@@ -206,7 +206,8 @@ def bench_cube(quick: bool) -> dict:
         format_rows.append({"format": name, "rel_rms": weighted_relative_rms(back, faces, omega),
                             "rel_max": relative_max(back, faces), "bytes": len(payload)})
     speed = [] if quick else bench_cube_speed()
-    return {"accuracy": rows, "formats": format_rows, "speed": speed,
+    memory = [] if quick else bench_cube_memory()
+    return {"accuracy": rows, "formats": format_rows, "speed": speed, "memory": memory,
             "peers": {"py360convert": py360_missing or "installed"}}
 
 
@@ -225,9 +226,14 @@ def bench_cube_speed() -> list:
     noise = rng.random((2048, 4096, 3), dtype=np.float32)
     rows = []
     resample._TABLES.clear()
-    start = time.perf_counter()
-    _bake_faces(pano, 1024, "bilinear")
-    rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
+    store = resample._STORE[0]
+    resample.set_table_store(None)
+    try:
+        start = time.perf_counter()
+        _bake_faces(pano, 1024, "bilinear")
+        rows.append({"case": "texbake bilinear, first call (tables built)", "seconds": time.perf_counter() - start})
+    finally:
+        resample.set_table_store(store)
     # A fresh 75 MB output costs from 0.01 s to far more on a VM whose free pages are not yet
     # backed by the host; the reused-buffer row shows the kernel alone.
     buffer = np.empty((6, 1024, 1024, 3), np.float32)
@@ -277,6 +283,45 @@ def bench_cube_speed() -> list:
     rows.extend(_cli_cube_process(pano))
     rows.extend(_cli_cube_against_py360(pano))
     return rows
+
+
+def bench_cube_memory() -> list:
+    """Peak memory of whole ``texbake cube`` processes (area, mips, rgba16f KTX2) on a real sky,
+    counted above the same command on a 16 x 8 panorama (interpreter, libraries, kernels), against
+    the decoded input plus the output file."""
+    skies = real_skies()
+    if not skies:
+        return []
+    name, sky = next(iter(skies.items()))
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        env = _installed_python(folder)
+        tiny = folder / "tiny.exr"
+        _write_half_exr(tiny, _upsampled(sky, 16))
+
+        def command(src, size):
+            return [sys.executable, "-m", "texbake.cli", "cube", str(src), "-o", str(folder / "c.ktx2"),
+                    "--size", str(size)]
+
+        subprocess.run(command(tiny, 4), check=True, capture_output=True, env=env)  # compiles, once
+        baseline = _peak_memory_mib(command(tiny, 4), env)
+        rows = []
+        for width, size in ((4096, 1024), (8192, 2048)):
+            src = folder / f"pano{width}.exr"
+            pano = _upsampled(sky, width)
+            _write_half_exr(src, pano)
+            peak = _peak_memory_mib(command(src, size), env)
+            output = (folder / "c.ktx2").stat().st_size / 2 ** 20
+            data = pano.nbytes / 2 ** 20 + output
+            rows.append({"case": f"{name} {width}x{width // 2} -> {size}, area + mips", "peak_memory_mib": peak,
+                         "above_baseline_mib": peak - baseline, "input_plus_output_mib": data,
+                         "over_input_plus_output": (peak - baseline) / data})
+            del pano
+            src.unlink()
+        rows.append({"case": "the same command on a 16x8 panorama (the baseline)", "peak_memory_mib": baseline})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _py360_opencv(py360):
@@ -337,11 +382,11 @@ def _write_half_exr(path, pano) -> None:
                  {"RGB": np.asarray(pano).astype(np.float16)}).write(str(path))
 
 
-def _peak_memory_mib(command) -> float:
+def _peak_memory_mib(command, env=None) -> float:
     """Peak resident memory of one run of ``command``; RUSAGE_CHILDREN of this process would
     be the largest of every child so far, so a fresh interpreter runs it alone."""
     result = subprocess.run([sys.executable, "-c", _PEAK_OF_CHILD, *command], check=True, capture_output=True,
-                            text=True)
+                            text=True, env=env)
     return int(result.stdout) / 1024
 
 
@@ -1272,6 +1317,12 @@ def write_report(results: dict, folder: Path) -> None:
         for row in results["cube"]["speed"]:
             if "stages" in row:
                 parts.append(f"- {row['case']}: " + ", ".join(f"{k} {v:.3f} s" for k, v in row["stages"].items()))
+    if results["cube"].get("memory"):
+        parts += ["", "### Peak memory: whole `texbake cube` processes", "",
+                  _table(results["cube"]["memory"], [("case", "case"), ("peak MiB", "peak_memory_mib"),
+                                                     ("above the baseline", "above_baseline_mib"),
+                                                     ("decoded input + output file", "input_plus_output_mib"),
+                                                     ("ratio", "over_input_plus_output")])]
     parts += ["", f"Peers: {results['cube']['peers']}", ""]
     if "ibl" in results:
         ibl = results["ibl"]
@@ -1581,6 +1632,10 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
     now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     runs = results.get("section_runs") or {name: "an earlier run" for name in SECTIONS}
     results.update({"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8})
+    from texbake.pipeline import install_table_store
+
+    # in-process bakes keep their tables where the CLI and the Python API do
+    install_table_store()
     for name in names:
         start = time.perf_counter()
         results[name] = SECTIONS[name](quick)

@@ -29,8 +29,12 @@ def _clamp_text(stats) -> str:
 
 
 @functools.cache
-def _install_table_store() -> None:
-    """Point the cube kernels at the on-disk table store, once per process."""
+def install_table_store() -> None:
+    """Point the cube kernels at the on-disk table store (``TEXBAKE_TABLE_CACHE``), once per process.
+
+    Big area-filter tables are kept there only, not in memory, so without it every bake at
+    face sizes above 256 builds them again.
+    """
     from . import conventions
     from .formats.tables import default_store
     from .kernels import resample, sphere
@@ -42,7 +46,7 @@ def _use_table_store() -> dict:
     """Install the table store; return the table counts so far, for ``_table_use_since``."""
     from .kernels import resample
 
-    _install_table_store()
+    install_table_store()
     return dict(resample.TABLE_COUNTS)
 
 
@@ -82,8 +86,12 @@ def run_cube(spec, output, timer) -> dict:
     with timer.stage("bake"):
         pano, counts = cube.prepare_panorama(pixels, spec, spec.input)
     tables_before = _use_table_store()
-    baked = ibl_stages.bake_cube_set(spec, pano, __version__, storage="ktx" if container == "ktx2" else "openexr",
-                                     sh=bool(spec.sh), irradiance=bool(spec.irradiance), timer=timer)
+    # handed over alone in a list, the panorama (as big as the cube) is freed before the mips
+    handed_over = [pano]
+    del pixels, pano
+    baked = ibl_stages.bake_cube_set(spec, handed_over, __version__,
+                                     storage="ktx" if container == "ktx2" else "openexr", sh=bool(spec.sh),
+                                     irradiance=bool(spec.irradiance), timer=timer)
     texture, irradiance, report = baked.cube, baked.irradiance, baked.report
     for key, path in (("sh", spec.sh), ("irradiance", spec.irradiance)):
         if key in report:

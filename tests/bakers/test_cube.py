@@ -449,7 +449,9 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
             conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
     resample._TABLES.clear()
     planned = resample.resample_faces(*args)
-    (pixels, _, _), = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
+    plans = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
+    assert len(plans) == 6  # one per face
+    pixels = np.concatenate([face_pixels for face_pixels, _, _ in plans])
     assert (pixels != resample.GENERAL_PIXEL).mean() > 0.85
 
     original = resample.area_plan

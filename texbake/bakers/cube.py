@@ -232,13 +232,20 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
 
 def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str, specular: str = "none",
                     min_face: int = 16) -> int:
-    """Bytes a cube bake allocates: faces (+1/3 for mips, float64 while filtering)
-    and the cached per-texel tables: an 8-byte tap record for nearest and bilinear,
-    a 16-byte box and a 16-byte plan entry for area; for ``ggx`` the chain and the
-    moment pyramid (see :func:`texbake.bakers.ibl.estimate_memory`)."""
+    """Bytes a cube bake allocates: the panorama, the faces (+1/3 for mips, and level 2 in
+    float64 while filtering) and the per-texel tables: an 8-byte tap record for nearest and
+    bilinear; for area a 16-byte box and a 16-byte plan entry, for one band of rows at a time
+    above 256 faces; for ``ggx`` the chain and the moment pyramid (see
+    :func:`texbake.bakers.ibl.estimate_memory`)."""
+    from ..kernels import resample
+
     faces = 6 * size * size * 3
-    total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 if mips else 0)
-    total += 6 * size * size * (32 if filter_name == "area" else 8)
+    total = faces * 4 * (4 / 3 if mips else 1) + (faces * 8 / 16 + size * size * 8 if mips else 0)
+    if filter_name == "area":
+        rows = 6 * size if resample.keeps_area_tables(size) else resample.band_rows(size)
+        total += rows * size * resample.TABLE_BYTES_PER_TEXEL + size * size * 8
+    else:
+        total += 6 * size * size * 8
     if specular == "ggx":
         from .ibl import estimate_memory as ibl_memory
 
@@ -246,15 +253,17 @@ def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name:
     return int(total + width * height * 3 * 4)
 
 
-def bake(spec: CubeSpec, pano: np.ndarray, storage: str = "ktx"):
+def bake(spec: CubeSpec, pano, storage: str = "ktx"):
     """Resample a validated panorama into a cube-map Texture.
 
     Parameters
     ----------
     spec : CubeSpec
         Validated options.
-    pano : numpy.ndarray
-        ``(H, W, 3)`` float32 from :func:`prepare_panorama`.
+    pano : numpy.ndarray or list
+        ``(H, W, 3)`` float32 from :func:`prepare_panorama`, or a list holding it alone: the
+        list is emptied once the faces are resampled, so that if it held the only reference
+        the panorama's memory is free before the mips are made.
     storage : {'ktx', 'openexr'}
         ``ktx``: GL/KTX faces (mirrored in x for ``spec.layout == 'threejs'``),
         texel-centre sampling, optional mips.
@@ -270,7 +279,9 @@ def bake(spec: CubeSpec, pano: np.ndarray, storage: str = "ktx"):
 
     if storage not in CUBE_STORAGES:
         raise ConfigError(f"storage: expected one of {CUBE_STORAGES}, got {storage!r}")
-    height, width = pano.shape[:2]
+    handed_over = isinstance(pano, list)
+    panorama = pano[0] if handed_over else pano
+    height, width = panorama.shape[:2]
     size = matched_size(width) if spec.size == "auto" else spec.size
     # a GGX chain replaces the box mips (the specular stage builds its own source data)
     want_mips = spec.mips and storage == "ktx" and spec.specular == "none"
@@ -284,8 +295,11 @@ def bake(spec: CubeSpec, pano: np.ndarray, storage: str = "ktx"):
     else:
         axis_u, axis_v = conventions.EXR_FACE_U, conventions.EXR_FACE_V
         scale, offset, half = conventions.exr_face_coordinates(size)
-    faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[spec.latlong], rotation, conventions.FACE_MAJOR,
-                                    axis_u, axis_v, scale, offset, half, spec.filter)
+    faces = resample.resample_faces(panorama, size, sphere.PRESET_IDS[spec.latlong], rotation,
+                                    conventions.FACE_MAJOR, axis_u, axis_v, scale, offset, half, spec.filter)
+    del panorama
+    if handed_over:
+        pano.clear()
     levels = mip_kernels.cube_mip_chain(faces) if want_mips else [faces]
     metadata = {
         "latlong": spec.latlong,

@@ -183,7 +183,7 @@ class CubeSet:
     report: dict
 
 
-def bake_cube_set(spec, pano: np.ndarray, version: str, *, storage: str = "ktx", sh: bool = False,
+def bake_cube_set(spec, pano, version: str, *, storage: str = "ktx", sh: bool = False,
                   irradiance: bool = False, timer=None) -> CubeSet:
     """The one path from a prepared panorama to a cube and its IBL set (CLI, scenes, Python API).
 
@@ -191,8 +191,10 @@ def bake_cube_set(spec, pano: np.ndarray, version: str, *, storage: str = "ktx",
     ----------
     spec : CubeSpec
         Validated options.
-    pano : numpy.ndarray
-        ``(H, W, 3)`` float32 from :func:`texbake.bakers.cube.prepare_panorama`.
+    pano : numpy.ndarray or list
+        ``(H, W, 3)`` float32 from :func:`texbake.bakers.cube.prepare_panorama`, or a list
+        holding it alone, which :func:`texbake.bakers.cube.bake` empties once the faces are
+        resampled (the panorama's memory then goes before the mips are made).
     version : str
         texbake's version (recorded in the SH document).
     storage : {'ktx', 'openexr'}

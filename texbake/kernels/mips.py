@@ -121,7 +121,17 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
     levels = [np.ascontiguousarray(level0, dtype=np.float32)]
     # float64 from level 1 on, so a long chain does not accumulate float32 rounding
     current = levels[0]
-    for level in range(1, count):
+    if count >= 3 and size % 4 == 0 and size >= 4:
+        # levels 1 and 2 in one pass: level 1's float64 means (half the faces' bytes) are never
+        # all held at once
+        channels = current.shape[3]
+        stored_1 = np.empty((6, size // 2, size // 2, channels), np.float32)
+        mean_2 = np.empty((6, size // 4, size // 4, channels), np.float64)
+        stored_2 = np.empty(mean_2.shape, np.float32)
+        _quarter_cube(current, texel_solid_angles(size), texel_solid_angles(size // 2), stored_1, mean_2, stored_2)
+        levels += [stored_1, stored_2]
+        current = mean_2
+    for level in range(len(levels), count):
         child_size = current.shape[1]
         parent = mip_extent(size, level)
         omega = texel_solid_angles(child_size)
@@ -158,6 +168,46 @@ def _halve_cube(child, omega, mean, stored):
                        + w01 * np.float64(child[face, 2 * j, 2 * i + 1, c]))
                 bottom = (w10 * np.float64(child[face, 2 * j + 1, 2 * i, c])
                           + w11 * np.float64(child[face, 2 * j + 1, 2 * i + 1, c]))
+                value = (top + bottom) / total
+                mean[face, j, i, c] = value
+                stored[face, j, i, c] = value
+
+
+@numba.njit(parallel=True, cache=True)
+def _quarter_cube(child, omega_child, omega_mid, mid_stored, mean, stored):
+    """Two ``_halve_cube`` steps at once: each parent of 4 x 4 children through its 2 x 2
+    middle texels, whose float64 means are the ones ``_halve_cube`` would make."""
+    faces, size, _, channels = mean.shape
+    for task in numba.prange(faces * size):
+        face = task // size
+        j = task - face * size
+        mid = np.empty((2, 2, channels))
+        for i in range(size):
+            for dj in range(2):
+                for di in range(2):
+                    jm = 2 * j + dj
+                    im = 2 * i + di
+                    w00 = omega_child[2 * jm, 2 * im]
+                    w01 = omega_child[2 * jm, 2 * im + 1]
+                    w10 = omega_child[2 * jm + 1, 2 * im]
+                    w11 = omega_child[2 * jm + 1, 2 * im + 1]
+                    total = w00 + w01 + w10 + w11
+                    for c in range(channels):
+                        top = (w00 * np.float64(child[face, 2 * jm, 2 * im, c])
+                               + w01 * np.float64(child[face, 2 * jm, 2 * im + 1, c]))
+                        bottom = (w10 * np.float64(child[face, 2 * jm + 1, 2 * im, c])
+                                  + w11 * np.float64(child[face, 2 * jm + 1, 2 * im + 1, c]))
+                        value = (top + bottom) / total
+                        mid[dj, di, c] = value
+                        mid_stored[face, jm, im, c] = value
+            w00 = omega_mid[2 * j, 2 * i]
+            w01 = omega_mid[2 * j, 2 * i + 1]
+            w10 = omega_mid[2 * j + 1, 2 * i]
+            w11 = omega_mid[2 * j + 1, 2 * i + 1]
+            total = w00 + w01 + w10 + w11
+            for c in range(channels):
+                top = w00 * mid[0, 0, c] + w01 * mid[0, 1, c]
+                bottom = w10 * mid[1, 0, c] + w11 * mid[1, 1, c]
                 value = (top + bottom) / total
                 mean[face, j, i, c] = value
                 stored[face, j, i, c] = value

@@ -168,12 +168,12 @@ def _face_direction(major, axis_u, axis_v, face, a, b):
 
 
 @numba.njit(cache=True, inline="always")
-def _tile_origin(task, tiles):
+def _tile_origin(task, tiles_y, tiles_x):
     """Face, tile index and first texel (row, column) of parallel task ``task`` over
-    TILE x TILE tiles, ``tiles`` per face side."""
-    face = task // (tiles * tiles)
-    tile = task - face * tiles * tiles
-    return face, tile, (tile // tiles) * TILE, (tile % tiles) * TILE
+    TILE x TILE tiles, ``tiles_y`` by ``tiles_x`` per face."""
+    face = task // (tiles_y * tiles_x)
+    tile = task - face * tiles_y * tiles_x
+    return face, tile, (tile // tiles_x) * TILE, (tile % tiles_x) * TILE
 
 
 @numba.njit(cache=True, inline="always")
@@ -249,7 +249,7 @@ def _gather(pano, records, mode, out):
     tiles = (size + TILE - 1) // TILE
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in numba.prange(6 * tiles * tiles):
-        face, tile, j_start, i_start = _tile_origin(task, tiles)
+        face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
                 record = records[face, j, i]
@@ -368,22 +368,25 @@ def _near_pole(major, face, a, b, half, reach):
 
 
 @numba.njit(parallel=True, cache=True)
-def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, out):
+def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
+    """Boxes of rows row0 to row0 + out.shape[1] of each face."""
     reach = _pole_reach(height)
-    for task in numba.prange(6 * size):
-        face = task // size
-        j = task - face * size
+    rows = out.shape[1]
+    for task in numba.prange(out.shape[0] * rows):
+        face = task // rows
+        band_row = task - face * rows
+        j = row0 + band_row
         b = j * scale + offset
         for i in range(size):
             a = i * scale + offset
             u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half, omega[j, i],
                                        1.0)
-            out[face, j, i, 0] = u
-            out[face, j, i, 1] = y0
-            out[face, j, i, 2] = y1
+            out[face, band_row, i, 0] = u
+            out[face, band_row, i, 1] = y0
+            out[face, band_row, i, 2] = y1
             # a negative width marks the texels the kernel splits into sub-texel boxes
             split = _near_pole(major, face, a, b, half, reach) or _texel_rows(a, b, half, height) > SPLIT_ROWS
-            out[face, j, i, 3] = -width_px if split else width_px
+            out[face, band_row, i, 3] = -width_px if split else width_px
 
 
 @numba.njit(parallel=True, cache=True)
@@ -533,16 +536,17 @@ def _planned_box(flat, top, bottom, channels, c, column_0, column_1, column_2, l
 
 @numba.njit(parallel=True, cache=True)
 def _area_plan(boxes, u_shift, height, width, row_weight, pixels, weights, reach):
-    size = boxes.shape[1]
-    tiles = (size + TILE - 1) // TILE
-    for task in numba.prange(6 * tiles * tiles):
-        face, tile, j_start, i_start = _tile_origin(task, tiles)
+    rows, size = boxes.shape[1:3]
+    tiles_y = (rows + TILE - 1) // TILE
+    tiles_x = (size + TILE - 1) // TILE
+    for task in numba.prange(boxes.shape[0] * tiles_y * tiles_x):
+        face, tile, j_start, i_start = _tile_origin(task, tiles_y, tiles_x)
         # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
         reach_x0 = np.inf
         reach_x1 = -np.inf
         reach_y0 = np.inf
         reach_y1 = -np.inf
-        for j in range(j_start, min(size, j_start + TILE)):
+        for j in range(j_start, min(rows, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 reach_x0 = min(reach_x0, x_centre - 0.5 * width_px - 1.0)
@@ -693,144 +697,174 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     return True
 
 
+@numba.njit(cache=True)
+def _area_tile(pano, pano_flat, row_weight, size, preset, major, axis_u, axis_v, scale, offset, half, boxes, pixels,
+               weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out):
+    """First pass over one tile; marks in ``exact`` the texels that need no refinement.
+
+    Rows ``j`` are the face's; the tables hold a band of them from ``row0``."""
+    height, width, channels = pano.shape
+    j_stop = min(size, j_start + TILE)
+    i_stop = min(size, i_start + TILE)
+    for j in range(j_start, j_stop):
+        b0 = j * scale + offset
+        for i in range(i_start, i_stop):
+            pixel = pixels[face, j - row0, i]
+            if pixel != GENERAL_PIXEL:
+                # the common case, planned: a box within 3 x 2 pixels, weights precomputed
+                top = np.int64(pixel) * channels
+                bottom = top + width * channels
+                column_0 = weights[face, j - row0, i, 0]
+                column_1 = weights[face, j - row0, i, 1]
+                column_2 = np.float32(1.0) - column_0 - column_1
+                lower = weights[face, j - row0, i, 2]
+                magnitude = np.float32(0.0)
+                if channels == 3:
+                    # a literal trip count lets LLVM unroll the common RGB case
+                    for c in range(3):
+                        value = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1, column_2, lower)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                else:
+                    for c in range(channels):
+                        value = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1, column_2,
+                                             lower)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                if magnitude <= FLOAT32_MAX:
+                    continue
+                # pixels near float32's limit overflowed the float32 sums: sum this box in float64
+            a0 = i * scale + offset
+            x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j - row0, i, u_shift, width)
+            x0 = x_centre - 0.5 * width_px
+            x1 = x0 + width_px
+            first = int(math.floor(x0))
+            last = int(math.floor(x1))
+            pole_split = split and _near_pole(major, face, a0, b0, half, reach)
+            if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
+                    pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
+                    0.5 * (y0 + y1), acc):
+                # a tall texel's parallelogram is exact where sub-texel boxes only approach it,
+                # and it needs no refinement
+                exact[j - j_start, i - i_start] = True
+            elif split:
+                rows = _texel_rows(a0, b0, half, height)
+                if pole_split:
+                    k = min(max(int(math.ceil(rows * reduction / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
+                    minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
+                else:
+                    k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
+                    minimum = 1.0
+                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                             minimum, acc, scratch)
+            elif channels == 3 and first >= 0 and last < width:
+                # the common case, inline: no wrap, so each row is a partial first pixel,
+                # whole pixels and a partial last pixel (the same weights in every row)
+                if last == first:
+                    w_first = x1 - x0
+                    w_last = 0.0
+                else:
+                    w_first = first + 1.0 - x0
+                    w_last = x1 - last
+                red = 0.0
+                green = 0.0
+                blue = 0.0
+                total = 0.0
+                row = min(int(y0), height - 1)
+                while row < height and row < y1:
+                    row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
+                    row_red = w_first * pano[row, first, 0]
+                    row_green = w_first * pano[row, first, 1]
+                    row_blue = w_first * pano[row, first, 2]
+                    for col in range(first + 1, last):
+                        row_red += pano[row, col, 0]
+                        row_green += pano[row, col, 1]
+                        row_blue += pano[row, col, 2]
+                    if w_last > 0.0:
+                        row_red += w_last * pano[row, last, 0]
+                        row_green += w_last * pano[row, last, 1]
+                        row_blue += w_last * pano[row, last, 2]
+                    red += row_w * row_red
+                    green += row_w * row_green
+                    blue += row_w * row_blue
+                    total += row_w
+                    row += 1
+                total *= x1 - x0
+                acc[0] = red / total
+                acc[1] = green / total
+                acc[2] = blue / total
+            else:
+                for c in range(channels):
+                    acc[c] = 0.0
+                total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
+                for c in range(channels):
+                    acc[c] /= total
+            for c in range(channels):
+                out[face, j, i, c] = acc[c]
+
+
+@numba.njit(cache=True)
+def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale, offset,
+                 half, boxes, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
+                 j_stop, i_stop, acc, scratch, exact, out):
+    """Refinement of one tile's texels next to a bright source, over the first pass's values."""
+    height, width, channels = pano.shape
+    for j in range(j_start, j_stop):
+        b0 = j * scale + offset
+        for i in range(i_start, i_stop):
+            if exact[j - j_start, i - i_start]:
+                continue
+            a0 = i * scale + offset
+            x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j - row0, i, u_shift, width)
+            # (texels around a pole are split finer than any refinement already)
+            if split and _near_pole(major, face, a0, b0, half, reach):
+                continue
+            if not _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
+                continue
+            rows = _texel_rows(a0, b0, half, height)
+            if rows < REFINE_MIN_ROWS:
+                continue
+            flat = not split and half <= FOOTPRINT_MAX_HALF
+            if not (flat and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                             x_centre, 0.5 * (y0 + y1), acc)):
+                # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
+                k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
+                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                             1e-6, acc, scratch)
+            for c in range(channels):
+                out[face, j, i, c] = acc[c]
+
+
 @numba.njit(parallel=True, cache=True)
 def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
-          half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, out):
+          half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, row0, out):
+    # the tiles' bodies are functions of their own: parfor analysis of one large loop body took
+    # longer to compile than the rest of the area path together
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
-    tiles = (size + TILE - 1) // TILE
-    for task in numba.prange(6 * tiles * tiles):
-        face, tile, j_start, i_start = _tile_origin(task, tiles)
+    # the tables cover rows row0 to row0 + boxes.shape[1] of each face
+    tiles_y = (boxes.shape[1] + TILE - 1) // TILE
+    tiles_x = (size + TILE - 1) // TILE
+    for task in numba.prange(out.shape[0] * tiles_y * tiles_x):
+        face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
+        j_start = row0 + band_row
         acc = np.empty(channels)
         scratch = np.empty(channels)
         exact = np.zeros((TILE, TILE), np.bool_)
+        _area_tile(pano, pano_flat, row_weight, size, preset, major, axis_u, axis_v, scale, offset, half, boxes, pixels,
+                   weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact,
+                   out)
         j_stop = min(size, j_start + TILE)
         i_stop = min(size, i_start + TILE)
-        for j in range(j_start, j_stop):
-            b0 = j * scale + offset
-            for i in range(i_start, i_stop):
-                pixel = pixels[face, j, i]
-                if pixel != GENERAL_PIXEL:
-                    # the common case, planned: a box within 3 x 2 pixels, weights precomputed
-                    top = np.int64(pixel) * channels
-                    bottom = top + width * channels
-                    column_0 = weights[face, j, i, 0]
-                    column_1 = weights[face, j, i, 1]
-                    column_2 = np.float32(1.0) - column_0 - column_1
-                    lower = weights[face, j, i, 2]
-                    magnitude = np.float32(0.0)
-                    if channels == 3:
-                        # a literal trip count lets LLVM unroll the common RGB case
-                        for c in range(3):
-                            value = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1, column_2, lower)
-                            out[face, j, i, c] = value
-                            magnitude += abs(value)
-                    else:
-                        for c in range(channels):
-                            value = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1, column_2,
-                                                 lower)
-                            out[face, j, i, c] = value
-                            magnitude += abs(value)
-                    if magnitude <= FLOAT32_MAX:
-                        continue
-                    # pixels near float32's limit overflowed the float32 sums: sum this box in float64
-                a0 = i * scale + offset
-                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
-                x0 = x_centre - 0.5 * width_px
-                x1 = x0 + width_px
-                first = int(math.floor(x0))
-                last = int(math.floor(x1))
-                pole_split = split and _near_pole(major, face, a0, b0, half, reach)
-                if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
-                        pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
-                        0.5 * (y0 + y1), acc):
-                    # a tall texel's parallelogram is exact where sub-texel boxes only approach it,
-                    # and it needs no refinement
-                    exact[j - j_start, i - i_start] = True
-                elif split:
-                    rows = _texel_rows(a0, b0, half, height)
-                    if pole_split:
-                        k = min(max(int(math.ceil(rows * reduction / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
-                        minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
-                    else:
-                        k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
-                        minimum = 1.0
-                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                                 minimum, acc, scratch)
-                elif channels == 3 and first >= 0 and last < width:
-                    # the common case, inline: no wrap, so each row is a partial first pixel,
-                    # whole pixels and a partial last pixel (the same weights in every row)
-                    if last == first:
-                        w_first = x1 - x0
-                        w_last = 0.0
-                    else:
-                        w_first = first + 1.0 - x0
-                        w_last = x1 - last
-                    red = 0.0
-                    green = 0.0
-                    blue = 0.0
-                    total = 0.0
-                    row = min(int(y0), height - 1)
-                    while row < height and row < y1:
-                        row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
-                        row_red = w_first * pano[row, first, 0]
-                        row_green = w_first * pano[row, first, 1]
-                        row_blue = w_first * pano[row, first, 2]
-                        for col in range(first + 1, last):
-                            row_red += pano[row, col, 0]
-                            row_green += pano[row, col, 1]
-                            row_blue += pano[row, col, 2]
-                        if w_last > 0.0:
-                            row_red += w_last * pano[row, last, 0]
-                            row_green += w_last * pano[row, last, 1]
-                            row_blue += w_last * pano[row, last, 2]
-                        red += row_w * row_red
-                        green += row_w * row_green
-                        blue += row_w * row_blue
-                        total += row_w
-                        row += 1
-                    total *= x1 - x0
-                    acc[0] = red / total
-                    acc[1] = green / total
-                    acc[2] = blue / total
-                else:
-                    for c in range(channels):
-                        acc[c] = 0.0
-                    total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
-                    for c in range(channels):
-                        acc[c] /= total
-                for c in range(channels):
-                    out[face, j, i, c] = acc[c]
         if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],
                                                   reach_table[face, tile, 1], reach_table[face, tile, 2],
                                                   reach_table[face, tile, 3], bright):
             continue
         # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
-        for j in range(j_start, j_stop):
-            b0 = j * scale + offset
-            for i in range(i_start, i_stop):
-                if exact[j - j_start, i - i_start]:
-                    continue
-                a0 = i * scale + offset
-                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
-                # (texels around a pole are split finer than any refinement already)
-                if split and _near_pole(major, face, a0, b0, half, reach):
-                    continue
-                if not _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
-                    continue
-                rows = _texel_rows(a0, b0, half, height)
-                if rows < REFINE_MIN_ROWS:
-                    continue
-                flat = not split and half <= FOOTPRINT_MAX_HALF
-                if not (flat and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                                 x_centre, 0.5 * (y0 + y1), acc)):
-                    # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
-                    k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
-                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                                 1e-6, acc, scratch)
-                for c in range(channels):
-                    out[face, j, i, c] = acc[c]
+        _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale, offset,
+                     half, boxes, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
+                     j_stop, i_stop, acc, scratch, exact, out)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -893,7 +927,16 @@ def _block_flags(block_max, block_min, bright, flags):
 
 
 _TABLES = {}
-MAX_CACHED_TABLES = 4
+#: What the tables kept in memory may add up to, least recently used out first.
+MAX_CACHED_TABLE_BYTES = 64 << 20
+#: The area filter's boxes and plan, bytes a texel.
+TABLE_BYTES_PER_TEXEL = 32
+#: Area-filter tables stay in memory between bakes up to this size for all six faces (256 faces);
+#: bigger ones are built or loaded from the store a band at a time, so they never outweigh the
+#: faces they make (at 2048 faces all of them are 768 MiB).
+MAX_KEPT_AREA_TABLE_BYTES = 16 << 20
+#: About what one band of area-filter tables may take.
+BAND_TABLE_BYTES = 8 << 20
 #: Tables kept between processes: an object with ``load(key) -> tuple | None`` and
 #: ``save(key, arrays)``, installed by the callers that own files (see ``set_table_store``).
 _STORE = [None]
@@ -912,22 +955,28 @@ def set_table_store(store) -> None:
     _STORE[0] = store
 
 
-def _cached(key, build):
-    """The tuple of arrays ``build()`` makes for ``key``: from memory, the store, or built."""
-    if key not in _TABLES:
-        if len(_TABLES) >= MAX_CACHED_TABLES:
+def _cached(key, build, keep: bool = True):
+    """The tuple of arrays ``build()`` makes for ``key``: from memory, the store, or built;
+    kept in memory for the next call when ``keep``."""
+    if key in _TABLES:
+        # most recently used last, so eviction takes the oldest use
+        value = _TABLES[key] = _TABLES.pop(key)
+        return value
+    store = _STORE[0]
+    value = store.load(key) if store is not None else None
+    if value is None:
+        value = build()
+        TABLE_COUNTS["built"] += 1
+        if store is not None:
+            store.save(key, value)
+    else:
+        TABLE_COUNTS["loaded"] += 1
+    size = sum(array.nbytes for array in value)
+    if keep and size <= MAX_CACHED_TABLE_BYTES:
+        while _TABLES and size + sum(array.nbytes for entry in _TABLES.values() for array in entry) > MAX_CACHED_TABLE_BYTES:
             _TABLES.pop(next(iter(_TABLES)))
-        store = _STORE[0]
-        value = store.load(key) if store is not None else None
-        if value is None:
-            value = build()
-            TABLE_COUNTS["built"] += 1
-            if store is not None:
-                store.save(key, value)
-        else:
-            TABLE_COUNTS["loaded"] += 1
         _TABLES[key] = value
-    return _TABLES[key]
+    return value
 
 
 def tap_records(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset,
@@ -968,27 +1017,45 @@ def tap_records(size: int, preset_id: int, pano_shape, layout_key, major, axis_u
     return records, (texels, u, v)
 
 
-def box_tables(size: int, preset_id: int, pano_shape, layout_key, major, axis_u, axis_v, scale, offset, half):
-    """The area filter's per-texel boxes, ``(6, N, N, 4)`` float32 records (u at yaw 0,
-    first row, last row, width in pixels, negated for texels split into sub-texels),
-    cached per (size, preset, panorama size, layout); independent of yaw."""
+def band_rows(size: int) -> int:
+    """Face rows per band of area-filter tables: whole tiles, about ``BAND_TABLE_BYTES`` of
+    tables a band (a whole face up to 1024)."""
+    tile_rows = max(1, BAND_TABLE_BYTES // (TABLE_BYTES_PER_TEXEL * size * TILE))
+    return min(size, tile_rows * TILE)
+
+
+def box_tables(size: int, preset_id: int, pano_shape, layout_key, face: int, row0: int, rows: int, major, axis_u,
+               axis_v, scale, offset, half, solid_angles):
+    """The area filter's per-texel boxes of rows ``row0`` to ``row0 + rows`` of one face,
+    ``(1, rows, N, 4)`` float32 records (u at yaw 0, first row, last row, width in pixels,
+    negated for texels split into sub-texels), cached per (size, preset, panorama size, layout,
+    face, band); independent of yaw.
+
+    ``major``, ``axis_u`` and ``axis_v`` are the face's ``(1, 3)`` bases; ``solid_angles()``
+    returns the ``(N, N)`` texel solid angles (asked for only when the table is built).
+    """
     height, width = int(pano_shape[0]), int(pano_shape[1])
 
     def build():
-        omega = np.empty((size, size), np.float64)
-        _texel_solid_angles(int(size), float(scale), float(offset), float(half), omega)
         # one packed record per texel keeps the kernel's reads in one stream
-        boxes = np.empty((6, size, size, 4), np.float32)
+        boxes = np.empty((1, rows, size, 4), np.float32)
         _box_tables(int(size), int(preset_id), height, width, np.ascontiguousarray(major, np.float64),
                     np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
-                    float(scale), float(offset), float(half), omega, boxes)
+                    float(scale), float(offset), float(half), solid_angles(), int(row0), boxes)
         return (boxes,)
 
-    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, half), build)[0]
+    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, face, row0, rows, half), build,
+                   keeps_area_tables(size))[0]
 
 
-def box_table_key(size, preset_id, pano_shape, layout_key, half):
-    return ("box", int(size), int(preset_id), int(pano_shape[0]), int(pano_shape[1]), layout_key, float(half))
+def keeps_area_tables(size: int) -> bool:
+    """Whether the area filter keeps its tables for ``size`` faces in memory between bakes."""
+    return 6 * TABLE_BYTES_PER_TEXEL * size * size <= MAX_KEPT_AREA_TABLE_BYTES
+
+
+def box_table_key(size, preset_id, pano_shape, layout_key, face, row0, rows, half):
+    return ("box", int(size), int(preset_id), int(pano_shape[0]), int(pano_shape[1]), layout_key, int(face),
+            int(row0), int(rows), float(half))
 
 
 def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray):
@@ -1003,26 +1070,26 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
     Returns
     -------
     pixels : numpy.ndarray
-        ``(6, N, N)`` uint32.
+        ``(F, R, N)`` uint32, for the ``F`` faces and ``R`` rows of ``boxes``.
     weights : numpy.ndarray
-        ``(6, N, N, 3)`` float32.
+        ``(F, R, N, 3)`` float32.
     reach : numpy.ndarray
-        ``(6, tiles^2, 4)`` float64: first and last column, first and last row.
+        ``(F, tiles, 4)`` float64: first and last column, first and last row of each tile.
     """
     height, width = int(pano_shape[0]), int(pano_shape[1])
     if height * width >= int(GENERAL_PIXEL):
         raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 32-bit indices")
-    size = boxes.shape[1]
+    faces, rows, size = boxes.shape[:3]
 
     def build():
-        tiles = -(-size // TILE)
-        pixels = np.empty((6, size, size), np.uint32)
-        weights = np.zeros((6, size, size, 3), np.float32)
-        reach = np.empty((6, tiles * tiles, 4), np.float64)
+        tiles = -(-rows // TILE) * -(-size // TILE)
+        pixels = np.empty((faces, rows, size), np.uint32)
+        weights = np.zeros((faces, rows, size, 3), np.float32)
+        reach = np.empty((faces, tiles, 4), np.float64)
         _area_plan(boxes, float(u_shift), height, width, row_weight, pixels, weights, reach)
         return pixels, weights, reach
 
-    return _cached(("plan",) + box_key + (float(u_shift),), build)
+    return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size))
 
 
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
@@ -1128,7 +1195,6 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     factor = reduction_factor(height, width, size)
     pano32 = reduced_panorama(pano32, factor)
     height, width, channels = pano32.shape
-    boxes = box_tables(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale, offset, half)
     row_weight = latlong_row_bands(height)
     block_shape = (-(-height // BLOCK), -(-width // BLOCK))
     block_max = np.empty(block_shape, np.float64)
@@ -1139,14 +1205,35 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
     _block_flags(block_max, block_min, bright, block_flag)
-    pixels, weights, reach = area_plan(boxes, box_table_key(size, preset_id, pano32.shape, layout_key, half),
-                                       pano32.shape, shift, row_weight)
+    solid_angles = []
+
+    def texel_solid_angles():
+        if not solid_angles:
+            solid_angles.append(np.empty((size, size), np.float64))
+            _texel_solid_angles(int(size), float(scale), float(offset), float(half), solid_angles[0])
+        return solid_angles[0]
+
+    u_sign = _u_sign(preset_id)
     # texels near suns and poles cost far more than the rest: hand tile rows out dynamically
     previous = numba.set_parallel_chunksize(max(1, -(-size // TILE)))
     try:
-        _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), major64, axis_u64,
-              axis_v64, float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift,
-              _u_sign(preset_id), float(refine), float(factor), bright, out)
+        # a band of one face's tables at a time: all of them take 32 bytes a texel, more than the
+        # faces they make
+        step = band_rows(size)
+        for face in range(6):
+            bases = (major64[face:face + 1], axis_u64[face:face + 1], axis_v64[face:face + 1])
+            for row0 in range(0, size, step):
+                rows = min(step, size - row0)
+                band = (face, row0, rows)
+                boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
+                                   texel_solid_angles)
+                pixels, weights, reach = area_plan(
+                    boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
+                    shift, row_weight)
+                _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
+                      float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign,
+                      float(refine), float(factor), bright, int(row0), out[face:face + 1])
+                del boxes, pixels, weights, reach
     finally:
         numba.set_parallel_chunksize(previous)
     return out

@@ -172,3 +172,21 @@ def test_normal_map_pngs_use_the_paeth_filter(tmp_path):
     colour = Texture("2d", [rng.random((64, 48, 4)).astype(np.float32)], semantic="color")
     write_texture(colour, tmp_path / "c.png", "rgba8")
     assert png_row_filters(tmp_path / "c.png") != {4}  # others keep libpng's adaptive choice
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_image_read_back_check_finds_a_difference_in_any_strip(tmp_path, dtype):
+    """The check after writing decodes strips of rows; a change in the first, a middle or the
+    last row is found, and a file of another shape is refused."""
+    rng = np.random.default_rng(9)
+    data = rng.integers(0, np.iinfo(dtype).max, (700, 3000, 4), dtype=dtype)  # several strips
+    path = tmp_path / "a.png"
+    image.write_image(path, data)
+    image._verify_image(path, path, data)
+    for row in (0, 350, 699):
+        changed = data.copy()
+        changed[row, 2999, 3] ^= 1
+        with pytest.raises(image.OutputError, match="does not read back"):
+            image._verify_image(path, path, changed)
+    with pytest.raises(image.OutputError, match="does not read back"):
+        image._verify_image(path, path, data[:699])

@@ -348,10 +348,21 @@ def _verify_image(path, tmp, expected: np.ndarray) -> None:
     inp = _open_input(tmp)
     if inp is None:
         raise OutputError(f"{path}: written file does not read back ({oiio_error()}); is the disk full?")
+    height, width, channels = expected.shape
+    rows = max(1, SCAN_CHUNK // (width * channels))
+    same = True
     try:
-        back = _read_pixels(inp, expected.shape[2], str(expected.dtype))
+        # strips of rows: the check holds no second copy of the image
+        spec = inp.spec()
+        same = (spec.width, spec.height, spec.nchannels) == (width, height, channels)
+        for top in range(0, height, rows) if same else ():
+            with _libpng_quiet():
+                back = inp.read_scanlines(0, 0, top, min(height, top + rows), 0, 0, channels, str(expected.dtype))
+            if back is None or not _same_values(back, expected[top:top + rows]):
+                same = False
+                break
         error = oiio_error(inp)
     finally:
         inp.close()
-    if back is None or error or not _same_values(back, expected):
+    if not same or error:
         raise OutputError(f"{path}: written file does not read back ({error or 'pixels differ'}); is the disk full?")

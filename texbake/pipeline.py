@@ -129,6 +129,7 @@ def run_noise3d(spec, output, timer) -> dict:
     from .bakers import noise3d
     from .formats import check_block_container, container_of, write_texture
     from .formats.atomic import prepare_output
+    from .formats.blocks import is_block_format
 
     container = container_of(output, ("ktx2", "exr"))
     if spec.mips and container != "ktx2":
@@ -138,8 +139,15 @@ def run_noise3d(spec, output, timer) -> dict:
     check_block_container(output, fmt)
     # the stored values depend on the format (UNORM formats are normalised): fix it first
     spec = dataclasses.replace(spec, format=fmt)
+    store = None
+    if container == "ktx2" and not spec.mips and not is_block_format(fmt):
+        from .formats.pixels import encode, get_format
+
+        # the level is kept as the file stores it (an r8 volume is a quarter of its float32 values)
+        pixel_format = get_format(fmt)
+        store = (pixel_format.name, lambda values: encode(values, pixel_format, "clamp"))
     with timer.stage("bake"):
-        texture, facts = noise3d.bake(spec)
+        texture, facts = noise3d.bake(spec, store=store)
     with timer.stage("write"):
         stats = write_texture(texture, output, fmt, ktx_metadata=spec.ktx_metadata, zstd_level=spec.zstd,
                               quality=spec.quality)

@@ -13,6 +13,11 @@ kind        level shape          notes
 
 Values are always linear-light floats.  ``colorspace`` records how 8-bit storage
 should encode them (``srgb`` for colour, ``linear`` for data); the writers apply it.
+
+One exception: a baker whose level would be several times the size of the file (a volume
+stored as ``r8`` is a quarter of its float32 level) may hand the writer a
+:class:`StoredLevel`, the level already in its storage format, converted a slab at a time
+by the writer's own encoder.  Only the KTX2 writer takes them, for that format.
 """
 
 from __future__ import annotations
@@ -82,6 +87,34 @@ def all_finite(values: np.ndarray) -> bool:
 
 
 @dataclass
+class StoredLevel:
+    """A mip level already in its storage format (see the module docstring).
+
+    Parameters
+    ----------
+    data : numpy.ndarray
+        The format's components, as ``texbake.formats.pixels.encode`` returns them.
+    format : str
+        The storage format's name.
+    shape : tuple of int
+        The float level's shape the data stands for.
+    clamped, negative : int
+        What the encoding clamped, and how many of those were negative.
+    """
+
+    data: np.ndarray
+    format: str
+    shape: tuple
+    clamped: int = 0
+    negative: int = 0
+
+    @property
+    def ndim(self) -> int:
+        """Dimensions of the float level."""
+        return len(self.shape)
+
+
+@dataclass
 class Texture:
     """A baked texture: kind, float32 mip levels, semantic, colour space, metadata.
 
@@ -89,8 +122,9 @@ class Texture:
     ----------
     kind : {'2d', 'cube', 'volume'}
         Texture type.
-    levels : list of numpy.ndarray
-        Mip levels, largest first, float32, shaped as the module docstring says.
+    levels : list of numpy.ndarray or StoredLevel
+        Mip levels, largest first, float32, shaped as the module docstring says (or
+        already stored, see :class:`StoredLevel`).
     semantic : {'color', 'normal', 'height', 'displacement', 'data'}
         What the values mean.
     colorspace : {'linear', 'srgb'}
@@ -128,7 +162,8 @@ class Texture:
             raise BakeError(f"texture colorspace must be one of {COLORSPACES}, got {self.colorspace!r}")
         if not self.levels:
             raise BakeError("texture has no levels")
-        self.levels = [np.ascontiguousarray(level, dtype=np.float32) for level in self.levels]
+        self.levels = [level if isinstance(level, StoredLevel) else np.ascontiguousarray(level, dtype=np.float32)
+                       for level in self.levels]
         self.metadata = {str(k): str(v) for k, v in self.metadata.items()}
         rank = 3 if self.kind == "2d" else 4
         base = self.levels[0]
@@ -146,7 +181,8 @@ class Texture:
             expected = self.level_shape(index)
             if level.shape != expected:
                 raise BakeError(f"mip level {index} has shape {level.shape}, expected {expected}")
-            if not self.allow_nonfinite and not all_finite(level):
+            # (a stored level's encoder saw every value and refuses non-finite ones)
+            if not self.allow_nonfinite and not isinstance(level, StoredLevel) and not all_finite(level):
                 count = int((~np.isfinite(level)).sum())
                 raise BakeError(f"mip level {index} holds {count} NaN/Inf values")
 
@@ -167,7 +203,14 @@ class Texture:
         Returns
         -------
         numpy.ndarray
+
+        Raises
+        ------
+        BakeError
+            If the level is a :class:`StoredLevel` (read the written file back instead).
         """
+        if isinstance(self.levels[level], StoredLevel):
+            raise BakeError(f"mip level {level} is stored as {self.levels[level].format}; read the file back")
         return self.levels[level].copy()
 
     @classmethod

@@ -279,8 +279,39 @@ def evaluate(spec: Noise3DSpec, coords: np.ndarray) -> np.ndarray:
     return _colour(spec, materials.stretch(profile, float(full.min()), float(full.max())), channels)
 
 
-def bake(spec: Noise3DSpec, region=None):
+#: Values (voxels times channels) a slab of the volume holds while it is baked (4 MiB of
+#: float64 noise for one channel).
+SLAB_VALUES = 1 << 19
+
+
+class _Moments:
+    """Count, mean and sum of squared deviations, merged slab by slab (Chan et al.)."""
+
+    def __init__(self):
+        self.count, self.mean, self.m2 = 0, 0.0, 0.0
+        self.low, self.high = np.inf, -np.inf
+
+    def add(self, values: np.ndarray) -> None:
+        count = values.size
+        mean = float(values.mean())
+        m2 = float(np.square(values - mean).sum())
+        delta = mean - self.mean
+        total = self.count + count
+        self.m2 += m2 + delta * delta * self.count * count / total
+        self.mean += delta * count / total
+        self.count = total
+        self.low = min(self.low, float(values.min()))
+        self.high = max(self.high, float(values.max()))
+
+    def std(self) -> float:
+        return float(np.sqrt(self.m2 / self.count))
+
+
+def bake(spec: Noise3DSpec, region=None, store=None):
     """Bake a validated spec into a volume Texture.
+
+    The volume is made a slab of z slices at a time, so nothing of its size is held in
+    float64; with ``store`` its level is kept in the storage format alone.
 
     Parameters
     ----------
@@ -289,6 +320,10 @@ def bake(spec: Noise3DSpec, region=None):
     region : tuple, optional
         ``((x0, y0, z0), (w, h, d))`` block of the tile (raw material: equal to the
         same block of the full bake).
+    store : tuple, optional
+        ``(format_name, encode)``: ``encode(values)`` turns a float32 slab into that format's
+        components and an object with ``clamped`` and ``negative`` counts.  The level is then a
+        :class:`~texbake.texture.StoredLevel` (no mips; the writer's encoder, a slab at a time).
 
     Returns
     -------
@@ -297,51 +332,103 @@ def bake(spec: Noise3DSpec, region=None):
     facts : dict
         min/max/mean/std of the raw field, bound, normalisation.
     """
+    from ..errors import BakeError
     from ..kernels import materials, mips
+    from ..texture import StoredLevel, all_finite
 
+    if store is not None and spec.mips:
+        raise ConfigError("mips: a stored level has no mip chain; bake the float levels")
     fmt = output_format(spec)
+    start = region[0] if region else (0, 0, 0)
     count = region[1] if region else spec.size
     voxels = int(np.prod(count))
     channels = 1 if value_format(fmt) in ("r8", "r16", "r16f", "r32f") else 4
-    check_memory(voxels * (8 * 3 + 4 * channels * (8 / 7 if spec.mips else 1)), parse_memory(spec.max_memory),
+    slab_voxels = max(1, SLAB_VALUES // channels)
+    slab_bytes = min(voxels, slab_voxels) * 8 * (3 + channels)
+    # with mips: float64 level 0, its float32 copy and the float64 chain
+    level_bytes = voxels * 4 * channels * (2 + 1 + 2 * 8 / 7 if spec.mips else 1)
+    profile_bytes = voxels * 8 if spec.material != "raw" else 0
+    check_memory(int(slab_bytes + level_bytes + profile_bytes), parse_memory(spec.max_memory),
                  f"a {count[0]}x{count[1]}x{count[2]} volume")
-    raw = field_values(spec, region)
     bound = noise_bound(spec)
-    facts = {"noise": spec.noise, "fractal": spec.fractal, "octaves": spec.octaves, "material": spec.material,
-             "min": float(raw.min()), "max": float(raw.max()), "mean": float(raw.mean()), "std": float(raw.std()),
-             "bound": bound}
+    depth = int(count[2])
+    # slabs of at most a sixteenth of the volume too, so small volumes stay within their bound
+    step = max(1, min(slab_voxels, voxels // 16) // (int(count[0]) * int(count[1])))
+    slabs = [(z, min(depth, z + step)) for z in range(0, depth, step)]
+    shape = (depth, int(count[1]), int(count[0]), channels)
+    moments = _Moments()
+
+    def raw_slab(z0, z1):
+        raw = field_values(spec, ((start[0], start[1], start[2] + z0), (count[0], count[1], z1 - z0)))
+        moments.add(raw)
+        return raw
+
     if spec.material == "raw":
         unorm = value_format(fmt) in ("r8", "r16", "rgba8", "rgba8-srgb")
-        if unorm:
-            if spec.fractal in ("none", "fbm"):
+        if not unorm:
+            normalisation = "none (raw)"
+        elif spec.fractal in ("none", "fbm"):
+            normalisation = "0.5 + 0.5 * v / bound"
+        else:
+            normalisation = "v / bound"
+
+        def slab_values(z0, z1):
+            raw = raw_slab(z0, z1)
+            if not unorm:
+                values = raw
+            elif spec.fractal in ("none", "fbm"):
                 values = 0.5 + 0.5 * raw / bound
-                facts["normalisation"] = "0.5 + 0.5 * v / bound"
             else:
                 values = raw / bound
-                facts["normalisation"] = "v / bound"
-        else:
-            values = raw
-            facts["normalisation"] = "none (raw)"
-        block = values[..., None]
-        if channels == 4:
-            block = np.concatenate([np.repeat(block, 3, axis=-1), np.ones_like(block)], axis=-1)
-        colorspace = "linear"
-        semantic = "data"
+            block = values[..., None]
+            if channels == 4:
+                block = np.concatenate([np.repeat(block, 3, axis=-1), np.ones_like(block)], axis=-1)
+            return block
+
+        colorspace, semantic = "linear", "data"
     else:
-        start = region[0] if region else (0, 0, 0)
-        coords = materials.grid_coordinates(materials.tile_coordinates(spec.size, start, count))
-        profile = material_profile(spec, raw, coords)
-        profile = materials.stretch(profile)
-        block = _colour(spec, profile, channels)
-        facts["normalisation"] = "material field stretched to the ramp"
-        colorspace = "srgb"
-        semantic = "color"
-    levels = mips.volume_mip_chain(block, wrap=True) if spec.mips else [block]
+        # the ramp spans the whole tile's profile range: every slab's profile first, then colours
+        profile = np.empty(shape[:3])
+        for z0, z1 in slabs:
+            coords = materials.grid_coordinates(materials.tile_coordinates(
+                spec.size, (start[0], start[1], start[2] + z0), (count[0], count[1], z1 - z0)))
+            profile[z0:z1] = material_profile(spec, raw_slab(z0, z1), coords)
+        low, high = float(profile.min()), float(profile.max())
+
+        def slab_values(z0, z1):
+            return _colour(spec, materials.stretch(profile[z0:z1], low, high), channels)
+
+        normalisation = "material field stretched to the ramp"
+        colorspace, semantic = "srgb", "color"
+    if store is None:
+        # the mip chain filters the float64 values, not their float32 roundings
+        level = np.empty(shape, np.float64 if spec.mips else np.float32)
+        for z0, z1 in slabs:
+            level[z0:z1] = slab_values(z0, z1)
+        levels = mips.volume_mip_chain(level, wrap=True) if spec.mips else [level]
+    else:
+        store_format, encode = store
+        data = None
+        clamped = negative = 0
+        for z0, z1 in slabs:
+            values = np.ascontiguousarray(slab_values(z0, z1), dtype=np.float32)
+            if not all_finite(values):
+                raise BakeError(f"mip level 0 holds {int((~np.isfinite(values)).sum())} NaN/Inf values")
+            part, stats = encode(values)
+            if data is None:
+                data = np.empty((depth,) + part.shape[1:], part.dtype)
+            data[z0:z1] = part
+            clamped += stats.clamped
+            negative += stats.negative
+        levels = [StoredLevel(data, store_format, shape, clamped, negative)]
+    facts = {"noise": spec.noise, "fractal": spec.fractal, "octaves": spec.octaves, "material": spec.material,
+             "min": moments.low, "max": moments.high, "mean": moments.mean, "std": moments.std(), "bound": bound,
+             "normalisation": normalisation}
     metadata = {
         "noise": spec.noise, "fractal": spec.fractal, "octaves": str(spec.octaves),
         "lacunarity": str(spec.lacunarity), "gain": repr(float(spec.gain)), "seed": str(spec.seed),
         "period": ",".join(map(str, spec.period)), "offset": ",".join(map(str, spec.offset)),
-        "material": spec.material, "bound": repr(bound), "normalisation": facts["normalisation"],
+        "material": spec.material, "bound": repr(bound), "normalisation": normalisation,
         "sampling": "voxel centres (n + 0.5) P / N, wrap S T R",
     }
     return Texture("volume", levels, semantic=semantic, colorspace=colorspace, metadata=metadata), facts

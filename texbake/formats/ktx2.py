@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ConfigError, FormatError
-from ..texture import SEMANTICS, Texture, full_chain_length, mip_extent
+from ..texture import SEMANTICS, StoredLevel, Texture, full_chain_length, mip_extent
 from .atomic import write_bytes_atomic
 from .blocks import BLOCK_BY_VK_FORMAT, DEFAULT_QUALITY, BlockFormat, decode_blocks, encode_blocks, get_block_format, is_block_format
 from .pixels import BY_VK_FORMAT, EncodeStats, PixelFormat, decode, encode, get_format
@@ -174,6 +174,13 @@ def texture_kind_dims(texture: Texture):
 
 def _level_payload(level: np.ndarray, fmt, overflow: str, quality: str):
     """Bytes of one level (face -> z slice -> data) and what the conversion clamped."""
+    if isinstance(level, StoredLevel):
+        if level.format != fmt.name:
+            raise ConfigError(f"format: this level was stored as {level.format}, not {fmt.name}")
+        if overflow == "error" and level.clamped:
+            raise ConfigError(f"{level.clamped} value(s) beyond the range of {fmt.name}; set overflow to clamp "
+                              "(--overflow clamp)")
+        return memoryview(np.ascontiguousarray(level.data)).cast("B"), EncodeStats(level.clamped, level.negative)
     if not isinstance(fmt, BlockFormat):
         data, stats = encode(level, fmt, overflow)
         # a view, not a copy: the file is assembled in one join

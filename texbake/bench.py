@@ -560,7 +560,33 @@ def bench_noise(quick: bool) -> dict:
                                "ms": seconds * 1e3})
         finally:
             shutil.rmtree(folder, ignore_errors=True)
-    return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers}
+    return {"octaves": rows, "throughput": throughput, "tiling_check_seconds": tiling_check, "peers": peers,
+            "memory": [] if quick else bench_noise_memory()}
+
+
+def bench_noise_memory() -> list:
+    """Peak memory of whole ``texbake noise3d`` processes at 256^3, counted above the same
+    command at 8^3, against the output file."""
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        env = _installed_python(folder)
+        rows = []
+        for label, options in (("raw r8", []), ("marble rgba8-srgb", ["--material", "marble"]),
+                               ("raw r8 with mips", ["--mips"])):
+            def command(size):
+                return [sys.executable, "-m", "texbake.cli", "noise3d", "--size", str(size), *options,
+                        "-o", str(folder / "n.ktx2")]
+
+            subprocess.run(command(8), check=True, capture_output=True, env=env)  # compiles, once
+            baseline = _peak_memory_mib(command(8), env)
+            peak = _peak_memory_mib(command(256), env)
+            output = (folder / "n.ktx2").stat().st_size / 2 ** 20
+            rows.append({"case": f"noise3d 256^3 {label}", "peak_memory_mib": peak, "baseline_mib": baseline,
+                         "above_baseline_mib": peak - baseline, "output_mib": output,
+                         "over_output": (peak - baseline) / output})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _simplex_against_opensimplex2(fnl, side: int) -> list:
@@ -1365,6 +1391,11 @@ def write_report(results: dict, folder: Path) -> None:
               f"Tiling check (mean |step| of every slice, 3 axes): {results['noise']['tiling_check_seconds'] * 1e3:.2f} ms. "
               f"Peers: {results['noise']['peers']}",
               "",
+              *(["Peak memory of whole processes, above the same command at 8^3:", "",
+                 _table(results["noise"]["memory"], [("case", "case"), ("peak MiB", "peak_memory_mib"),
+                                                     ("above the baseline", "above_baseline_mib"),
+                                                     ("output file MiB", "output_mib"), ("ratio", "over_output")]),
+                 ""] if results["noise"].get("memory") else []),
               "## normalmap: angular error against the analytic normal", "",
               f"Height {results['normalmap']['size']}^2, sin x cos field plus noise of 0.2% of its amplitude, "
               "strength 60 (slopes up to ~30 deg).",

@@ -140,7 +140,7 @@ def run_noise3d(spec, output, timer) -> dict:
     # the stored values depend on the format (UNORM formats are normalised): fix it first
     spec = dataclasses.replace(spec, format=fmt)
     store = None
-    if container == "ktx2" and not spec.mips and not is_block_format(fmt):
+    if container == "ktx2" and not is_block_format(fmt):
         from .formats.pixels import encode, get_format
 
         # the level is kept as the file stores it (an r8 volume is a quarter of its float32 values)

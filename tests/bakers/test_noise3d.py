@@ -268,14 +268,47 @@ def test_a_stored_level_writes_the_file_the_float_level_writes(tmp_path):
         ktx2.write_ktx2(stored, tmp_path / "c.ktx2", "rgba8")
     with pytest.raises(BakeError, match="stored as rgba8-srgb"):
         stored.to_numpy()
-    with pytest.raises(ConfigError, match="mip chain"):
-        noise3d.bake(spec(size=8, mips=True), store=_encoder("r8"))
 
 
-@pytest.mark.parametrize("args, bound", [(("--size", "256"), 4.0), (("--size", "256", "--material", "marble"), 4.0)])
+@pytest.mark.parametrize("size", [(16, 16, 16), (24, 20, 36), (64, 2, 8), (6, 5, 8), (8, 8, 6)])
+@pytest.mark.parametrize("material", ["raw", "marble"])
+def test_mips_made_a_slab_at_a_time_are_the_whole_volume_chain(monkeypatch, size, material):
+    """Levels 1 and below from slabs (two z slices each, wrapping at the tile's ends) against
+    volume_mip_chain over the whole float64 volume, bit for bit; (24, 20, 36) goes to (9, 5, 6)
+    after two levels and (8, 8, 6) to depth 3 after one, where the whole-volume chain takes over;
+    (6, 5, 8) never streams (an odd side)."""
+    from texbake.kernels import mips
+
+    s = spec(size=size, period=2, octaves=3, material=material, mips=True)
+    fmt = noise3d.output_format(s)
+    streamable = mips.streams_in_slabs((size[2], size[1], size[0]))
+    assert streamable == (size != (6, 5, 8))
+    monkeypatch.setattr(noise3d, "SLAB_VALUES", 1)
+    streamed, _ = noise3d.bake(s)
+    stored, _ = noise3d.bake(s, store=_encoder(fmt))
+    monkeypatch.setattr(mips, "streams_in_slabs", lambda shape: False)
+    whole, _ = noise3d.bake(s)
+    assert len(streamed.levels) == len(whole.levels) == max(size).bit_length()
+    for a, b in zip(streamed.levels, whole.levels):
+        assert np.array_equal(a, b)
+    assert all(np.array_equal(a, b) for a, b in zip(stored.levels[1:], whole.levels[1:]))
+    from texbake.formats.pixels import encode, get_format
+
+    from texbake.texture import StoredLevel
+
+    assert isinstance(stored.levels[0], StoredLevel) == streamable
+    if streamable:
+        assert np.array_equal(stored.levels[0].data, encode(whole.levels[0], get_format(fmt), "clamp")[0])
+    else:  # a chain that does not stream keeps its float level 0
+        assert np.array_equal(stored.levels[0], whole.levels[0])
+
+
+@pytest.mark.parametrize("args, bound", [(("--size", "256"), 4.0), (("--size", "256", "--material", "marble"), 4.0),
+                                         (("--size", "256", "--mips"), 4.0)])
 def test_noise3d_process_peak_is_within_four_times_the_output(tmp_path, args, bound):
-    """256^3 r8 (16 MiB) and marble rgba8-srgb (64 MiB), above the same command at 8^3: measured
-    2.0x and 3.3x (they were 20x and 20x while whole float64 volumes were made)."""
+    """256^3 r8 (16 MiB), marble rgba8-srgb (64 MiB) and r8 with mips, above the same command at
+    8^3: measured 2.0x, 3.1x and 3.3x (they were 20x, 20x and 39x while whole float64 volumes
+    were made)."""
     from helpers import texbake_with_peak_memory
 
     for _ in range(2):  # the first may compile the kernels

@@ -323,7 +323,8 @@ def bake(spec: Noise3DSpec, region=None, store=None):
     store : tuple, optional
         ``(format_name, encode)``: ``encode(values)`` turns a float32 slab into that format's
         components and an object with ``clamped`` and ``negative`` counts.  The level is then a
-        :class:`~texbake.texture.StoredLevel` (no mips; the writer's encoder, a slab at a time).
+        :class:`~texbake.texture.StoredLevel` (the writer's encoder, a slab at a time; mips below
+        it stay float32).
 
     Returns
     -------
@@ -334,10 +335,8 @@ def bake(spec: Noise3DSpec, region=None, store=None):
     """
     from ..errors import BakeError
     from ..kernels import materials, mips
-    from ..texture import StoredLevel, all_finite
+    from ..texture import StoredLevel, all_finite, full_chain_length
 
-    if store is not None and spec.mips:
-        raise ConfigError("mips: a stored level has no mip chain; bake the float levels")
     fmt = output_format(spec)
     start = region[0] if region else (0, 0, 0)
     count = region[1] if region else spec.size
@@ -345,8 +344,16 @@ def bake(spec: Noise3DSpec, region=None, store=None):
     channels = 1 if value_format(fmt) in ("r8", "r16", "r16f", "r32f") else 4
     slab_voxels = max(1, SLAB_VALUES // channels)
     slab_bytes = min(voxels, slab_voxels) * 8 * (3 + channels)
-    # with mips: float64 level 0, its float32 copy and the float64 chain
-    level_bytes = voxels * 4 * channels * (2 + 1 + 2 * 8 / 7 if spec.mips else 1)
+    shape = (int(count[2]), int(count[1]), int(count[0]), channels)
+    streamed = spec.mips and mips.streams_in_slabs(shape)
+    if not spec.mips:
+        level_bytes = voxels * 4 * channels
+    elif streamed:
+        # level 0, then level 1 in float64 and the float32 levels below it
+        level_bytes = voxels * 4 * channels * (1 + 2 / 8 + 1 / 7)
+    else:
+        # float64 level 0, its float32 copy and the float64 chain
+        level_bytes = voxels * 4 * channels * (2 + 1 + 2 * 8 / 7)
     profile_bytes = voxels * 8 if spec.material != "raw" else 0
     check_memory(int(slab_bytes + level_bytes + profile_bytes), parse_memory(spec.max_memory),
                  f"a {count[0]}x{count[1]}x{count[2]} volume")
@@ -354,13 +361,15 @@ def bake(spec: Noise3DSpec, region=None, store=None):
     depth = int(count[2])
     # slabs of at most a sixteenth of the volume too, so small volumes stay within their bound
     step = max(1, min(slab_voxels, voxels // 16) // (int(count[0]) * int(count[1])))
+    if streamed:
+        step = max(2, step // 2 * 2)  # whole pairs of slices: each parent's children in one slab
     slabs = [(z, min(depth, z + step)) for z in range(0, depth, step)]
-    shape = (depth, int(count[1]), int(count[0]), channels)
     moments = _Moments()
 
-    def raw_slab(z0, z1):
+    def raw_slab(z0, z1, counted=True):
         raw = field_values(spec, ((start[0], start[1], start[2] + z0), (count[0], count[1], z1 - z0)))
-        moments.add(raw)
+        if counted:
+            moments.add(raw)
         return raw
 
     if spec.material == "raw":
@@ -372,8 +381,8 @@ def bake(spec: Noise3DSpec, region=None, store=None):
         else:
             normalisation = "v / bound"
 
-        def slab_values(z0, z1):
-            raw = raw_slab(z0, z1)
+        def slab_values(z0, z1, counted=True):
+            raw = raw_slab(z0, z1, counted)
             if not unorm:
                 values = raw
             elif spec.fractal in ("none", "fbm"):
@@ -387,31 +396,50 @@ def bake(spec: Noise3DSpec, region=None, store=None):
 
         colorspace, semantic = "linear", "data"
     else:
-        # the ramp spans the whole tile's profile range: every slab's profile first, then colours
-        profile = np.empty(shape[:3])
+        # the ramp spans the whole tile's profile range: every slab's profile first, then colours;
+        # each slab's profile goes once it is coloured
+        profiles = {}
         for z0, z1 in slabs:
             coords = materials.grid_coordinates(materials.tile_coordinates(
                 spec.size, (start[0], start[1], start[2] + z0), (count[0], count[1], z1 - z0)))
-            profile[z0:z1] = material_profile(spec, raw_slab(z0, z1), coords)
-        low, high = float(profile.min()), float(profile.max())
+            profiles[z0] = material_profile(spec, raw_slab(z0, z1), coords)
+        low = min(float(profile.min()) for profile in profiles.values())
+        high = max(float(profile.max()) for profile in profiles.values())
+        last_slab = slabs[-1][0]
 
-        def slab_values(z0, z1):
-            return _colour(spec, materials.stretch(profile[z0:z1], low, high), channels)
+        def slab_values(z0, z1, counted=True):
+            if z0 == depth - 1 and z1 == depth and z0 != last_slab:
+                profile = profiles[last_slab][-1:]  # the wrap-around neighbour of the first slab
+            else:
+                profile = profiles.pop(z0)
+            return _colour(spec, materials.stretch(profile, low, high), channels)
 
         normalisation = "material field stretched to the ramp"
         colorspace, semantic = "srgb", "color"
-    if store is None:
+    if spec.mips and not streamed:
         # the mip chain filters the float64 values, not their float32 roundings
-        level = np.empty(shape, np.float64 if spec.mips else np.float32)
+        block = np.empty(shape)
         for z0, z1 in slabs:
-            level[z0:z1] = slab_values(z0, z1)
-        levels = mips.volume_mip_chain(level, wrap=True) if spec.mips else [level]
+            block[z0:z1] = slab_values(z0, z1)
+        levels = mips.volume_mip_chain(block, wrap=True)
     else:
-        store_format, encode = store
-        data = None
-        clamped = negative = 0
+        # level 0 a slab at a time, float32 or stored, and (with mips) level 1 from the same slabs
+        halver = mips.WrapHalver(shape, np.asarray(slab_values(depth - 1, depth, False), np.float64)) \
+            if streamed else None
+        if store is None:
+            level = np.empty(shape, np.float32)
+        else:
+            store_format, encode = store
+            data = None
+            clamped = negative = 0
         for z0, z1 in slabs:
-            values = np.ascontiguousarray(slab_values(z0, z1), dtype=np.float32)
+            values = slab_values(z0, z1)
+            if halver is not None:
+                halver.add(np.asarray(values, np.float64))
+            if store is None:
+                level[z0:z1] = values
+                continue
+            values = np.ascontiguousarray(values, dtype=np.float32)
             if not all_finite(values):
                 raise BakeError(f"mip level 0 holds {int((~np.isfinite(values)).sum())} NaN/Inf values")
             part, stats = encode(values)
@@ -420,7 +448,9 @@ def bake(spec: Noise3DSpec, region=None, store=None):
             data[z0:z1] = part
             clamped += stats.clamped
             negative += stats.negative
-        levels = [StoredLevel(data, store_format, shape, clamped, negative)]
+        levels = [level if store is None else StoredLevel(data, store_format, shape, clamped, negative)]
+        if halver is not None:
+            levels += mips.wrap_chain_below(halver.finish(), full_chain_length(*shape[:3]))
     facts = {"noise": spec.noise, "fractal": spec.fractal, "octaves": spec.octaves, "material": spec.material,
              "min": moments.low, "max": moments.high, "mean": moments.mean, "std": moments.std(), "bound": bound,
              "normalisation": normalisation}

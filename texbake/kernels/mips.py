@@ -242,6 +242,94 @@ def volume_mip_chain(level0: np.ndarray, count: int | None = None, wrap: bool = 
     return levels
 
 
+def streams_in_slabs(shape) -> bool:
+    """Whether the next level of a ``(D, H, W, ...)`` volume's wrap-around chain can be made
+    a slab of z slices at a time with the bits of :func:`wrap_downsample` (depth even from 4,
+    and no odd side, whose box weights go through a matrix product)."""
+    depth, height, width = shape[:3]
+    return depth >= 4 and depth % 2 == 0 and all(n == 1 or n % 2 == 0 for n in (height, width))
+
+
+class WrapHalver:
+    """The next level of :func:`volume_mip_chain`'s wrap-around chain, from a volume seen
+    once, a slab of z slices at a time, in order (see :func:`streams_in_slabs`).
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(D, H, W, C)`` of the volume.
+    last_slice : numpy.ndarray
+        ``(1, H, W, C)`` float64: slice ``D - 1``, the first slab's wrap-around neighbour.
+    """
+
+    def __init__(self, shape, last_slice: np.ndarray):
+        depth, height, width, channels = shape
+        self.sides = (mip_extent(height, 1), mip_extent(width, 1))
+        self.out = np.empty((depth // 2,) + self.sides + (channels,))
+        self.tail = np.asarray(last_slice, np.float64)
+        self.pending = None
+        self.first = None
+        self.made = 0
+
+    def add(self, slab: np.ndarray) -> None:
+        """The next slab: float64, an even number of z slices."""
+        if self.first is None:
+            self.first = slab[:1].copy()
+        if self.pending is not None:
+            self._parents(slab[:1])
+        self.pending = slab
+
+    def finish(self) -> np.ndarray:
+        """The next level, float64 ``(D/2, H', W', C)``."""
+        self._parents(self.first)
+        return self.out
+
+    def _parents(self, following) -> None:
+        # children 2k - 1 .. 2k + 2 of every parent k of the pending slab, in wrap_downsample's
+        # order of operations along z, then its own y and x passes over the slab
+        child = np.concatenate([self.tail, self.pending, following])
+        end = child.shape[0]
+        along_z = (child[0:end - 2:2] + 3.0 * child[1:end - 1:2] + 3.0 * child[2:end:2] + child[3::2]) * 0.125
+        parents = wrap_downsample(along_z, (1, 2), self.sides)
+        self.out[self.made:self.made + parents.shape[0]] = parents
+        self.made += parents.shape[0]
+        self.tail = self.pending[-1:]
+
+
+def wrap_chain_below(level1: np.ndarray, count: int, slab_values: int = 1 << 19) -> list:
+    """Levels 1 to ``count - 1`` of :func:`volume_mip_chain` (wrap) from level 1's float64
+    values, each next level made a slab at a time while the sizes allow it.
+
+    Parameters
+    ----------
+    level1 : numpy.ndarray
+        ``(D, H, W, C)`` float64 level 1.
+    count : int
+        Levels of the whole chain, level 0 included.
+    slab_values : int
+        About how many values a slab holds.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        float32 levels 1 to ``count - 1``.
+    """
+    levels = [level1.astype(np.float32)]
+    current = level1
+    while len(levels) < count - 1 and streams_in_slabs(current.shape):
+        depth = current.shape[0]
+        step = max(2, slab_values // max(1, int(np.prod(current.shape[1:]))) // 2 * 2)
+        halver = WrapHalver(current.shape, current[-1:])
+        for z in range(0, depth, step):
+            halver.add(current[z:z + step])
+        current = halver.finish()
+        levels.append(current.astype(np.float32))
+    if len(levels) < count - 1:
+        # what is left is small: the whole-volume chain from the current level
+        levels += volume_mip_chain(current, count - len(levels), wrap=True)[1:]
+    return levels
+
+
 def normal_mip_chain(normals: np.ndarray, count: int | None = None, keep_length: bool = False) -> list:
     """Normal-map mips from averaged unnormalised vectors, renormalised per level.
 

@@ -450,8 +450,8 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
     resample._TABLES.clear()
     planned = resample.resample_faces(*args)
     plans = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
-    assert len(plans) == 6  # one per face
-    pixels = np.concatenate([face_pixels for face_pixels, _, _ in plans])
+    assert len(plans) == 1  # all six faces' (tables this small stay in memory together)
+    pixels = plans[0][0]
     assert (pixels != resample.GENERAL_PIXEL).mean() > 0.85
 
     original = resample.area_plan

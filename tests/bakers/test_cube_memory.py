@@ -29,8 +29,8 @@ def _sunny_panorama(height, width, seed=0):
 @pytest.mark.parametrize("storage", ["ktx", "openexr"])
 @pytest.mark.parametrize("height, size, yaw", [(128, 72, 20.0), (256, 40, 0.0), (1024, 136, 47.0)])
 def test_banded_tables_make_the_same_faces_as_whole_ones(monkeypatch, storage, height, size, yaw):
-    """Bands of 32 rows (the last one shorter: 72 = 32 + 32 + 8) against one band a face, bit
-    for bit, with refinement, tall texels (1024 rows to 136 faces) and a yaw."""
+    """All six faces in one band, one band a face, and bands of 32 rows (the last one shorter:
+    72 = 32 + 32 + 8), bit for bit, with refinement, tall texels (1024 rows to 136 faces) and a yaw."""
     pano = _sunny_panorama(height, 2 * height)
     if storage == "ktx":
         axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
@@ -39,15 +39,19 @@ def test_banded_tables_make_the_same_faces_as_whole_ones(monkeypatch, storage, h
     args = (pano, size, sphere.PRESET_IDS["openexr"], _rotation_about_y(yaw), conventions.FACE_MAJOR, *axes,
             *coordinates, "area")
     resample._TABLES.clear()
+    assert resample.keeps_area_tables(size)  # all six faces in one band
+    whole = resample.resample_faces(*args)
+    resample._TABLES.clear()
+    monkeypatch.setattr(resample, "MAX_KEPT_AREA_TABLE_BYTES", 0)
     monkeypatch.setattr(resample, "BAND_TABLE_BYTES", 1 << 40)
     assert resample.band_rows(size) == size
-    whole = resample.resample_faces(*args)
+    per_face = resample.resample_faces(*args)
     resample._TABLES.clear()
     monkeypatch.setattr(resample, "BAND_TABLE_BYTES", resample.TABLE_BYTES_PER_TEXEL * size * resample.TILE)
     assert resample.band_rows(size) == resample.TILE
     banded = resample.resample_faces(*args)
     resample._TABLES.clear()
-    assert np.array_equal(whole, banded)
+    assert np.array_equal(whole, per_face) and np.array_equal(whole, banded)
 
 
 def test_band_rows_are_whole_tiles_of_about_the_band_budget():

@@ -1024,27 +1024,27 @@ def band_rows(size: int) -> int:
     return min(size, tile_rows * TILE)
 
 
-def box_tables(size: int, preset_id: int, pano_shape, layout_key, face: int, row0: int, rows: int, major, axis_u,
-               axis_v, scale, offset, half, solid_angles):
-    """The area filter's per-texel boxes of rows ``row0`` to ``row0 + rows`` of one face,
-    ``(1, rows, N, 4)`` float32 records (u at yaw 0, first row, last row, width in pixels,
-    negated for texels split into sub-texels), cached per (size, preset, panorama size, layout,
-    face, band); independent of yaw.
+def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, row0: int, rows: int, major,
+               axis_u, axis_v, scale, offset, half, solid_angles):
+    """The area filter's per-texel boxes of rows ``row0`` to ``row0 + rows`` of faces
+    ``faces = (first, stop)``, ``(F, rows, N, 4)`` float32 records (u at yaw 0, first row, last
+    row, width in pixels, negated for texels split into sub-texels), cached per (size, preset,
+    panorama size, layout, faces, band); independent of yaw.
 
-    ``major``, ``axis_u`` and ``axis_v`` are the face's ``(1, 3)`` bases; ``solid_angles()``
+    ``major``, ``axis_u`` and ``axis_v`` are those faces' ``(F, 3)`` bases; ``solid_angles()``
     returns the ``(N, N)`` texel solid angles (asked for only when the table is built).
     """
     height, width = int(pano_shape[0]), int(pano_shape[1])
 
     def build():
         # one packed record per texel keeps the kernel's reads in one stream
-        boxes = np.empty((1, rows, size, 4), np.float32)
+        boxes = np.empty((faces[1] - faces[0], rows, size, 4), np.float32)
         _box_tables(int(size), int(preset_id), height, width, np.ascontiguousarray(major, np.float64),
                     np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
                     float(scale), float(offset), float(half), solid_angles(), int(row0), boxes)
         return (boxes,)
 
-    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, face, row0, rows, half), build,
+    return _cached(box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, half), build,
                    keeps_area_tables(size))[0]
 
 
@@ -1053,9 +1053,9 @@ def keeps_area_tables(size: int) -> bool:
     return 6 * TABLE_BYTES_PER_TEXEL * size * size <= MAX_KEPT_AREA_TABLE_BYTES
 
 
-def box_table_key(size, preset_id, pano_shape, layout_key, face, row0, rows, half):
-    return ("box", int(size), int(preset_id), int(pano_shape[0]), int(pano_shape[1]), layout_key, int(face),
-            int(row0), int(rows), float(half))
+def box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, half):
+    return ("box", int(size), int(preset_id), int(pano_shape[0]), int(pano_shape[1]), layout_key,
+            (int(faces[0]), int(faces[1])), int(row0), int(rows), float(half))
 
 
 def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray):
@@ -1214,17 +1214,22 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         return solid_angles[0]
 
     u_sign = _u_sign(preset_id)
-    # texels near suns and poles cost far more than the rest: hand tile rows out dynamically
-    previous = numba.set_parallel_chunksize(max(1, -(-size // TILE)))
+    # texels near suns and poles cost far more than the rest: hand tiles out dynamically, in
+    # chunks small enough that no thread waits long at the end of a band
+    previous = numba.set_parallel_chunksize(2)
     try:
-        # a band of one face's tables at a time: all of them take 32 bytes a texel, more than the
-        # faces they make
-        step = band_rows(size)
-        for face in range(6):
-            bases = (major64[face:face + 1], axis_u64[face:face + 1], axis_v64[face:face + 1])
+        # tables kept in memory are all six faces' at once (one parallel loop over every tile);
+        # bigger ones a band of one face at a time: all of them take 32 bytes a texel, more than
+        # the faces they make
+        if keeps_area_tables(size):
+            groups, step = [(0, 6)], size
+        else:
+            groups, step = [(face, face + 1) for face in range(6)], band_rows(size)
+        for faces in groups:
+            bases = tuple(m[faces[0]:faces[1]] for m in (major64, axis_u64, axis_v64))
             for row0 in range(0, size, step):
                 rows = min(step, size - row0)
-                band = (face, row0, rows)
+                band = (faces, row0, rows)
                 boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
                                    texel_solid_angles)
                 pixels, weights, reach = area_plan(
@@ -1232,7 +1237,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                     shift, row_weight)
                 _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
                       float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign,
-                      float(refine), float(factor), bright, int(row0), out[face:face + 1])
+                      float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]])
                 del boxes, pixels, weights, reach
     finally:
         numba.set_parallel_chunksize(previous)

@@ -186,6 +186,11 @@ def bake_in_background(scene, cluster):
                              cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+#: Voxels per side of the slow asset of the mid-run tests: seconds of simplex on a fast machine, so
+#: the interruption finds it still executing (at 160 it took 1.5 s and a run could end first).
+MID_RUN_SLOW = 256
+
+
 def mid_run(scene, cluster, folder):
     """A cluster bake caught while the slow asset executes and after a first asset finished."""
     client = bake_in_background(scene, cluster)
@@ -197,7 +202,7 @@ def mid_run(scene, cluster, folder):
 
 
 def test_scheduler_lost_mid_run_stops_with_a_clear_error_and_keeps_what_finished(inputs, cluster):
-    scene = write_scene(inputs, "lost", slow=160)
+    scene = write_scene(inputs, "lost", slow=MID_RUN_SLOW)
     client = mid_run(scene, cluster, inputs / "lost")
     cluster.client.close()
     cluster.scheduler.kill()
@@ -238,7 +243,7 @@ def test_a_failing_asset_fails_alone_on_the_cluster(inputs, cluster):
 
 
 def test_interrupted_client_cancels_its_tasks_and_leaves_nothing_partial(inputs, cluster):
-    scene = write_scene(inputs, "interrupted", slow=160)
+    scene = write_scene(inputs, "interrupted", slow=MID_RUN_SLOW)
     client = mid_run(scene, cluster, inputs / "interrupted")
     client.send_signal(signal.SIGINT)
     out, err = client.communicate(timeout=60)

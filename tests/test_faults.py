@@ -305,10 +305,12 @@ def test_a_second_bake_waits_for_the_lock_or_fails_with_no_wait(tmp_path):
 
 # -- 6, 7. killed parents, dead workers --------------------------------------------------------------
 
+# seconds a volume even on a fast machine, so a signal sent 2 s after the workers start finds them
+# baking (at 6 octaves a run could end first)
 SLOW = """output: out
 assets:
-  a: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f}
-  b: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f, seed: 1}
+  a: {type: noise3d, size: 256, noise: simplex, octaves: 8, format: r32f}
+  b: {type: noise3d, size: 256, noise: simplex, octaves: 8, format: r32f, seed: 1}
   c: {type: noise3d, size: 8, seed: 2}
 effects:
   - {type: solid, volume: a}

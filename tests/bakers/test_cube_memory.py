@@ -14,10 +14,6 @@ from texbake.bakers import cube
 from texbake.kernels import mips, resample, sphere
 
 
-def _rotation_about_y(degrees):
-    return conventions.yaw_matrix(degrees)
-
-
 def _sunny_panorama(height, width, seed=0):
     rng = np.random.default_rng(seed)
     pano = (rng.random((height, width, 3), dtype=np.float32) * 4.0) ** 2
@@ -36,7 +32,7 @@ def test_banded_tables_make_the_same_faces_as_whole_ones(monkeypatch, storage, h
         axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
     else:
         axes, coordinates = (conventions.EXR_FACE_U, conventions.EXR_FACE_V), conventions.exr_face_coordinates(size)
-    args = (pano, size, sphere.PRESET_IDS["openexr"], _rotation_about_y(yaw), conventions.FACE_MAJOR, *axes,
+    args = (pano, size, sphere.PRESET_IDS["openexr"], conventions.yaw_matrix(yaw), conventions.FACE_MAJOR, *axes,
             *coordinates, "area")
     resample._TABLES.clear()
     assert resample.keeps_area_tables(size)  # all six faces in one band

@@ -35,6 +35,24 @@ def test_round_trip(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == [next(tmp_path.glob("*.tbl")).name]
 
 
+def test_loaded_arrays_are_mapped_aligned_and_the_kernels_type(tmp_path):
+    """Loaded tables are views of the mapped file (no copy), aligned and writable, so numba
+    types them as the built ones (a read-only array would compile the kernels again)."""
+    from texbake.kernels._jit import numba
+
+    store = TableStore(tmp_path, "salt")
+    built = (np.arange(7, dtype=np.uint8), np.ones((3, 5), np.float64), np.zeros(0, np.int64),
+             np.full((2, 3), 7, np.uint32))
+    store.save(KEY, built)
+    back = store.load(KEY)
+    for a, b in zip(built, back):
+        assert np.array_equal(a, b) and b.flags.writeable and b.flags.aligned and b.flags.c_contiguous
+        assert numba.typeof(a) == numba.typeof(b)
+        assert b.size == 0 or b.ctypes.data % 64 == 0
+    back[1][0, 0] = 5.0  # copy-on-write: the file keeps its bytes
+    assert store.load(KEY)[1][0, 0] == 1.0
+
+
 def test_other_salt_or_key_misses(tmp_path):
     TableStore(tmp_path, "salt").save(KEY, arrays())
     assert TableStore(tmp_path, "another version").load(KEY) is None

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import mmap
 import os
 import struct
 import tempfile
@@ -20,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-MAGIC = b"texbake-table 1\n"
+MAGIC = b"texbake-table 2\n"
+#: Each array starts at a multiple of this many bytes, so a mapped file gives aligned arrays.
+ALIGN = 64
 #: The folder's size cap; past it the least recently used tables go.
 MAX_BYTES = 2 << 30
 
@@ -69,19 +72,19 @@ class TableStore:
                 header = json.loads(handle.read(length).decode())
                 if header.get("key") != text:
                     return None
-                arrays = []
-                for dtype, shape in header["arrays"]:
-                    count = int(np.prod(shape, dtype=np.int64))
-                    array = np.fromfile(handle, dtype=np.dtype(dtype), count=count)
-                    if array.size != count:
-                        return None
-                    arrays.append(array.reshape(shape))
-                if handle.read(1):
+                layout = _layout(len(MAGIC) + 8 + length, [(np.dtype(d), tuple(shape)) for d, shape in header["arrays"]])
+                if os.fstat(handle.fileno()).st_size != layout[-1]:
                     return None
+                # mapped copy-on-write: the pages come from the page cache as the kernels read
+                # them, and the arrays are writable like built ones (a read-only array would be
+                # another type to numba, so another compilation)
+                mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_COPY)
+            arrays = tuple(np.frombuffer(mapped, dtype, int(np.prod(shape, dtype=np.int64)), start).reshape(shape)
+                           for (dtype, shape), start in zip(layout[0], layout[1]))
             os.utime(path)  # most recently used, for the trimming
         except (OSError, ValueError, KeyError, TypeError, struct.error):
             return None
-        return tuple(arrays)
+        return arrays
 
     def save(self, key, arrays) -> bool:
         """Keep ``arrays`` under ``key``; False (and nothing left behind) if the disk refuses.
@@ -99,7 +102,7 @@ class TableStore:
         text, path = self._identity(key)
         arrays = [np.ascontiguousarray(a) for a in arrays]
         header = json.dumps({"key": text, "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
-        expected = len(MAGIC) + 8 + len(header) + sum(a.nbytes for a in arrays)
+        _, starts, expected = _layout(len(MAGIC) + 8 + len(header), [(a.dtype, a.shape) for a in arrays])
         tmp = None
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -108,7 +111,8 @@ class TableStore:
             tmp = Path(name)
             with os.fdopen(descriptor, "wb") as handle:
                 handle.write(MAGIC + struct.pack("<Q", len(header)) + header)
-                for array in arrays:
+                for array, start in zip(arrays, starts):
+                    handle.write(b"\0" * (start - handle.tell()))
                     handle.write(memoryview(array).cast("B"))
                 handle.flush()
                 os.fsync(handle.fileno())
@@ -144,6 +148,17 @@ class TableStore:
                 total -= size
             except OSError:
                 pass
+
+
+def _layout(header_end: int, specs) -> tuple:
+    """``(specs, starts, size)``: where each ``(dtype, shape)`` array starts, and the file's size."""
+    starts = []
+    offset = header_end
+    for dtype, shape in specs:
+        offset = -(-offset // ALIGN) * ALIGN
+        starts.append(offset)
+        offset += int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    return specs, starts, offset
 
 
 def default_store(sources) -> TableStore | None:

@@ -65,3 +65,13 @@ def texbake_with_peak_memory(*args, timeout=120):
     result = subprocess.run([sys.executable, "-c", wrapper, sys.executable, "-m", "texbake.cli", *map(str, args)],
                             capture_output=True, text=True, timeout=timeout)
     return result, int(result.stdout)
+
+
+
+def interruptible_texbake(*args) -> list:
+    """The command line of a texbake process that a test interrupts with SIGINT: it raises
+    KeyboardInterrupt on SIGINT whatever it inherited (a shell ignores SIGINT in the jobs it starts
+    in the background, and a Python started so keeps ignoring it)."""
+    code = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "sys.argv = ['texbake'] + sys.argv[1:]; runpy.run_module('texbake.cli', run_name='__main__')")
+    return [sys.executable, "-c", code, *map(str, args)]

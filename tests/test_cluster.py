@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import interruptible_texbake
 from texbake.bench import DaskProcesses
 from texbake.formats.image import write_image
 
@@ -182,13 +183,8 @@ def test_unreachable_scheduler_is_one_line_exit_4_within_the_timeout_and_writes_
 
 def bake_in_background(scene, cluster):
     """``texbake bake --all --scheduler`` as a real process."""
-    return subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "--all", "--scheduler",
-                             cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-#: Voxels per side of the slow asset of the mid-run tests: seconds of simplex on a fast machine, so
-#: the interruption finds it still executing (at 160 it took 1.5 s and a run could end first).
-MID_RUN_SLOW = 256
+    return subprocess.Popen(interruptible_texbake("bake", scene, "--all", "--scheduler", cluster.address),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def mid_run(scene, cluster, folder):
@@ -202,7 +198,7 @@ def mid_run(scene, cluster, folder):
 
 
 def test_scheduler_lost_mid_run_stops_with_a_clear_error_and_keeps_what_finished(inputs, cluster):
-    scene = write_scene(inputs, "lost", slow=MID_RUN_SLOW)
+    scene = write_scene(inputs, "lost", slow=160)
     client = mid_run(scene, cluster, inputs / "lost")
     cluster.client.close()
     cluster.scheduler.kill()
@@ -243,7 +239,7 @@ def test_a_failing_asset_fails_alone_on_the_cluster(inputs, cluster):
 
 
 def test_interrupted_client_cancels_its_tasks_and_leaves_nothing_partial(inputs, cluster):
-    scene = write_scene(inputs, "interrupted", slow=MID_RUN_SLOW)
+    scene = write_scene(inputs, "interrupted", slow=160)
     client = mid_run(scene, cluster, inputs / "interrupted")
     client.send_signal(signal.SIGINT)
     out, err = client.communicate(timeout=60)

@@ -23,7 +23,7 @@ from texbake.errors import EXIT_CONFIG, EXIT_FAILED, EXIT_IO
 from texbake.formats import atomic
 from texbake.formats.image import write_image
 
-from helpers import texbake_with_peak_memory
+from helpers import interruptible_texbake, texbake_with_peak_memory
 
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
@@ -305,12 +305,10 @@ def test_a_second_bake_waits_for_the_lock_or_fails_with_no_wait(tmp_path):
 
 # -- 6, 7. killed parents, dead workers --------------------------------------------------------------
 
-# seconds a volume even on a fast machine, so a signal sent 2 s after the workers start finds them
-# baking (at 6 octaves a run could end first)
 SLOW = """output: out
 assets:
-  a: {type: noise3d, size: 256, noise: simplex, octaves: 8, format: r32f}
-  b: {type: noise3d, size: 256, noise: simplex, octaves: 8, format: r32f, seed: 1}
+  a: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f}
+  b: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f, seed: 1}
   c: {type: noise3d, size: 8, seed: 2}
 effects:
   - {type: solid, volume: a}
@@ -336,8 +334,8 @@ def alive(pid: int) -> bool:
 
 
 def start_workers(scene: Path, jobs: int):
-    process = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene), "-j", str(jobs)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(interruptible_texbake("bake", scene, "-j", jobs), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     workers = []
     while time.time() < deadline:

@@ -480,3 +480,16 @@ def test_values_at_float32_limit_stay_finite(filter_name):
         assert max(np.abs(level).max() for level in levels) <= big
     constant = bake(np.full((64, 128, 3), big, np.float32), 64, filter_name).levels[0]
     assert (constant == big).all()
+
+
+def test_prepare_panorama_counts_negatives_and_nonfinite_across_slabs(monkeypatch):
+    rng = np.random.default_rng(11)
+    pixels = rng.random((40, 80, 4), dtype=np.float32) - 0.3
+    pixels[3, 7, 2] = np.nan
+    pixels[30, 1, 0] = -np.inf
+    spec = cube.CubeSpec(input="sky.exr", nonfinite="zero").validate()
+    monkeypatch.setattr(cube, "SCAN_CHUNK", 7)  # slabs that end mid-pixel
+    pano, counts = cube.prepare_panorama(pixels, spec)
+    assert counts == {"nonfinite": 2, "negative": int(np.count_nonzero(np.nan_to_num(pixels[..., :3], nan=0.0,
+                                                                                        neginf=0.0) < 0))}
+    assert pano.shape == (40, 80, 3) and np.isfinite(pano).all()

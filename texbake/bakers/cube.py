@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import conventions
 from ..errors import ConfigError, InputError
-from ..texture import Texture
+from ..texture import SCAN_CHUNK, Texture
 from ..formats.blocks import DEFAULT_QUALITY, QUALITIES, check_quality
 from .common import QUALITY_HELP, check_zstd, check_memory, first_nonfinite, option, parse_memory
 
@@ -227,7 +227,10 @@ def prepare_panorama(pixels: np.ndarray, spec: CubeSpec, source: str = "input"):
                 "set nonfinite to zero (--nonfinite zero) to replace them with 0"
             )
         pano = np.where(np.isfinite(pano), pano, 0.0).astype(np.float32)
-    return pano, {"nonfinite": count, "negative": int((pano < 0).sum())}
+    # counted in slabs: a panorama-sized boolean temporary and its sum cost 20-50 ms
+    flat = pano.reshape(-1)
+    negative = sum(int(np.count_nonzero(flat[k:k + SCAN_CHUNK] < 0)) for k in range(0, flat.size, SCAN_CHUNK))
+    return pano, {"nonfinite": count, "negative": negative}
 
 
 def estimate_memory(width: int, height: int, size: int, mips: bool, filter_name: str, specular: str = "none",

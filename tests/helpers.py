@@ -68,6 +68,17 @@ def texbake_with_peak_memory(*args, timeout=120):
 
 
 
+def peak_above_baseline(baseline_args, args, timeout=600):
+    """Peak RSS (KiB) of ``texbake *args`` above ``texbake *baseline_args``, the baseline run twice
+    (its first run may compile the kernels); both must succeed."""
+    for _ in range(2):
+        result, baseline_kib = texbake_with_peak_memory(*baseline_args, timeout=timeout)
+        assert result.returncode == 0, result.stderr
+    result, peak_kib = texbake_with_peak_memory(*args, timeout=timeout)
+    assert result.returncode == 0, result.stderr
+    return result, peak_kib - baseline_kib
+
+
 def interruptible_texbake(*args) -> list:
     """The command line of a texbake process that a test interrupts with SIGINT: it raises
     KeyboardInterrupt on SIGINT whatever it inherited (a shell ignores SIGINT in the jobs it starts

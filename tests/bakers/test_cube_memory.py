@@ -8,7 +8,7 @@ import weakref
 import numpy as np
 import pytest
 
-from helpers import texbake_with_peak_memory
+from helpers import peak_above_baseline
 from texbake import conventions
 from texbake.bakers import cube
 from texbake.kernels import mips, resample, sphere
@@ -136,13 +136,8 @@ def test_cube_process_peak_is_within_input_plus_output_plus_a_quarter(tmp_path):
     big = np.repeat(np.repeat(pano, 8, 0), 8, 1)
     write(tmp_path / "tiny.exr", pano[::32, ::32])
     write(tmp_path / "big.exr", big)
-    for _ in range(2):  # the first may compile the kernels
-        result, tiny_kib = texbake_with_peak_memory("cube", tmp_path / "tiny.exr", "-o", tmp_path / "tiny.ktx2",
-                                                    timeout=600)
-    assert result.returncode == 0, result.stderr
-    result, big_kib = texbake_with_peak_memory("cube", tmp_path / "big.exr", "-o", tmp_path / "big.ktx2",
-                                               timeout=600)
-    assert result.returncode == 0, result.stderr
+    result, above_kib = peak_above_baseline(("cube", tmp_path / "tiny.exr", "-o", tmp_path / "tiny.ktx2"),
+                                            ("cube", tmp_path / "big.exr", "-o", tmp_path / "big.ktx2"))
     assert "1024x1024 x6, 11 level(s), area" in result.stderr
     budget_kib = (big.astype(np.float32).nbytes + (tmp_path / "big.ktx2").stat().st_size) / 1024
-    assert big_kib - tiny_kib <= 1.25 * budget_kib, (big_kib - tiny_kib) / budget_kib
+    assert above_kib <= 1.25 * budget_kib, above_kib / budget_kib

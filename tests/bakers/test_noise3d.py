@@ -309,13 +309,9 @@ def test_noise3d_process_peak_is_within_four_times_the_output(tmp_path, args, bo
     """256^3 r8 (16 MiB), marble rgba8-srgb (64 MiB) and r8 with mips, above the same command at
     8^3: measured 2.0x, 3.1x and 3.3x (they were 20x, 20x and 39x while whole float64 volumes
     were made)."""
-    from helpers import texbake_with_peak_memory
+    from helpers import peak_above_baseline
 
-    for _ in range(2):  # the first may compile the kernels
-        result, tiny_kib = texbake_with_peak_memory("noise3d", *args[2:], "--size", "8", "-o", tmp_path / "t.ktx2",
-                                                    timeout=600)
-        assert result.returncode == 0, result.stderr
-    result, big_kib = texbake_with_peak_memory("noise3d", *args, "-o", tmp_path / "n.ktx2", timeout=600)
-    assert result.returncode == 0, result.stderr
+    _, above_kib = peak_above_baseline(("noise3d", *args[2:], "--size", "8", "-o", tmp_path / "t.ktx2"),
+                                       ("noise3d", *args, "-o", tmp_path / "n.ktx2"))
     output_kib = (tmp_path / "n.ktx2").stat().st_size / 1024
-    assert big_kib - tiny_kib <= bound * output_kib, (big_kib - tiny_kib) / output_kib
+    assert above_kib <= bound * output_kib, above_kib / output_kib

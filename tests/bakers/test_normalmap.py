@@ -243,18 +243,13 @@ def test_normalmap_process_peak_is_within_three_times_height_plus_output(tmp_pat
     """4096^2 16-bit PNG -> rgba8 PNG (the default bake): the peak above the same command on a
     16^2 height, against the decoded height (float32) plus the normal map's bytes.  Measured
     2.6x; it was 3.6x while the PNG's read-back check decoded the whole image at once."""
-    from helpers import texbake_with_peak_memory
+    from helpers import peak_above_baseline
 
     rng = np.random.default_rng(4)
     tile = (rng.random((256, 256)) * 65535).astype(np.uint16)
     image.write_image(tmp_path / "tiny.png", tile[:16, :16, None])
     image.write_image(tmp_path / "big.png", np.tile(tile, (16, 16))[..., None])
-    for _ in range(2):  # the first may compile the kernels
-        result, tiny_kib = texbake_with_peak_memory("normalmap", tmp_path / "tiny.png", "-o", tmp_path / "t.png",
-                                                    timeout=600)
-        assert result.returncode == 0, result.stderr
-    result, big_kib = texbake_with_peak_memory("normalmap", tmp_path / "big.png", "-o", tmp_path / "n.png",
-                                               timeout=600)
-    assert result.returncode == 0, result.stderr
+    _, above_kib = peak_above_baseline(("normalmap", tmp_path / "tiny.png", "-o", tmp_path / "t.png"),
+                                       ("normalmap", tmp_path / "big.png", "-o", tmp_path / "n.png"))
     budget_kib = 4096 * 4096 * (4 + 4) / 1024
-    assert big_kib - tiny_kib <= 3.0 * budget_kib, (big_kib - tiny_kib) / budget_kib
+    assert above_kib <= 3.0 * budget_kib, above_kib / budget_kib

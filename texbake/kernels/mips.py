@@ -150,6 +150,26 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
     return levels
 
 
+@numba.njit(cache=True, inline="always")
+def _parent_weights(omega, j, i):
+    """The solid angles of parent (j, i)'s 2 x 2 children, and their sum."""
+    w00 = omega[2 * j, 2 * i]
+    w01 = omega[2 * j, 2 * i + 1]
+    w10 = omega[2 * j + 1, 2 * i]
+    w11 = omega[2 * j + 1, 2 * i + 1]
+    return w00, w01, w10, w11, w00 + w01 + w10 + w11
+
+
+@numba.njit(cache=True, inline="always")
+def _parent_value(child, face, j, i, c, weights):
+    """Channel c of parent (j, i): the solid-angle-weighted mean of its children (float64)."""
+    w00, w01, w10, w11, total = weights
+    top = w00 * np.float64(child[face, 2 * j, 2 * i, c]) + w01 * np.float64(child[face, 2 * j, 2 * i + 1, c])
+    bottom = (w10 * np.float64(child[face, 2 * j + 1, 2 * i, c])
+              + w11 * np.float64(child[face, 2 * j + 1, 2 * i + 1, c]))
+    return (top + bottom) / total
+
+
 @numba.njit(parallel=True, cache=True)
 def _halve_cube(child, omega, mean, stored):
     """Parent texel = solid-angle-weighted mean of its 2 x 2 children (float64)."""
@@ -158,17 +178,9 @@ def _halve_cube(child, omega, mean, stored):
         face = task // size
         j = task - face * size
         for i in range(size):
-            w00 = omega[2 * j, 2 * i]
-            w01 = omega[2 * j, 2 * i + 1]
-            w10 = omega[2 * j + 1, 2 * i]
-            w11 = omega[2 * j + 1, 2 * i + 1]
-            total = w00 + w01 + w10 + w11
+            weights = _parent_weights(omega, j, i)
             for c in range(channels):
-                top = (w00 * np.float64(child[face, 2 * j, 2 * i, c])
-                       + w01 * np.float64(child[face, 2 * j, 2 * i + 1, c]))
-                bottom = (w10 * np.float64(child[face, 2 * j + 1, 2 * i, c])
-                          + w11 * np.float64(child[face, 2 * j + 1, 2 * i + 1, c]))
-                value = (top + bottom) / total
+                value = _parent_value(child, face, j, i, c, weights)
                 mean[face, j, i, c] = value
                 stored[face, j, i, c] = value
 
@@ -181,34 +193,19 @@ def _quarter_cube(child, omega_child, omega_mid, mid_stored, mean, stored):
     for task in numba.prange(faces * size):
         face = task // size
         j = task - face * size
-        mid = np.empty((2, 2, channels))
+        mid = np.empty((1, 2, 2, channels))
         for i in range(size):
             for dj in range(2):
                 for di in range(2):
-                    jm = 2 * j + dj
-                    im = 2 * i + di
-                    w00 = omega_child[2 * jm, 2 * im]
-                    w01 = omega_child[2 * jm, 2 * im + 1]
-                    w10 = omega_child[2 * jm + 1, 2 * im]
-                    w11 = omega_child[2 * jm + 1, 2 * im + 1]
-                    total = w00 + w01 + w10 + w11
+                    weights = _parent_weights(omega_child, 2 * j + dj, 2 * i + di)
                     for c in range(channels):
-                        top = (w00 * np.float64(child[face, 2 * jm, 2 * im, c])
-                               + w01 * np.float64(child[face, 2 * jm, 2 * im + 1, c]))
-                        bottom = (w10 * np.float64(child[face, 2 * jm + 1, 2 * im, c])
-                                  + w11 * np.float64(child[face, 2 * jm + 1, 2 * im + 1, c]))
-                        value = (top + bottom) / total
-                        mid[dj, di, c] = value
-                        mid_stored[face, jm, im, c] = value
-            w00 = omega_mid[2 * j, 2 * i]
-            w01 = omega_mid[2 * j, 2 * i + 1]
-            w10 = omega_mid[2 * j + 1, 2 * i]
-            w11 = omega_mid[2 * j + 1, 2 * i + 1]
-            total = w00 + w01 + w10 + w11
+                        value = _parent_value(child, face, 2 * j + dj, 2 * i + di, c, weights)
+                        mid[0, dj, di, c] = value
+                        mid_stored[face, 2 * j + dj, 2 * i + di, c] = value
+            weights = _parent_weights(omega_mid, j, i)
             for c in range(channels):
-                top = w00 * mid[0, 0, c] + w01 * mid[0, 1, c]
-                bottom = w10 * mid[1, 0, c] + w11 * mid[1, 1, c]
-                value = (top + bottom) / total
+                # mid holds this parent's children at (0..1, 0..1), its (j, i) at (0, 0)
+                value = _parent_value(mid, 0, 0, 0, c, weights)
                 mean[face, j, i, c] = value
                 stored[face, j, i, c] = value
 

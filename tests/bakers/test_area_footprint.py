@@ -97,6 +97,96 @@ def test_footprint_mean_declines_near_a_pole():
     assert not ok and acc[0] == 0.0
 
 
+def _bases():
+    return (conventions.FACE_MAJOR.astype(np.float64), conventions.FACE_U.astype(np.float64),
+            conventions.FACE_V.astype(np.float64))
+
+
+@pytest.mark.parametrize("a, b, k", [(0.3, 0.05, 2), (0.0, 0.3, 2), (0.1, 0.2, 3), (-0.12, 0.15, 4)])
+def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k):
+    """A refined texel too near the pole for one parallelogram (+Y face, 1.7-row texels): the
+    smallest split whose sub-texels are all far enough, each sub-texel's parallelogram clipped
+    against the pixels in plain Python, weighted by its solid angle."""
+    rng = np.random.default_rng(7)
+    height, width = 128, 256
+    pano = rng.random((height, width, 3)).astype(np.float32) * np.float32(10.0)
+    row_weight = sphere.latlong_row_bands(height)
+    half = 1.0 / 48
+    bases = _bases()
+    u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
+    centre, _ = parallelogram(2, a, b, half, height, width)
+    single = np.empty(3)
+    assert not resample._footprint_mean(pano, row_weight, *bases, 2, a, b, half, u_sign, float(centre[0]),
+                                        float(centre[1]), single)
+    acc, scratch = np.empty(3), np.empty(3)
+    assert resample._split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
+                                          u_sign, 0.0, acc, scratch)
+    step = 2 * half / k
+    means, weights = [], []
+    for sj in range(k):
+        for si in range(k):
+            sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
+            _, corners = parallelogram(2, sa, sb, step / 2, height, width)
+            means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
+            weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
+    expected = np.average(means, axis=0, weights=weights)
+    np.testing.assert_allclose(acc, expected, rtol=1e-6)
+    if k > 2:  # the coarser split would not do: a sub-texel of it is too near the pole
+        coarse = k - 1
+        step = 2 * half / coarse
+        near = [(a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step) for sj in range(coarse)
+                for si in range(coarse)]
+        assert any(not resample._footprint_mean(pano, row_weight, *bases, 2, sa, sb, step / 2, u_sign,
+                                                *(float(x) for x in parallelogram(2, sa, sb, step / 2, height,
+                                                                                  width)[0]), single)
+                   for sa, sb in near)
+
+
+def test_split_footprint_mean_declines_at_the_pole():
+    """Even four by four sub-texels of a texel on the pole are too near it: sub-texel boxes then."""
+    pano = np.ones((128, 256, 1), np.float32)
+    acc, scratch = np.empty(1), np.empty(1)
+    assert not resample._split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
+                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch)
+
+
+def test_ring_concentrated_sees_a_source_beside_the_pole_rows():
+    """Pole texels are split into 0.1-row sub-texels only when the rings around them hold a bright
+    source beside something darker; a smooth sky gets the cheaper one-row split."""
+    height, width = 256, 512
+    rows = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
+    sky = np.broadcast_to(1.0 + rows, (height, width, 3)).astype(np.float32)
+    sunny = sky.copy()
+    sunny[5:8, 300:303] = 1e4
+
+    def concentrated(pano, y0, y1):
+        shape = (-(-height // resample.BLOCK), -(-width // resample.BLOCK))
+        block_max, block_min, block_sum = (np.empty(shape) for _ in range(3))
+        resample._block_extremes(pano, block_max, block_min, block_sum)
+        bright = resample.BRIGHT_FACTOR * block_sum.sum() / (height * width)
+        return resample._ring_concentrated(block_max, block_min, y0, y1, bright)
+
+    assert not concentrated(sky, 0.0, 2.0)
+    assert concentrated(sunny, 0.0, 2.0)  # the sun is three rows below the texel's box
+    assert concentrated(sunny, 9.0, 10.0)  # ... and one row above this one
+    assert not concentrated(sunny, 40.0, 42.0)  # rings far from it
+
+
+@pytest.mark.parametrize("row", [6, 12, 20, 40])
+@pytest.mark.parametrize("size", [128, 256])
+def test_sun_near_a_pole_keeps_its_energy(row, size):
+    """A 3-pixel sun a few rows from the zenith, where refined texels are integrated over sub-texels'
+    parallelograms (or sub-texel boxes nearer): within 0.5% (measured at most 0.12%)."""
+    pano = np.full((512, 1024, 3), 0.5, np.float32)
+    pano[row - 1:row + 2, 516:519] = 1e5
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= 0.005
+
+
 def band_sums(pano, height_factor):
     weights = sphere.latlong_row_bands(pano.shape[0])
     weighted = pano.astype(np.float64) * weights[:, None, None]

@@ -46,13 +46,16 @@ Filters
     rotated footprints on the pole faces are followed; from face size 128 up and
     away from the poles such a texel is instead integrated exactly over its
     parallelogram, see below) and texels reaching within four rows of a pole (a
-    tenth of a row, since meridians converge there).
+    tenth of a row when the rings of rows around them hold a concentration of
+    energy, as below, half a row otherwise, since meridians converge there).
     Texels whose neighbourhood holds a concentration of energy (a pixel whose
     channel magnitudes sum to over 4x the panorama's mean, next to one under half
     of it: a sun's or lamp's edge, but also the sky's edge on a detailed photo)
     are refined: from face size 64 up and away from the poles, by the exact mean
     over the parallelogram the texel's Jacobian maps it to (every pixel weighted
-    by its exact overlap); otherwise by exact sub-texel boxes a quarter row tall.
+    by its exact overlap); nearer a pole, by the parallelograms of 2 x 2 to 4 x 4
+    sub-texels when each of them is far enough from it; otherwise by exact
+    sub-texel boxes a quarter row tall.
     Small bright sources keep their energy within 1% from the matched size down
     to W/64, at a pole, a cube corner or the u = 0/1 seam, for a sun of 3 pixels
     per 1024 columns; a sun of 3 pixels on an 8192-wide panorama loses 1.6% at a
@@ -96,6 +99,11 @@ REFINE_MIN_ROWS = 0.5
 #: when it is small (a bright source touching a pole needs about a tenth of a row).
 POLE_ROWS = 4.0
 POLE_SUB_ROWS = 0.1
+#: ... unless nothing bright lies beside something dark in the rings of rows around them: then
+#: sub-texels half a row tall.  The finer split took two thirds of a pole face's time at W/8; on
+#: the real photographs' pole texels the coarser one's error against a converged reference is
+#: within 3% of it (0.0092 against 0.0089 at W/4), and smooth skies stay within 1e-4.
+POLE_SMOOTH_SUB_ROWS = 0.5
 #: A refined texel farther from a pole than this many of its own sizes is integrated exactly
 #: over the parallelogram its centre's Jacobian maps it to; nearer, meridians bend the
 #: footprint too much for a parallelogram.
@@ -104,6 +112,9 @@ FLAT_POLE_RATIO = 10.0
 #: across it (face size 64 and up): larger parallelograms overlap and leave gaps near the cube's
 #: corners, which moves a sun's energy by percents (sub-texels keep it there).
 FOOTPRINT_MAX_HALF = 1.0 / 64
+#: A refined texel too near a pole for one parallelogram is integrated over k x k sub-texels'
+#: parallelograms, k up to this, when each of them is far enough (sub-texel boxes otherwise).
+MAX_FOOTPRINT_SPLIT = 4
 #: Texels taller than SPLIT_ROWS are integrated over their parallelogram (instead of split into
 #: sub-texel boxes) from face size 128 up: a sun of a few pixels between two such texels loses
 #: 0.06% of its energy at 128 and 0.24% at 64, where sub-texels lose none.
@@ -479,6 +490,16 @@ def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
 
 
 @numba.njit(cache=True)
+def _ring_concentrated(block_max, block_min, y0, y1, bright):
+    """Whether the whole rings of rows around [y0, y1] (grown by the box's height and a row each
+    way, since a texel near a pole reaches past its box in longitude and latitude) hold a bright
+    value beside a much darker one."""
+    margin = (y1 - y0) + 1.0
+    return _blocks_concentrated(block_max, block_min, int(math.floor((y0 - margin) / BLOCK)),
+                                int(math.floor((y1 + margin) / BLOCK)), 0, block_max.shape[1] - 1, bright)
+
+
+@numba.njit(cache=True)
 def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
     darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
@@ -588,28 +609,35 @@ def _ramp_integral(f, column):
 
 
 @numba.njit(cache=True, inline="always")
-def _mean_share(f0, f1, column):
+def _mean_share(f0, f1, inverse, column):
     """Mean, over a strip whose edge runs linearly from x = f0 to x = f1, of the share of
-    pixel column ``column`` left of the edge."""
-    if abs(f1 - f0) < 1e-7:
+    pixel column ``column`` left of the edge; ``inverse`` is ``_edge_inverse(f0, f1)``."""
+    if inverse == 0.0:
         return min(max(0.5 * (f0 + f1) - column, 0.0), 1.0)
-    return (_ramp_integral(f1, column) - _ramp_integral(f0, column)) / (f1 - f0)
+    return (_ramp_integral(f1, column) - _ramp_integral(f0, column)) * inverse
 
 
 @numba.njit(cache=True, inline="always")
-def _cross_section(dy, ax, ay, bx, by, shear, x_c):
+def _edge_inverse(f0, f1):
+    """1 / (f1 - f0), or 0 for an edge too steep to divide by (taken as vertical)."""
+    return 0.0 if abs(f1 - f0) < 1e-7 else 1.0 / (f1 - f0)
+
+
+@numba.njit(cache=True, inline="always")
+def _cross_section(dy, ay, inverse_by, slope, shear, x_c):
     """x interval of the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2, |ay| >= |by|) at
-    row offset ``dy`` from its centre."""
+    row offset ``dy`` from its centre; ``inverse_by`` is 1 / by (0 when by is) and ``slope``
+    ax / ay."""
     t0 = -0.5
     t1 = 0.5
-    if by != 0.0:
-        first = (dy - 0.5 * ay) / by
-        second = (dy + 0.5 * ay) / by
+    if inverse_by != 0.0:
+        first = (dy - 0.5 * ay) * inverse_by
+        second = (dy + 0.5 * ay) * inverse_by
         t0 = max(t0, min(first, second))
         t1 = min(t1, max(first, second))
     if t1 < t0:  # a corner, within rounding
         t0 = t1 = 0.5 * (t0 + t1)
-    x_mid = x_c + dy * ax / ay
+    x_mid = x_c + dy * slope
     return x_mid + min(t0 * shear, t1 * shear), x_mid + max(t0 * shear, t1 * shear)
 
 
@@ -648,7 +676,9 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     if abs(ay) < abs(by):
         ax, ay, bx, by = bx, by, ax, ay
     # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
-    shear = bx - by * ax / ay
+    slope = ax / ay
+    shear = bx - by * slope
+    inverse_by = 1.0 / by if by != 0.0 else 0.0
     # between the corners' rows both sides of the cross-section move linearly
     inner = 0.5 * abs(abs(ay) - abs(by))
     for c in range(channels):
@@ -669,16 +699,18 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
                 ya, yb = max(y_low, y_c + inner), y_high
             if yb <= ya:
                 continue
-            left0, right0 = _cross_section(ya - y_c, ax, ay, bx, by, shear, x_c)
-            left1, right1 = _cross_section(yb - y_c, ax, ay, bx, by, shear, x_c)
+            left0, right0 = _cross_section(ya - y_c, ay, inverse_by, slope, shear, x_c)
+            left1, right1 = _cross_section(yb - y_c, ay, inverse_by, slope, shear, x_c)
+            inverse_left = _edge_inverse(left0, left1)
+            inverse_right = _edge_inverse(right0, right1)
             piece_w = (yb - ya) * row_weight[row]
             # columns wholly between the two edges are covered all the way down the piece
             left_end = max(left0, left1)
             right_start = min(right0, right1)
             for col in range(int(math.floor(min(left0, left1))), int(math.floor(max(right0, right1))) + 1):
-                share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, col)
+                share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, inverse_right, col)
                 if col < left_end:
-                    share -= _mean_share(left0, left1, col)
+                    share -= _mean_share(left0, left1, inverse_left, col)
                 if share <= 0.0:
                     continue
                 weight = piece_w * share
@@ -698,8 +730,48 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
 
 
 @numba.njit(cache=True)
-def _area_tile(pano, pano_flat, row_weight, size, preset, major, axis_u, axis_v, scale, offset, half, boxes, pixels,
-               weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out):
+def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, acc,
+                          scratch):
+    """Mean over k x k sub-texels' parallelograms (``_footprint_mean``), each weighted by its solid
+    angle, for the smallest k up to MAX_FOOTPRINT_SPLIT whose sub-texels are all far enough from
+    the pole; False (``acc`` undefined) when even the finest split is too near it.
+
+    A parallelogram stands in for a footprint when the texel is small against its distance from
+    the pole, so halving the texel halves the distance it needs: most texels too near for one
+    parallelogram are a few of their sizes away, where four or nine suffice."""
+    height, width, channels = pano.shape
+    for k in range(2, MAX_FOOTPRINT_SPLIT + 1):
+        step = 2.0 * half / k
+        for c in range(channels):
+            acc[c] = 0.0
+        weight_sum = 0.0
+        for sub in range(k * k):
+            b = b0 - half + (sub // k + 0.5) * step
+            a = a0 - half + (sub % k + 0.5) * step
+            dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
+            u, v = latlong_uv(preset, dx, dy, dz)
+            u += u_shift
+            u -= math.floor(u)
+            if not _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, 0.5 * step, u_sign,
+                                   u * width, v * height, scratch):
+                break
+            r2 = 1.0 + a * a + b * b
+            # small squares: the solid angle to O(step^4), as in _split_texel
+            omega = step * step / (r2 * math.sqrt(r2))
+            for c in range(channels):
+                acc[c] += omega * scratch[c]
+            weight_sum += omega
+        else:
+            for c in range(channels):
+                acc[c] /= weight_sum
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
+               offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start,
+               acc, scratch, exact, out):
     """First pass over one tile; marks in ``exact`` the texels that need no refinement.
 
     Rows ``j`` are the face's; the tables hold a band of them from ``row0``."""
@@ -750,7 +822,9 @@ def _area_tile(pano, pano_flat, row_weight, size, preset, major, axis_u, axis_v,
             elif split:
                 rows = _texel_rows(a0, b0, half, height)
                 if pole_split:
-                    k = min(max(int(math.ceil(rows * reduction / POLE_SUB_ROWS)), 2), MAX_SUBTEXELS)
+                    sub_rows = POLE_SUB_ROWS if _ring_concentrated(block_max, block_min, y0, y1,
+                                                                   bright) else POLE_SMOOTH_SUB_ROWS
+                    k = min(max(int(math.ceil(rows * reduction / sub_rows)), 2), MAX_SUBTEXELS)
                     minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
                 else:
                     k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
@@ -825,8 +899,10 @@ def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, maj
             if rows < REFINE_MIN_ROWS:
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
-            if not (flat and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                             x_centre, 0.5 * (y0 + y1), acc)):
+            if not (flat and (_footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                              x_centre, 0.5 * (y0 + y1), acc)
+                              or _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
+                                                       half, u_sign, u_shift, acc, scratch))):
                 # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
                 k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
                 _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
@@ -852,9 +928,9 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
         acc = np.empty(channels)
         scratch = np.empty(channels)
         exact = np.zeros((TILE, TILE), np.bool_)
-        _area_tile(pano, pano_flat, row_weight, size, preset, major, axis_u, axis_v, scale, offset, half, boxes, pixels,
-                   weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact,
-                   out)
+        _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
+                   scale, offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0,
+                   j_start, i_start, acc, scratch, exact, out)
         j_stop = min(size, j_start + TILE)
         i_stop = min(size, i_start + TILE)
         if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],

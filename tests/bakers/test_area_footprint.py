@@ -176,7 +176,7 @@ def test_ring_concentrated_sees_a_source_beside_the_pole_rows():
 @pytest.mark.parametrize("size", [128, 256])
 def test_sun_near_a_pole_keeps_its_energy(row, size):
     """A 3-pixel sun a few rows from the zenith, where refined texels are integrated over sub-texels'
-    parallelograms (or sub-texel boxes nearer): within 0.5% (measured at most 0.12%)."""
+    parallelograms (or sub-texel boxes nearer): within 0.5% (measured at most 0.09%)."""
     pano = np.full((512, 1024, 3), 0.5, np.float32)
     pano[row - 1:row + 2, 516:519] = 1e5
     weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])

@@ -489,7 +489,8 @@ def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
                                 int(math.floor(x1 / BLOCK)) + 1, bright)
 
 
-@numba.njit(cache=True)
+# inlined: a function of its own costs 0.6 s of first-run compilation
+@numba.njit(cache=True, inline="always")
 def _ring_concentrated(block_max, block_min, y0, y1, bright):
     """Whether the whole rings of rows around [y0, y1] (grown by the box's height and a row each
     way, since a texel near a pole reaches past its box in longitude and latitude) hold a bright

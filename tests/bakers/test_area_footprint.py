@@ -172,12 +172,20 @@ def test_ring_concentrated_sees_a_source_beside_the_pole_rows():
     assert not concentrated(sunny, 40.0, 42.0)  # rings far from it
 
 
+@pytest.mark.parametrize("background", ["flat", "bellparkpier_arboretum", "riverwalk_canarywharf"])
 @pytest.mark.parametrize("row", [6, 12, 20, 40])
 @pytest.mark.parametrize("size", [128, 256])
-def test_sun_near_a_pole_keeps_its_energy(row, size):
+def test_sun_near_a_pole_keeps_its_energy(background, row, size):
     """A 3-pixel sun a few rows from the zenith, where refined texels are integrated over sub-texels'
-    parallelograms (or sub-texel boxes nearer): within 0.5% (measured at most 0.09%)."""
-    pano = np.full((512, 1024, 3), 0.5, np.float32)
+    parallelograms (or sub-texel boxes nearer), on a flat sky and on the real photographs (their
+    detail refined around it too): within 0.5% (measured at most 0.09%; sub-texels weighted
+    wrongly lose up to 14%)."""
+    from helpers import real_panoramas
+
+    if background == "flat":
+        pano = np.full((512, 1024, 3), 0.5, np.float32)
+    else:  # the 512 x 256 photograph at 1024 x 512, each pixel repeated
+        pano = np.repeat(np.repeat(real_panoramas()[background], 2, 0), 2, 1)
     pano[row - 1:row + 2, 516:519] = 1e5
     weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
     truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()

@@ -188,12 +188,26 @@ def _tile_origin(task, tiles_y, tiles_x):
 
 
 @numba.njit(cache=True, inline="always")
-def _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i):
-    """(u, v) of texel (j, i)'s centre on ``face``, with the yaw's u shift applied."""
-    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, i * scale + offset, j * scale + offset)
+def _plane_uv(preset, major, axis_u, axis_v, u_shift, face, a, b):
+    """(u, v) of face-plane point (a, b) on ``face``, with the yaw's u shift applied."""
+    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
     u, v = latlong_uv(preset, dx, dy, dz)
     u = u + u_shift
     return u - math.floor(u), v
+
+
+@numba.njit(cache=True, inline="always")
+def _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i):
+    """(u, v) of texel (j, i)'s centre on ``face``, with the yaw's u shift applied."""
+    return _plane_uv(preset, major, axis_u, axis_v, u_shift, face, i * scale + offset, j * scale + offset)
+
+
+@numba.njit(cache=True, inline="always")
+def _small_square_solid_angle(a, b, step):
+    """Solid angle of the face-plane square of side ``step`` centred at (a, b), to O(step^4)
+    (sub-texels: the weights cancel in their mean)."""
+    r2 = 1.0 + a * a + b * b
+    return step * step / (r2 * math.sqrt(r2))
 
 
 @numba.njit(cache=True, inline="always")
@@ -530,9 +544,7 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
         b = b0 - half + (sj + 0.5) * step
         for si in range(k):
             a = a0 - half + (si + 0.5) * step
-            r2 = 1.0 + a * a + b * b
-            # small squares: the solid angle to O(step^4), and the weights cancel in the mean
-            omega = step * step / (r2 * math.sqrt(r2))
+            omega = _small_square_solid_angle(a, b, step)
             u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, sub_half, omega,
                                        minimum)
             u += u_shift
@@ -749,16 +761,11 @@ def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face,
         for sub in range(k * k):
             b = b0 - half + (sub // k + 0.5) * step
             a = a0 - half + (sub % k + 0.5) * step
-            dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
-            u, v = latlong_uv(preset, dx, dy, dz)
-            u += u_shift
-            u -= math.floor(u)
+            u, v = _plane_uv(preset, major, axis_u, axis_v, u_shift, face, a, b)
             if not _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, 0.5 * step, u_sign,
                                    u * width, v * height, scratch):
                 break
-            r2 = 1.0 + a * a + b * b
-            # small squares: the solid angle to O(step^4), as in _split_texel
-            omega = step * step / (r2 * math.sqrt(r2))
+            omega = _small_square_solid_angle(a, b, step)
             for c in range(channels):
                 acc[c] += omega * scratch[c]
             weight_sum += omega

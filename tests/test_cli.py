@@ -150,7 +150,7 @@ def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
     argv = ["brdf-lut", "-o", str(tmp_path / "lut.ktx2"), "--size", "4", "--samples", "4"]
     code, first = _run_on_a_terminal(argv, env)
     assert code == 0
-    assert "texbake: compiling kernels for first use, about 3 s (cached for later runs)" in first
+    assert "texbake: compiling kernels for first use, about 2 s (cached for later runs)" in first
     code, second = _run_on_a_terminal(argv, env)
     assert code == 0 and "compiling kernels" not in second
     piped = subprocess.run([sys.executable, "-m", "texbake.cli", *argv], capture_output=True, text=True,

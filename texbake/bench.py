@@ -282,6 +282,7 @@ def bench_cube_speed() -> list:
     rows.extend(_area_on_real_skies())
     rows.extend(_cli_cube_process(pano))
     rows.extend(_cli_cube_against_py360(pano))
+    rows.extend(_first_runs())
     return rows
 
 
@@ -434,6 +435,49 @@ def _installed_python(folder) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPYCACHEPREFIX"] = str(Path(folder) / "pycache")
     return env
+
+
+def _first_runs(rounds: int = 2) -> list:
+    """What a user meets first: whole processes into an empty kernel cache (and table store),
+    a default ``texbake cube`` of the demo sky and the demo scene's bake, each beside the same
+    command with the cache warm; rounds interleaved, medians."""
+    from texbake.demo import rock, sky
+    from texbake.formats.image import write_image
+
+    folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
+    try:
+        _write_half_exr(folder / "demo_sky.exr", sky())
+        write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
+        scene = folder / "demo.yaml"
+        scene.write_text(DEMO_SCENE.format(folder=folder / "out"))
+        cli = [sys.executable, "-m", "texbake.cli"]
+        cases = {
+            "texbake cube demo_sky.exr -o sky.ktx2 (defaults: area, mips, rgba16f)":
+                cli + ["cube", str(folder / "demo_sky.exr"), "-o", str(folder / "out" / "sky.ktx2")],
+            "texbake bake demo.yaml (the README demo's scene)": cli + ["bake", str(scene)],
+        }
+        plain = _installed_python(folder)
+        warm = dict(plain, NUMBA_CACHE_DIR=str(folder / "warm-cache"))
+        for command in cases.values():
+            subprocess.run(command, check=True, capture_output=True, env=warm)
+        times = {(name, kind): [] for name in cases for kind in ("first", "warm")}
+        for round_ in range(rounds):
+            for name, command in cases.items():
+                for kind in ("first", "warm"):
+                    shutil.rmtree(folder / "out", ignore_errors=True)
+                    env = warm if kind == "warm" else dict(plain, NUMBA_CACHE_DIR=str(folder / f"cold-{round_}"))
+                    start = time.perf_counter()
+                    subprocess.run(command, check=True, capture_output=True, env=env)
+                    times[name, kind].append(time.perf_counter() - start)
+                    shutil.rmtree(folder / f"cold-{round_}", ignore_errors=True)
+        rows = []
+        for name in cases:
+            first, again = float(np.median(times[name, "first"])), float(np.median(times[name, "warm"]))
+            rows.append({"case": f"first run: {name}, empty kernel cache", "seconds": first, "first_run": True})
+            rows.append({"case": f"{name}, kernels cached", "seconds": again, "first_run": True})
+        return rows
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _cli_cube_against_py360(pano) -> list:
@@ -1549,7 +1593,7 @@ def summary_table(results: dict) -> str:
             lines.append(f"| cube {row['method']}, sharp panorama, face {row['size']} | rel RMS {row['rel_rms']:.3g} "
                          f"| {row['seconds'] * 1e3:.3g} ms |")
     for row in results["cube"]["speed"]:
-        if row.get("seconds") is not None and "CLI" not in row["case"]:
+        if row.get("seconds") is not None and "CLI" not in row["case"] and not row.get("first_run"):
             value = f"{row['seconds']:.3g} s"
             if "texbake_bilinear_speedup" in row:
                 value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
@@ -1567,6 +1611,9 @@ def summary_table(results: dict) -> str:
                 extra = f" (texbake {ratio:.3g}x faster)" if ratio >= 1 else f" (texbake {1 / ratio:.3g}x slower)"
             lines.append(f"| cube 4096x2048 EXR -> 1024, whole process: {row['case'][5:]} | | "
                          f"{row['seconds']:.3g} s{extra} |")
+    for row in results["cube"]["speed"]:
+        if row.get("first_run"):
+            lines.append(f"| {row['case']} | | {row['seconds']:.3g} s |")
     for row in results.get("ibl", {}).get("estimators", []):
         if "default" in row["estimator"]:
             lines.append(f"| GGX chain, {row['sky']}, adaptive (default), all rough levels | worst level rel RMS "

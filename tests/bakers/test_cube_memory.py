@@ -86,15 +86,15 @@ def test_levels_one_and_two_in_one_pass_are_two_halvings(size, channels):
     # two steps of the one-level kernel, each over float64 means of the level above
     mean_1 = np.empty((6, size // 2, size // 2, channels))
     stored_1 = np.empty(mean_1.shape, np.float32)
-    mips._halve_cube(faces, sphere.texel_solid_angles(size), mean_1, stored_1)
+    mips._halve_cube(0, 6 * (size // 2), faces, sphere.texel_solid_angles(size), mean_1, stored_1)
     mean_2 = np.empty((6, size // 4, size // 4, channels))
     stored_2 = np.empty(mean_2.shape, np.float32)
-    mips._halve_cube(mean_1, sphere.texel_solid_angles(size // 2), mean_2, stored_2)
+    mips._halve_cube(0, 6 * (size // 4), mean_1, sphere.texel_solid_angles(size // 2), mean_2, stored_2)
     assert np.array_equal(levels[1], stored_1) and np.array_equal(levels[2], stored_2)
     mean_3 = np.empty((6, size // 8 or 1, size // 8 or 1, channels))
     if size >= 8 and size % 8 == 0:
         stored_3 = np.empty(mean_3.shape, np.float32)
-        mips._halve_cube(mean_2, sphere.texel_solid_angles(size // 4), mean_3, stored_3)
+        mips._halve_cube(0, 6 * (size // 8), mean_2, sphere.texel_solid_angles(size // 4), mean_3, stored_3)
         assert np.array_equal(levels[3], stored_3)
     assert [level.shape[1] for level in levels] == [max(1, size >> k) for k in range(len(levels))]
 

@@ -13,8 +13,9 @@ os.environ.setdefault(
 )
 
 
-#: Rough first-run compile time per kernel module on a 2-core machine (seconds).
-COMPILE_SECONDS = {"resample": 9, "mips": 2, "sphere": 1, "ggx": 8, "brdf": 2, "noise": 6, "gradient": 3, "bc6h": 11,
+#: Rough first-run compile time per kernel module on a 2-core machine (seconds; `texbake
+#: warmup`'s compile events, every variant a bake can need).
+COMPILE_SECONDS = {"resample": 14, "mips": 1, "sphere": 1, "ggx": 7, "brdf": 1, "noise": 4, "gradient": 1, "bc6h": 14,
                    "halves": 1}
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),

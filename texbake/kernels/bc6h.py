@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 
 WEIGHTS = np.array([0, 4, 9, 13, 17, 21, 26, 30, 34, 38, 43, 47, 51, 55, 60, 64], dtype=np.int64)
 WEIGHTS3 = np.array([0, 9, 18, 27, 37, 46, 55, 64], dtype=np.int64)
@@ -440,8 +441,13 @@ def _encode_block(halves, quality, out):
             best_error = _two_regions(halves, targets, quality, order[k], best_error, out)
 
 
-@numba.njit(cache=True, parallel=True)
-def encode(blocks, quality):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _encode_blocks(start, stop, blocks, quality, out):
+    for n in range(start, stop):
+        _encode_block(blocks[n], quality, out[n])
+
+
+def encode(blocks: np.ndarray, quality: int) -> np.ndarray:
     """Encode blocks of half-float bit patterns.
 
     Parameters
@@ -456,8 +462,6 @@ def encode(blocks, quality):
     numpy.ndarray
         ``(N, 16)`` uint8 BC6H blocks.
     """
-    count = blocks.shape[0]
-    out = np.empty((count, 16), np.uint8)
-    for n in numba.prange(count):
-        _encode_block(blocks[n], quality, out[n])
+    out = np.empty((blocks.shape[0], 16), np.uint8)
+    run_tasks(_encode_blocks, blocks.shape[0], blocks, int(quality), out)
     return out

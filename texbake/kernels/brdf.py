@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 from .ggx import hammersley
 
 
@@ -29,11 +30,11 @@ def smith_ggx_correlated(n_dot_v, n_dot_l, alpha2):
     return 0.5 / (view + light)
 
 
-@numba.njit(parallel=True, cache=True)
-def _lut(u, v, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _lut(start, stop, u, v, out):
     height, width = out.shape[0], out.shape[1]
     count = u.shape[0]
-    for j in numba.prange(height):
+    for j in range(start, stop):
         roughness = (j + 0.5) / height
         alpha = roughness * roughness
         alpha2 = alpha * alpha
@@ -79,5 +80,5 @@ def brdf_lut(size: int, samples: int) -> np.ndarray:
     """
     u, v = hammersley(int(samples))
     out = np.empty((int(size), int(size), 2), np.float64)
-    _lut(u, v, out)
+    run_tasks(_lut, out.shape[0], u, v, out)
     return out

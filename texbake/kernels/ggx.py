@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 from .. import conventions
 from .sphere import texel_solid_angles
 
@@ -208,15 +209,15 @@ def _bilinear_padded(flat, offset, size, channels, face, s, t, weight, acc):
                    + w10 * flat[bottom + c] + w11 * flat[bottom + channels + c])
 
 
-@numba.njit(parallel=True, cache=True)
-def _prefilter_sampled(flat, offsets, sizes, channels, major, axis_u, axis_v, table, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_u, axis_v, table, out):
     faces, n = out.shape[0], out.shape[1]
     count = table.shape[0]
     top_level = sizes.shape[0] - 1
-    for task in numba.prange(faces * n):
+    acc = np.empty(channels)
+    for task in range(start, stop):
         face = task // n
         j = task - face * n
-        acc = np.zeros(channels)
         for i in range(n):
             rx, ry, rz = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             # Duff et al. 2017 branchless orthonormal basis around R
@@ -251,14 +252,14 @@ def _prefilter_sampled(flat, offsets, sizes, channels, major, axis_u, axis_v, ta
                 out[face, j, i, c] = acc[c] / total
 
 
-@numba.njit(parallel=True, cache=True)
-def _prefilter_direct(source, directions, omega, alpha2, major, axis_u, axis_v, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _prefilter_direct(start, stop, source, directions, omega, alpha2, major, axis_u, axis_v, out):
     faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
     count = directions.shape[0]
-    for task in numba.prange(faces * n):
+    acc = np.empty(channels)
+    for task in range(start, stop):
         face = task // n
         j = task - face * n
-        acc = np.zeros(channels)
         for i in range(n):
             rx, ry, rz = _texel_centre(major, axis_u, axis_v, face, j, i, n)
             for c in range(channels):
@@ -306,7 +307,7 @@ def prefilter_sampled(chain: tuple, size: int, alpha: float, samples: int, filte
     channels = flat.size // int(sum(6 * (s + 2) ** 2 for s in sizes))
     table = ggx_sample_table(alpha, samples, int(sizes[0]), len(sizes), filtered)
     out = np.empty((6, size, size, channels), np.float64)
-    _prefilter_sampled(flat, offsets, sizes, channels, *_face_tables(), table, out)
+    run_tasks(_prefilter_sampled, 6 * size, flat, offsets, sizes, channels, *_face_tables(), table, out)
     return out
 
 
@@ -332,7 +333,7 @@ def prefilter_direct(source: np.ndarray, size: int, alpha: float) -> np.ndarray:
     omega = np.ascontiguousarray(np.broadcast_to(texel_solid_angles(m), (6, m, m)).reshape(-1))
     values = np.ascontiguousarray(source.reshape(-1, source.shape[3]), dtype=np.float64)
     out = np.empty((6, size, size, source.shape[3]), np.float64)
-    _prefilter_direct(values, directions, omega, float(alpha) ** 2, *_face_tables(), out)
+    run_tasks(_prefilter_direct, 6 * size, values, directions, omega, float(alpha) ** 2, *_face_tables(), out)
     return out
 
 
@@ -389,13 +390,13 @@ def _chain_map(n, sizes, first):
     return out
 
 
-@numba.njit(parallel=True, cache=True)
-def _build_base(faces, omega0, major, axis_u, axis_v, index_map, base, om, g, e, m, low, g2, m2):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _build_base(start, stop, faces, omega0, major, axis_u, axis_v, index_map, base, om, g, e, m, low, g2, m2):
     """Accumulate level-0 texels into the base level's nodes."""
     n = faces.shape[1]
     channels = faces.shape[3]
     # faces own disjoint nodes: parallel, and each node's sum in the same order
-    for face in numba.prange(6):
+    for face in range(start, stop):
         for j in range(n):
             pj = index_map[j]
             for i in range(n):
@@ -428,13 +429,13 @@ def _angle(ax, ay, az, bx, by, bz):
     return math.acos(min(1.0, max(-1.0, dot)))
 
 
-@numba.njit(parallel=True, cache=True)
-def _base_radius(n, base, index_map, major, axis_u, axis_v, gn, radius):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _base_radius(start, stop, n, base, index_map, major, axis_u, axis_v, gn, radius):
     """Per base node: the largest angle from its centroid direction to a member texel's corner."""
     lowest = np.full(radius.shape[0], 2.0)
     # faces own disjoint nodes, so they run in parallel; the largest angle is the
     # smallest cosine, so one acos per node rather than per corner
-    for face in numba.prange(6):
+    for face in range(start, stop):
         for j in range(n + 1):
             pj_lo = index_map[max(j - 1, 0)]
             pj_hi = index_map[min(j, n - 1)]
@@ -449,7 +450,7 @@ def _base_radius(n, base, index_map, major, axis_u, axis_v, gn, radius):
                         dot = cx * gn[node, 0] + cy * gn[node, 1] + cz * gn[node, 2]
                         if dot < lowest[node]:
                             lowest[node] = dot
-    for node in range(base * base * 6):
+    for node in range(start * base * base, stop * base * base):
         radius[node] = math.acos(min(1.0, max(-1.0, lowest[node])))
 
 
@@ -544,10 +545,11 @@ class MomentPyramid:
         major, axis_u, axis_v = _face_tables()
         index_map = _chain_map(n, np.array(all_sizes, np.int64), first)
         base_size = int(sizes[0])
-        _build_base(faces, texel_solid_angles(n), major, axis_u, axis_v, index_map, base_size, om, g, e, m, low, g2, m2)
+        run_tasks(_build_base, 6, faces, texel_solid_angles(n), major, axis_u, axis_v, index_map, base_size, om, g, e,
+                  m, low, g2, m2)
         count0 = int(counts[0])
         gn[:count0] = g[:count0] / np.linalg.norm(g[:count0], axis=1, keepdims=True)
-        _base_radius(n, base_size, index_map, major, axis_u, axis_v, gn, radius)
+        run_tasks(_base_radius, 6, n, base_size, index_map, major, axis_u, axis_v, gn, radius)
         _build_parents(offsets, sizes, 0, om, g, e, m, low, gn, radius, g2, m2)
         top = offsets[-1]
         # raw sums over the whole sphere: degree-2 polynomials (SH bands 0-2) integrate exactly from them
@@ -629,8 +631,9 @@ def _accumulate(node, count, rays, records, omega, energy, alpha2, slope, half_d
             acc[c, t] += scale * np.float64(weights[t])
 
 
-@numba.njit(parallel=True, cache=True)
-def _prefilter_adaptive(offsets, sizes, omega, records, direction, radius, energy, signed, alpha2, tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, radius, energy, signed, alpha2,
+                        tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
     faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
     tiles = (n + tile - 1) // tile
     top = sizes.shape[0] - 1
@@ -640,7 +643,9 @@ def _prefilter_adaptive(offsets, sizes, omega, records, direction, radius, energ
     # where the lobe's relative slope peaks: theta = 2 alpha for small alpha
     peak_angle = 2.0 * math.sqrt(alpha2)
     alpha2_32, slope_32, half_diff_32 = np.float32(alpha2), np.float32(slope), np.float32(half_diff)
-    for task in numba.prange(faces * tiles * tiles):
+    stack_level = np.empty(512, np.int64)
+    stack_node = np.empty(512, np.int64)
+    for task in range(start, stop):
         face = task // (tiles * tiles)
         rest = task - face * tiles * tiles
         j0 = (rest // tiles) * tile
@@ -669,8 +674,6 @@ def _prefilter_adaptive(offsets, sizes, omega, records, direction, radius, energ
         spread = 0.0
         for t in range(count):
             spread = max(spread, _angle(cx, cy, cz, dirs[t, 0], dirs[t, 1], dirs[t, 2]))
-        stack_level = np.empty(512, np.int64)
-        stack_node = np.empty(512, np.int64)
         depth = 0
         for f in range(6):
             stack_level[depth] = top
@@ -777,7 +780,8 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
     out = np.empty((6, size, size, pyramid.energy.shape[1]), np.float64)
     tiles = (size + tile - 1) // tile
     visits = np.zeros(6 * tiles * tiles, np.int64)
-    _prefilter_adaptive(pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.records, pyramid.direction,
-                        pyramid.radius, pyramid.energy, pyramid.signed, float(alpha) ** 2, float(tolerance),
-                        HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits)
+    # tiles near bright sources visit far more nodes: small ranges, taken in turn
+    run_tasks(_prefilter_adaptive, visits.size, pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.records,
+              pyramid.direction, pyramid.radius, pyramid.energy, pyramid.signed, float(alpha) ** 2, float(tolerance),
+              HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits, ranges_per_thread=32)
     return out, float(visits.mean())

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 
 DERIVATIVE = np.array([-1.0, 0.0, 1.0])
 KERNELS = {
@@ -49,12 +50,12 @@ def _index(i, n, wrap):
 
 # fastmath: the height is validated finite and the kernel has no reductions, so the
 # result does not depend on the thread count; it lets LLVM vectorise the row loop.
-@numba.njit(parallel=True, cache=True, fastmath=True)
-def _normals(height, smooth, gain, strength, green_sign, wrap, bias, out, lowest_z):
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
+def _normals(start, stop, height, smooth, gain, strength, green_sign, wrap, bias, out, lowest_z):
     rows, cols = height.shape
     channels = out.shape[2]
     s0, s1, s2 = smooth[0], smooth[1], smooth[2]
-    for r in numba.prange(rows):
+    for r in range(start, stop):
         lowest = np.float32(1.0)
         up = _index(r - 1, rows, wrap)
         down = _index(r + 1, rows, wrap)
@@ -159,8 +160,8 @@ def stored_normals(height: np.ndarray, kernel: str = "sobel", strength: float = 
     h = np.ascontiguousarray(height, dtype=np.float32 if np.asarray(height).dtype == np.float32 else np.float64)
     out = np.empty(h.shape + (channels,), dtype=np.float32)
     lowest = np.empty(h.shape[0], np.float32)
-    _normals(h, KERNELS[kernel], ramp_gain(kernel), float(strength), NORMAL_CONVENTIONS[convention], bool(wrap),
-             bool(biased), out, lowest)
+    run_tasks(_normals, h.shape[0], h, KERNELS[kernel], ramp_gain(kernel), float(strength),
+              NORMAL_CONVENTIONS[convention], bool(wrap), bool(biased), out, lowest)
     return out, float(lowest.min()) if lowest.size else 1.0
 
 

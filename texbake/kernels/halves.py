@@ -56,10 +56,9 @@ def _normal_half_bits(f):
     return np.uint16(bits), outside
 
 
-# one thread: the conversion is as fast as the fresh output's pages can be touched, and a
-# parallel loop would cost another half second of first-run compilation.  Values in half's
-# normal range convert without a branch (so the loop vectorises); a second pass redoes the
-# others exactly if there are any.
+# one thread: the conversion is as fast as the fresh output's pages can be touched.  Values
+# in half's normal range convert without a branch (so the loop vectorises); a second pass
+# redoes the others exactly if there are any.
 @numba.njit(cache=True)
 def _to_half_bits(bits, alpha, out):
     have = bits.shape[1]

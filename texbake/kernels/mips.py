@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 from ..texture import mip_extent
 from .sphere import texel_solid_angles
 
@@ -128,7 +129,8 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         stored_1 = np.empty((6, size // 2, size // 2, channels), np.float32)
         mean_2 = np.empty((6, size // 4, size // 4, channels), np.float64)
         stored_2 = np.empty(mean_2.shape, np.float32)
-        _quarter_cube(current, texel_solid_angles(size), texel_solid_angles(size // 2), stored_1, mean_2, stored_2)
+        run_tasks(_quarter_cube, 6 * (size // 4), current, texel_solid_angles(size), texel_solid_angles(size // 2),
+                  stored_1, mean_2, stored_2)
         levels += [stored_1, stored_2]
         current = mean_2
     for level in range(len(levels), count):
@@ -138,7 +140,7 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         if child_size == 2 * parent:
             mean = np.empty((6, parent, parent, current.shape[3]), np.float64)
             stored = np.empty(mean.shape, np.float32)
-            _halve_cube(current, omega, mean, stored)
+            run_tasks(_halve_cube, 6 * parent, current, omega, mean, stored)
             current = mean
         else:
             omega = omega[None, :, :, None]
@@ -170,11 +172,11 @@ def _parent_value(child, face, j, i, c, weights):
     return (top + bottom) / total
 
 
-@numba.njit(parallel=True, cache=True)
-def _halve_cube(child, omega, mean, stored):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _halve_cube(start, stop, child, omega, mean, stored):
     """Parent texel = solid-angle-weighted mean of its 2 x 2 children (float64)."""
     faces, size, _, channels = mean.shape
-    for task in numba.prange(faces * size):
+    for task in range(start, stop):
         face = task // size
         j = task - face * size
         for i in range(size):
@@ -185,15 +187,15 @@ def _halve_cube(child, omega, mean, stored):
                 stored[face, j, i, c] = value
 
 
-@numba.njit(parallel=True, cache=True)
-def _quarter_cube(child, omega_child, omega_mid, mid_stored, mean, stored):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _quarter_cube(start, stop, child, omega_child, omega_mid, mid_stored, mean, stored):
     """Two ``_halve_cube`` steps at once: each parent of 4 x 4 children through its 2 x 2
     middle texels, whose float64 means are the ones ``_halve_cube`` would make."""
     faces, size, _, channels = mean.shape
-    for task in numba.prange(faces * size):
+    mid = np.empty((1, 2, 2, channels))
+    for task in range(start, stop):
         face = task // size
         j = task - face * size
-        mid = np.empty((1, 2, 2, channels))
         for i in range(size):
             for dj in range(2):
                 for di in range(2):

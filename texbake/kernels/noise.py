@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 
 PERLIN_BOUND = 1.03635
 #: Simplex: 1 / sup over x of sum_k max(0, 0.5 - |x_k|^2)^3 (|x_k,a| + |x_k,b|), the
@@ -170,12 +171,12 @@ def _shape(value, fractal):
     return value
 
 
-@numba.njit(parallel=True, cache=True)
-def _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx_t, gy_t, gz_t, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _perlin_grid(start, stop, cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx_t, gy_t, gz_t, out):
     octaves = periods.shape[0]
     depth, height, width = out.shape
-    for z in numba.prange(depth):
-        row = np.empty(width)
+    row = np.empty(width)
+    for z in range(start, stop):
         for y in range(height):
             for x in range(width):
                 row[x] = 0.0
@@ -381,15 +382,15 @@ def _simplex_sums(x_row, yc, zc, i0u, fu, packed, values):
         values[x] = value
 
 
-@numba.njit(parallel=True, cache=True)
-def _simplex_grid(x_pos, y_pos, z_pos, tables, layout, periods, seeds, fractal, amplitudes, scale, gx_t, gy_t, gz_t,
-                  out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _simplex_grid(start, stop, x_pos, y_pos, z_pos, tables, layout, periods, seeds, fractal, amplitudes, scale, gx_t,
+                  gy_t, gz_t, out):
     octaves = amplitudes.shape[0]
     depth, height, width = out.shape
-    for z in numba.prange(depth):
-        row = np.empty(width)
-        values = np.empty(width)
-        packed = np.empty((4, width))
+    row = np.empty(width)
+    values = np.empty(width)
+    packed = np.empty((4, width))
+    for z in range(start, stop):
         for y in range(height):
             for x in range(width):
                 row[x] = 0.0
@@ -438,11 +439,11 @@ def _perlin_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     return total
 
 
-@numba.njit(parallel=True, cache=True)
-def _points(points, kind, periods, offsets, shifts, seeds, amplitudes, lacunarity, fractal, scale,
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _points(start, stop, points, kind, periods, offsets, shifts, seeds, amplitudes, lacunarity, fractal, scale,
             gx_t, gy_t, gz_t, out):
     octaves = periods.shape[0]
-    for i in numba.prange(points.shape[0]):
+    for i in range(start, stop):
         acc = 0.0
         for o in range(octaves):
             f = float(lacunarity) ** o
@@ -540,12 +541,13 @@ def noise_grid(kind: str, size, plan: OctavePlan, fractal: str, region=None) -> 
     amplitudes = np.ascontiguousarray(plan.amplitudes[:octaves])
     if kind == "perlin":
         (cx, fx), (cy, fy), (cz, fz) = axes
-        _perlin_grid(cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal_id, GX, GY, GZ, out)
+        run_tasks(_perlin_grid, out.shape[0], cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal_id, GX, GY,
+                  GZ, out)
     else:
         positions = [np.ascontiguousarray(c + f) for c, f in axes]
         tables, layout = _simplex_tables(periods, seeds, out.size)
-        _simplex_grid(positions[0], positions[1], positions[2], tables, layout, periods, seeds, fractal_id,
-                      amplitudes, SIMPLEX_SCALE, GX, GY, GZ, out)
+        run_tasks(_simplex_grid, out.shape[0], positions[0], positions[1], positions[2], tables, layout, periods,
+                  seeds, fractal_id, amplitudes, SIMPLEX_SCALE, GX, GY, GZ, out)
     return out
 
 
@@ -576,10 +578,10 @@ def noise_at(kind: str, points: np.ndarray, plan: OctavePlan, lacunarity: int, f
     octaves = plan.periods.shape[0] if fractal != "none" else 1
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.empty(pts.shape[0], dtype=np.float64)
-    _points(pts, 0 if kind == "perlin" else 1, np.ascontiguousarray(plan.periods[:octaves]),
-            np.ascontiguousarray(plan.offsets[:octaves]), np.ascontiguousarray(plan.shifts[:octaves]),
-            np.ascontiguousarray(plan.seeds[:octaves]), np.ascontiguousarray(plan.amplitudes[:octaves]),
-            int(lacunarity), FRACTALS[fractal], SIMPLEX_SCALE, GX, GY, GZ, out)
+    run_tasks(_points, pts.shape[0], pts, 0 if kind == "perlin" else 1, np.ascontiguousarray(plan.periods[:octaves]),
+              np.ascontiguousarray(plan.offsets[:octaves]), np.ascontiguousarray(plan.shifts[:octaves]),
+              np.ascontiguousarray(plan.seeds[:octaves]), np.ascontiguousarray(plan.amplitudes[:octaves]),
+              int(lacunarity), FRACTALS[fractal], SIMPLEX_SCALE, GX, GY, GZ, out)
     return out
 
 

@@ -77,11 +77,14 @@ import math
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
 TILE = 32
+#: The area filter's tiles vary most in cost (suns, poles): they go out in more, smaller ranges.
+AREA_RANGES_PER_THREAD = 32
 #: Texels taller than this many panorama rows are split into sub-texels.
 SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
@@ -233,9 +236,9 @@ def _tap_record(u, v, height, width, mode):
     return pixel | (_weight_bits(x - x0) << np.uint64(32)) | (_weight_bits(y - y0) << np.uint64(48))
 
 
-@numba.njit(parallel=True, cache=True)
-def _tap_records(size, preset, major, axis_u, axis_v, scale, offset, u_shift, height, width, mode, out):
-    for task in numba.prange(6 * size):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _tap_records(start, stop, size, preset, major, axis_u, axis_v, scale, offset, u_shift, height, width, mode, out):
+    for task in range(start, stop):
         face = task // size
         j = task - face * size
         for i in range(size):
@@ -249,9 +252,9 @@ def _unflatten_texel(texel, size):
     return texel // (size * size), (texel // size) % size, texel % size
 
 
-@numba.njit(parallel=True, cache=True)
-def _general_uv(texels, size, preset, major, axis_u, axis_v, scale, offset, u_shift, u_out, v_out):
-    for k in numba.prange(texels.shape[0]):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _general_uv(start, stop, texels, size, preset, major, axis_u, axis_v, scale, offset, u_shift, u_out, v_out):
+    for k in range(start, stop):
         face, j, i = _unflatten_texel(texels[k], size)
         u_out[k], v_out[k] = _texel_uv(preset, major, axis_u, axis_v, scale, offset, u_shift, face, j, i)
 
@@ -265,15 +268,15 @@ def _lerp_taps(top_left, top_right, bottom_left, bottom_right, fx, fy):
 
 # fastmath without 'nnan' / 'ninf', so the overflow test survives; the result still does
 # not depend on the thread count, and LLVM may fuse the lerps.
-@numba.njit(parallel=True, cache=True, fastmath={"contract", "nsz", "arcp"})
-def _gather(pano, records, mode, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "nsz", "arcp"})
+def _gather(start, stop, pano, records, mode, out):
     size = records.shape[1]
     height, width, channels = pano.shape
     flat = pano.reshape(-1)
     stride = channels * width
     tiles = (size + TILE - 1) // TILE
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
-    for task in numba.prange(6 * tiles * tiles):
+    for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
@@ -312,10 +315,10 @@ def _gather(pano, records, mode, out):
                                                     np.float64(fx), np.float64(fy))
 
 
-@numba.njit(parallel=True, cache=True)
-def _gather_general(pano, texels, u, v, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gather_general(start, stop, pano, texels, u, v, out):
     size = out.shape[1]
-    for k in numba.prange(texels.shape[0]):
+    for k in range(start, stop):
         face, j, i = _unflatten_texel(texels[k], size)
         _bilinear(pano, u[k], v[k], out[face, j, i])
 
@@ -392,12 +395,12 @@ def _near_pole(major, face, a, b, half, reach):
     return major[face, 1] != 0.0 and math.sqrt(a * a + b * b) - 1.5 * half < reach
 
 
-@numba.njit(parallel=True, cache=True)
-def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
     """Boxes of rows row0 to row0 + out.shape[1] of each face."""
     reach = _pole_reach(height)
     rows = out.shape[1]
-    for task in numba.prange(out.shape[0] * rows):
+    for task in range(start, stop):
         face = task // rows
         band_row = task - face * rows
         j = row0 + band_row
@@ -414,9 +417,9 @@ def _box_tables(size, preset, height, width, major, axis_u, axis_v, scale, offse
             out[face, band_row, i, 3] = -width_px if split else width_px
 
 
-@numba.njit(parallel=True, cache=True)
-def _texel_solid_angles(size, scale, offset, half, out):
-    for j in numba.prange(size):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _texel_solid_angles(start, stop, size, scale, offset, half, out):
+    for j in range(start, stop):
         b = j * scale + offset
         for i in range(size):
             out[j, i] = rectangle_solid_angle(i * scale + offset, b, half)
@@ -568,12 +571,12 @@ def _planned_box(flat, top, bottom, channels, c, column_0, column_1, column_2, l
     return upper_sum + lower * (lower_sum - upper_sum)
 
 
-@numba.njit(parallel=True, cache=True)
-def _area_plan(boxes, u_shift, height, width, row_weight, pixels, weights, reach):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, weights, reach):
     rows, size = boxes.shape[1:3]
     tiles_y = (rows + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
-    for task in numba.prange(boxes.shape[0] * tiles_y * tiles_x):
+    for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles_y, tiles_x)
         # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
         reach_x0 = np.inf
@@ -919,23 +922,23 @@ def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, maj
                 out[face, j, i, c] = acc[c]
 
 
-@numba.njit(parallel=True, cache=True)
-def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale, offset,
-          half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, row0, out):
-    # the tiles' bodies are functions of their own: numba's parfor passes over one large loop body
-    # cost 1.3 s more of first-run compilation
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
+          offset, half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, row0, out):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
     # the tables cover rows row0 to row0 + boxes.shape[1] of each face
     tiles_y = (boxes.shape[1] + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
-    for task in numba.prange(out.shape[0] * tiles_y * tiles_x):
+    # once per range: allocated per tile, they cost a third of a 256-face bake on two threads
+    acc = np.empty(channels)
+    scratch = np.empty(channels)
+    exact = np.empty((TILE, TILE), np.bool_)
+    for task in range(start, stop):
         face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
         j_start = row0 + band_row
-        acc = np.empty(channels)
-        scratch = np.empty(channels)
-        exact = np.zeros((TILE, TILE), np.bool_)
+        exact[:, :] = False
         _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
                    scale, offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0,
                    j_start, i_start, acc, scratch, exact, out)
@@ -951,12 +954,13 @@ def _area(pano, row_weight, block_max, block_min, block_flag, size, preset, majo
                      j_stop, i_stop, acc, scratch, exact, out)
 
 
-@numba.njit(parallel=True, cache=True)
-def _reduce(pano, factor, row_weight, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _reduce(start, stop, pano, factor, row_weight, out):
     height, width, channels = out.shape
-    for reduced_row in numba.prange(height):
-        # float64 sums: the mean of finite float32 values stays finite, the sum might not
-        sums = np.zeros((width, channels))
+    # float64 sums: the mean of finite float32 values stays finite, the sum might not
+    sums = np.empty((width, channels))
+    for reduced_row in range(start, stop):
+        sums[:, :] = 0.0
         band = 0.0
         for row in range(reduced_row * factor, (reduced_row + 1) * factor):
             weight = row_weight[row]
@@ -971,11 +975,11 @@ def _reduce(pano, factor, row_weight, out):
                 out[reduced_row, column, c] = sums[column, c] * scale
 
 
-@numba.njit(parallel=True, cache=True)
-def _block_extremes(pano, block_max, block_min, block_sum):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
     height, width, channels = pano.shape
     block_rows, block_cols = block_max.shape
-    for br in numba.prange(block_rows):
+    for br in range(start, stop):
         for bc in range(block_cols):
             peak = -np.inf
             low = np.inf
@@ -994,11 +998,11 @@ def _block_extremes(pano, block_max, block_min, block_sum):
             block_sum[br, bc] = total
 
 
-@numba.njit(parallel=True, cache=True)
-def _block_flags(block_max, block_min, bright, flags):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _block_flags(start, stop, block_max, block_min, bright, flags):
     """flags[r, c]: the 3 x 3 blocks around block (r, c) (columns wrapping) are concentrated."""
     block_rows, block_cols = block_max.shape
-    for r in numba.prange(block_rows):
+    for r in range(start, stop):
         for c in range(block_cols):
             peak = -np.inf
             low = np.inf
@@ -1089,11 +1093,11 @@ def tap_records(size: int, preset_id: int, pano_shape, layout_key, major, axis_u
 
     def build():
         records = np.empty((6, size, size), np.uint64)
-        _tap_records(int(size), *geometry, height, width, int(mode), records)
+        run_tasks(_tap_records, 6 * size, int(size), *geometry, height, width, int(mode), records)
         texels = np.flatnonzero(records.reshape(-1) == GENERAL_RECORD)
         u = np.empty(texels.size, np.float64)
         v = np.empty(texels.size, np.float64)
-        _general_uv(texels, int(size), *geometry, u, v)
+        run_tasks(_general_uv, texels.size, texels, int(size), *geometry, u, v)
         return records, texels, u, v
 
     records, texels, u, v = _cached(("taps", int(size), int(preset_id), height, width, layout_key, float(u_shift),
@@ -1123,9 +1127,10 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
     def build():
         # one packed record per texel keeps the kernel's reads in one stream
         boxes = np.empty((faces[1] - faces[0], rows, size, 4), np.float32)
-        _box_tables(int(size), int(preset_id), height, width, np.ascontiguousarray(major, np.float64),
-                    np.ascontiguousarray(axis_u, np.float64), np.ascontiguousarray(axis_v, np.float64),
-                    float(scale), float(offset), float(half), solid_angles(), int(row0), boxes)
+        run_tasks(_box_tables, boxes.shape[0] * rows, int(size), int(preset_id), height, width,
+                  np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
+                  np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half), solid_angles(),
+                  int(row0), boxes)
         return (boxes,)
 
     return _cached(box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, half), build,
@@ -1170,7 +1175,8 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
         pixels = np.empty((faces, rows, size), np.uint32)
         weights = np.zeros((faces, rows, size, 3), np.float32)
         reach = np.empty((faces, tiles, 4), np.float64)
-        _area_plan(boxes, float(u_shift), height, width, row_weight, pixels, weights, reach)
+        run_tasks(_area_plan, faces * tiles, boxes, float(u_shift), height, width, row_weight, pixels, weights,
+                  reach)
         return pixels, weights, reach
 
     return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size))
@@ -1208,7 +1214,7 @@ def reduced_panorama(pano: np.ndarray, factor: int) -> np.ndarray:
         return pano
     height, width, channels = pano.shape
     out = np.empty((height // factor, width // factor, channels), np.float32)
-    _reduce(pano, factor, latlong_row_bands(height), out)
+    run_tasks(_reduce, out.shape[0], pano, factor, latlong_row_bands(height), out)
     return out
 
 
@@ -1272,9 +1278,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     if mode < 2:
         records, general = tap_records(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale,
                                        offset, shift, mode)
-        _gather(pano32, records, mode, out)
+        tiles = -(-size // TILE)
+        run_tasks(_gather, 6 * tiles * tiles, pano32, records, mode, out)
         if general[0].size:
-            _gather_general(pano32, *general, out)
+            run_tasks(_gather_general, general[0].size, pano32, *general, out)
         return out
     factor = reduction_factor(height, width, size)
     pano32 = reduced_panorama(pano32, factor)
@@ -1284,45 +1291,44 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)
     block_sum = np.empty(block_shape, np.float64)
-    _block_extremes(pano32, block_max, block_min, block_sum)
+    run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
-    _block_flags(block_max, block_min, bright, block_flag)
+    run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
     solid_angles = []
 
     def texel_solid_angles():
         if not solid_angles:
             solid_angles.append(np.empty((size, size), np.float64))
-            _texel_solid_angles(int(size), float(scale), float(offset), float(half), solid_angles[0])
+            run_tasks(_texel_solid_angles, size, int(size), float(scale), float(offset), float(half),
+                      solid_angles[0])
         return solid_angles[0]
 
     u_sign = _u_sign(preset_id)
-    # texels near suns and poles cost far more than the rest: hand tiles out dynamically, in
-    # chunks small enough that no thread waits long at the end of a band
-    previous = numba.set_parallel_chunksize(2)
-    try:
-        # tables kept in memory are all six faces' at once (one parallel loop over every tile);
-        # bigger ones a band of one face at a time: all of them take 32 bytes a texel, more than
-        # the faces they make
-        if keeps_area_tables(size):
-            groups, step = [(0, 6)], size
-        else:
-            groups, step = [(face, face + 1) for face in range(6)], band_rows(size)
-        for faces in groups:
-            bases = tuple(m[faces[0]:faces[1]] for m in (major64, axis_u64, axis_v64))
-            for row0 in range(0, size, step):
-                rows = min(step, size - row0)
-                band = (faces, row0, rows)
-                boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
-                                   texel_solid_angles)
-                pixels, weights, reach = area_plan(
-                    boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
-                    shift, row_weight)
-                _area(pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
-                      float(scale), float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign,
-                      float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]])
-                del boxes, pixels, weights, reach
-    finally:
-        numba.set_parallel_chunksize(previous)
+    # tables kept in memory are all six faces' at once (one parallel loop over every tile);
+    # bigger ones a band of one face at a time: all of them take 32 bytes a texel, more than
+    # the faces they make
+    if keeps_area_tables(size):
+        groups, step = [(0, 6)], size
+    else:
+        groups, step = [(face, face + 1) for face in range(6)], band_rows(size)
+    for faces in groups:
+        bases = tuple(m[faces[0]:faces[1]] for m in (major64, axis_u64, axis_v64))
+        for row0 in range(0, size, step):
+            rows = min(step, size - row0)
+            band = (faces, row0, rows)
+            boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
+                               texel_solid_angles)
+            pixels, weights, reach = area_plan(
+                boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
+                shift, row_weight)
+            # texels near suns and poles cost far more than the rest: small ranges of tiles, so
+            # no thread waits long at the end of a band
+            run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
+                      block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
+                      float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign, float(refine),
+                      float(factor), bright, int(row0), out[faces[0]:faces[1]],
+                      ranges_per_thread=AREA_RANGES_PER_THREAD)
+            del boxes, pixels, weights, reach
     return out

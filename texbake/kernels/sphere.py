@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import numba
+from ._tasks import run_tasks
 from .. import conventions
 
 PRESET_IDS = {name: index for index, name in enumerate(conventions.LATLONG_PRESETS)}
@@ -43,10 +44,10 @@ def rectangle_solid_angle(a, b, h):
                - _area_element(a + h, b - h) + _area_element(a - h, b - h))
 
 
-@numba.njit(parallel=True, cache=True)
-def _texel_solid_angles(size, out):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _texel_solid_angles(start, stop, size, out):
     half = 1.0 / size
-    for j in numba.prange(size):
+    for j in range(start, stop):
         for i in range(size):
             out[j, i] = rectangle_solid_angle((2 * i + 1) * half - 1.0, (2 * j + 1) * half - 1.0, half)
 
@@ -68,7 +69,7 @@ def texel_solid_angles(size: int) -> np.ndarray:
         ``(N, N)`` float64 steradians, rows top to bottom.
     """
     out = np.empty((size, size), np.float64)
-    _texel_solid_angles(int(size), out)
+    run_tasks(_texel_solid_angles, size, int(size), out)
     return out
 
 

@@ -441,15 +441,9 @@ def _first_runs(rounds: int = 2) -> list:
     """What a user meets first: whole processes into an empty kernel cache (and table store),
     a default ``texbake cube`` of the demo sky and the demo scene's bake, each beside the same
     command with the cache warm; rounds interleaved, medians."""
-    from texbake.demo import rock, sky
-    from texbake.formats.image import write_image
-
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
-        _write_half_exr(folder / "demo_sky.exr", sky())
-        write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
-        scene = folder / "demo.yaml"
-        scene.write_text(DEMO_SCENE.format(folder=folder / "out"))
+        scene = _demo_scene(folder)
         cli = [sys.executable, "-m", "texbake.cli"]
         cases = {
             "texbake cube demo_sky.exr -o sky.ktx2 (defaults: area, mips, rgba16f)":
@@ -945,22 +939,28 @@ effects:
 """
 
 
+def _demo_scene(folder: Path) -> Path:
+    """The demo scene and its inputs, written into ``folder`` (outputs to ``folder / "out"``)."""
+    from texbake.demo import rock, sky
+    from texbake.formats.image import write_image
+
+    _write_half_exr(folder / "demo_sky.exr", sky())
+    write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
+    scene = folder / "demo.yaml"
+    scene.write_text(DEMO_SCENE.format(folder=folder / "out"))
+    return scene
+
+
 def bench_preview(quick: bool) -> dict:
     """Render time of every effect of the demo scene."""
-    from texbake.demo import rock, sky
     from texbake.errors import PreviewUnavailableError
-    from texbake.formats.image import write_image
     from texbake.pipeline import bake_scene
     from texbake.preview.run import _render_job, jobs_from_scene
     from texbake.scene import load_scene
 
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
-        _write_half_exr(folder / "demo_sky.exr", sky())
-        write_image(folder / "rock_height.png", np.rint(rock() * 65535).astype(np.uint16)[..., None])
-        scene_path = folder / "demo.yaml"
-        scene_path.write_text(DEMO_SCENE.format(folder=folder / "out"))
-        scene = load_scene(scene_path)
+        scene = load_scene(_demo_scene(folder))
         bake_scene(scene)
         size = (64, 64) if quick else (256, 256)
         rows = []

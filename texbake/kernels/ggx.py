@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ._jit import numba
-from ._tasks import run_tasks
+from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
 from .. import conventions
 from .sphere import texel_solid_angles
 
@@ -780,8 +780,8 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
     out = np.empty((6, size, size, pyramid.energy.shape[1]), np.float64)
     tiles = (size + tile - 1) // tile
     visits = np.zeros(6 * tiles * tiles, np.int64)
-    # tiles near bright sources visit far more nodes: small ranges, taken in turn
     run_tasks(_prefilter_adaptive, visits.size, pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.records,
               pyramid.direction, pyramid.radius, pyramid.energy, pyramid.signed, float(alpha) ** 2, float(tolerance),
-              HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits, ranges_per_thread=32)
+              HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits,
+              ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
     return out, float(visits.mean())

@@ -77,14 +77,12 @@ import math
 import numpy as np
 
 from ._jit import numba
-from ._tasks import run_tasks
+from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
 TILE = 32
-#: The area filter's tiles vary most in cost (suns, poles): they go out in more, smaller ranges.
-AREA_RANGES_PER_THREAD = 32
 #: Texels taller than this many panorama rows are split into sub-texels.
 SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
@@ -1323,12 +1321,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             pixels, weights, reach = area_plan(
                 boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
                 shift, row_weight)
-            # texels near suns and poles cost far more than the rest: small ranges of tiles, so
-            # no thread waits long at the end of a band
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
                       float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign, float(refine),
                       float(factor), bright, int(row0), out[faces[0]:faces[1]],
-                      ranges_per_thread=AREA_RANGES_PER_THREAD)
+                      ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
             del boxes, pixels, weights, reach
     return out

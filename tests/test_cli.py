@@ -241,6 +241,81 @@ def test_a_failing_input_does_not_stop_the_others(two_panoramas):
     assert sorted(p.name for p in (folder / "out").iterdir()) == ["dawn.exr", "dusk.exr"]
 
 
+def _fsync_watch(monkeypatch, on_fsync):
+    """Call ``on_fsync(name)`` before each fsync of an output temporary."""
+    from texbake.formats import atomic
+
+    real = atomic.os.fsync
+
+    def fsync(fd):
+        name = os.readlink(f"/proc/self/fd/{fd}").rsplit("/", 1)[-1]
+        if atomic.TMP_MARKER in name:
+            on_fsync(name)
+        real(fd)
+
+    monkeypatch.setattr(atomic.os, "fsync", fsync)
+
+
+def test_an_input_is_synced_while_the_next_one_bakes(two_panoramas, monkeypatch):
+    import threading
+
+    from click.testing import CliRunner
+
+    from texbake.cli import main
+    from texbake.formats import image
+
+    folder = two_panoramas
+    dusk_read = threading.Event()
+    real_read = image.read_image
+
+    def read_image(path, *args, **kwargs):
+        if Path(path).name == "dusk.exr":
+            dusk_read.set()
+        return real_read(path, *args, **kwargs)
+
+    waited = {}
+
+    def on_fsync(name):
+        # dawn's commit holds until dusk's bake has begun: it never does if they take turns
+        if name.startswith(".dawn.") and "dawn" not in waited:
+            waited["dawn"] = (dusk_read.wait(30), threading.current_thread().name)
+
+    monkeypatch.setattr(image, "read_image", read_image)
+    _fsync_watch(monkeypatch, on_fsync)
+    result = CliRunner().invoke(main, ["cube", str(folder / "dawn.exr"), str(folder / "dusk.exr"), "-o",
+                                       str(folder / "out"), "--size", "4", "--filter", "nearest"])
+    assert result.exit_code == 0, result.output
+    assert waited["dawn"][0] and waited["dawn"][1].startswith("texbake-commit")
+    lines = result.stderr.splitlines()
+    assert [Path(line.rsplit(" -> ", 1)[1].split(" (")[0]).name for line in lines] == ["dawn.ktx2", "dusk.ktx2"]
+
+
+def test_a_failed_commit_keeps_that_inputs_old_output_and_its_place_in_the_reports(two_panoramas, monkeypatch):
+    from click.testing import CliRunner
+
+    from texbake.cli import main
+
+    folder = two_panoramas
+    (folder / "out").mkdir()
+    (folder / "out" / "dawn.ktx2").write_bytes(b"old dawn")
+
+    def on_fsync(name):
+        if name.startswith(".dawn."):
+            raise OSError(5, "Input/output error")
+
+    _fsync_watch(monkeypatch, on_fsync)
+    result = CliRunner().invoke(main, ["cube", str(folder / "dawn.exr"), str(folder / "dusk.exr"), "-o",
+                                       str(folder / "out"), "--size", "4", "--filter", "nearest", "--json"])
+    assert result.exit_code == EXIT_IO
+    lines = result.stderr.splitlines()
+    assert lines[0] == f"texbake: error: {folder / 'out' / 'dawn.ktx2'}: cannot write (Input/output error)"
+    assert lines[1].startswith("texbake: cube ") and lines[1].split(" -> ")[1].startswith(str(folder / "out" / "dusk"))
+    reports = json.loads(result.stdout)
+    assert [r.get("exit_code") for r in reports] == [EXIT_IO, None]
+    assert (folder / "out" / "dawn.ktx2").read_bytes() == b"old dawn"
+    assert sorted(p.name for p in (folder / "out").iterdir()) == ["dawn.ktx2", "dusk.ktx2"]
+
+
 @pytest.mark.parametrize("extra, message", [
     (["-o", "sky.ktx2"], "-o sky.ktx2: with 2 inputs, give a folder or a name with {stem}"),
     (["-o", "out/", "--sh", "sh.json"], "--sh sh.json: with 2 inputs, give a folder or a name with {stem}"),

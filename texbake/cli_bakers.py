@@ -103,13 +103,16 @@ def _per_input(inputs, template: str, option: str, default_suffix: str) -> dict:
 
 def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: bool, extras: dict) -> None:
     """Several inputs in one process (start-up paid once): each baked like a single call;
-    a failing input does not stop the others, and the exit code is the worst one."""
+    a failing input does not stop the others, and the exit code is the worst one.
+
+    An input's files are fsynced and renamed on a second thread while the next input bakes
+    (the disk's wait overlaps that work); reports still come out in input order."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from .bakers import spec_class
     from .bakers.common import spec_from_mapping
-    from .cli import _State
-    from .errors import EXIT_FAILED, TexbakeError
     from .kernels import asset_kernels
-    from .pipeline import run_asset
+    from .pipeline import stage_asset
 
     specs = {}
     for source in inputs:
@@ -117,31 +120,56 @@ def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: b
         specs[source] = spec_from_mapping(spec_class(asset_type), fields)
     announce_compile(sorted({m for spec in specs.values() for m in asset_kernels(asset_type, spec)}))
     code, reports = 0, []
-    for source, spec in specs.items():
-        try:
-            report = run_asset(asset_type, spec, outputs[source],
-                               **{k: v[source] for k, v in extras.get("run", {}).items()})
-        except TexbakeError as exc:
-            click.echo(f"texbake: error: {exc.message}", err=True)
-            code = max(code, exc.exit_code)
-            reports.append({"input": {"file": source}, "error": exc.message, "exit_code": exc.exit_code})
-            continue
-        except Exception as exc:
-            if _State.debug:
-                raise
-            click.echo(f"texbake: internal error: {type(exc).__name__}: {exc} ({source}; rerun with --debug for "
-                       "details)", err=True)
-            code = max(code, EXIT_FAILED)
-            reports.append({"input": {"file": source}, "error": f"{type(exc).__name__}: {exc}"})
-            continue
-        _emit(report, False)
-        reports.append(report)
+
+    def record(outcome) -> None:
+        nonlocal code
+        if outcome[0] == "ok":
+            _emit(outcome[1], False)
+            reports.append(outcome[1])
+        else:
+            _, line, entry, exit_code = outcome
+            click.echo(line, err=True)
+            code = max(code, exit_code)
+            reports.append(entry)
+
+    pending = None
+    with ThreadPoolExecutor(1, thread_name_prefix="texbake-commit") as committer:
+        for source, spec in specs.items():
+            run_extra = {k: v[source] for k, v in extras.get("run", {}).items()}
+            staged = _attempt(source, lambda: stage_asset(asset_type, spec, outputs[source], **run_extra)[1])
+            if pending is not None:
+                record(_attempt(pending[0], pending[1].result))
+                pending = None
+            if staged[0] == "ok":
+                pending = (source, committer.submit(staged[1]))
+            else:
+                record(staged)
+        if pending is not None:
+            record(_attempt(pending[0], pending[1].result))
     if as_json:
         import json
 
         click.echo(json.dumps(reports, indent=2, sort_keys=True, default=str))
     if code:
         raise SystemExit(code)
+
+
+def _attempt(source, step) -> tuple:
+    """``("ok", step())``, or for input ``source`` what its failure prints and reports:
+    ``("error", line, report entry, exit code)``."""
+    from .cli import _State
+    from .errors import EXIT_FAILED, TexbakeError
+
+    try:
+        return ("ok", step())
+    except TexbakeError as exc:
+        return ("error", f"texbake: error: {exc.message}",
+                {"input": {"file": source}, "error": exc.message, "exit_code": exc.exit_code}, exc.exit_code)
+    except Exception as exc:
+        if _State.debug:
+            raise
+        return ("error", f"texbake: internal error: {type(exc).__name__}: {exc} ({source}; rerun with --debug for "
+                "details)", {"input": {"file": source}, "error": f"{type(exc).__name__}: {exc}"}, EXIT_FAILED)
 
 
 @click.command()

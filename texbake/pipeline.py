@@ -266,6 +266,31 @@ def run_asset(asset_type: str, spec, output, **extra) -> dict:
         JSON-ready report; ``sha256`` maps each file written to the SHA-256 of the
         bytes written.
     """
+    _, finish = stage_asset(asset_type, spec, output, **extra)
+    return finish()
+
+
+def stage_asset(asset_type: str, spec, output, **extra):
+    """:func:`run_asset` up to its commit: the asset's files written and verified, not yet
+    fsynced or renamed into place.
+
+    A command baking several inputs calls ``finish`` on another thread while it bakes the
+    next input, so the disk's fsyncs overlap that bake.
+
+    Parameters
+    ----------
+    asset_type, spec, output, **extra
+        As for :func:`run_asset`.
+
+    Returns
+    -------
+    report : dict
+        The report so far (its ``timings`` are filled by ``finish``).
+    finish : callable
+        ``finish()`` fsyncs and renames the files (all or none, see
+        :meth:`texbake.formats.atomic.OutputTransaction.finish`) and returns the report;
+        it raises :class:`~texbake.errors.OutputError` if that fails.
+    """
     from .bakers.common import Timer
     from .formats.atomic import output_transaction
 
@@ -273,12 +298,19 @@ def run_asset(asset_type: str, spec, output, **extra) -> dict:
     start = time.perf_counter()
     runner = {"cube": run_cube, "noise3d": run_noise3d, "normalmap": run_normalmap,
               "brdf_lut": run_brdf_lut}[asset_type]
-    with output_transaction() as transaction:
+    with output_transaction(deferred=True) as transaction:
         report = runner(spec, output, timer, **extra)
     report["output"] = str(output)
-    report["sha256"] = dict(transaction.digests)
-    report["timings"] = dict(timer.stages, total=time.perf_counter() - start)
-    return report
+    report["sha256"] = transaction.pending_digests()
+    staged = time.perf_counter()
+
+    def finish() -> dict:
+        transaction.finish()
+        done = time.perf_counter()
+        report["timings"] = dict(timer.stages, commit=done - staged, total=done - start)
+        return report
+
+    return report, finish
 
 
 def file_digest(path) -> str:

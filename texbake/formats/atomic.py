@@ -14,7 +14,9 @@ so a concurrent writer of the same path cannot make a run record foreign bytes.
 
 Inside :func:`output_transaction`, renames wait until every output of the block is
 written and verified: an asset with two files (normal map and displacement) is
-replaced whole or not at all.
+replaced whole or not at all.  A deferred transaction also leaves the fsyncs to its
+:meth:`~OutputTransaction.finish`, so a command baking several inputs can sync and
+rename one input's files on another thread while it bakes the next.
 """
 
 from __future__ import annotations
@@ -217,6 +219,15 @@ def _fsync_directory(folder: Path) -> None:
             os.close(dir_fd)
 
 
+def _fsync_file(path: Path) -> None:
+    # fsync flushes the file's data whichever descriptor asks, so a read-only one will do
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _file_sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
@@ -232,9 +243,12 @@ class OutputTransaction:
     ----------
     digests : dict of str to str
         SHA-256 (hex) of every output committed, by target path.
+    deferred : bool
+        Whether the temporaries are fsynced by :meth:`finish` instead of as they are written.
     """
 
-    def __init__(self):
+    def __init__(self, deferred: bool = False):
+        self.deferred = deferred
         self.staged = []
         self.digests = {}
 
@@ -242,12 +256,40 @@ class OutputTransaction:
         self.staged.append((tmp, target, digest))
 
     def _commit(self) -> None:
+        if self.deferred:
+            for tmp, target, _ in self.staged:
+                try:
+                    _fsync_file(tmp)
+                except OSError as exc:
+                    raise OutputError(f"{target}: cannot write ({exc.strerror or exc})") from None
         for tmp, target, digest in self.staged:
             os.replace(tmp, target)
             self.digests[str(target)] = digest
         for folder in {target.parent for _, target, _ in self.staged}:
             _fsync_directory(folder)
         self.staged = []
+
+    def pending_digests(self) -> dict:
+        """SHA-256 (hex) of every output staged and not yet renamed, by target path."""
+        return {str(target): digest for _, target, digest in self.staged}
+
+    def finish(self) -> None:
+        """fsync the temporaries a deferred transaction wrote, then rename them all into place.
+
+        Safe to call from another thread once the ``output_transaction`` block has ended.  On
+        failure every temporary is removed and every existing output keeps its bytes.
+
+        Raises
+        ------
+        OutputError
+            If an fsync or a rename fails.
+        """
+        try:
+            self._commit()
+        except OSError as exc:
+            raise OutputError(f"cannot rename output into place ({exc.strerror or exc})") from None
+        finally:
+            self._abort()
 
     def _abort(self) -> None:
         for tmp, _, _ in self.staged:
@@ -257,34 +299,42 @@ class OutputTransaction:
 
 
 @contextlib.contextmanager
-def output_transaction():
+def output_transaction(deferred: bool = False):
     """Group atomic writes: all outputs of the block are renamed into place together.
 
     Every write inside the block goes to a verified, fsynced temporary; the renames
     happen only when the block ends without an exception, otherwise every temporary
     is removed and every existing output keeps its bytes.
 
+    Parameters
+    ----------
+    deferred : bool
+        Leave the fsyncs and the renames to the transaction's ``finish()``, which the
+        caller must call (or the temporaries stay behind until a later run removes them).
+        An exception in the block still removes every temporary.
+
     Yields
     ------
     OutputTransaction
-        Its ``digests`` are filled when the block ends.
+        Its ``digests`` are filled when the block ends (when ``finish`` returns, if
+        deferred).
 
     Raises
     ------
     OutputError
-        If a rename fails.
+        If a rename (or, not deferred, an fsync) fails.
     """
-    transaction = OutputTransaction()
+    transaction = OutputTransaction(deferred)
     token = _transaction.set(transaction)
     try:
         yield transaction
-        try:
-            transaction._commit()
-        except OSError as exc:
-            raise OutputError(f"cannot rename output into place ({exc.strerror or exc})") from None
-    finally:
+    except BaseException:
         transaction._abort()
+        raise
+    finally:
         _transaction.reset(token)
+    if not deferred:
+        transaction.finish()
 
 
 def _finish(tmp: Path, target: Path, digest: str) -> str:
@@ -329,7 +379,9 @@ def write_bytes_atomic(target, payload) -> str:
                 handle.write(piece)
                 hasher.update(piece)
             handle.flush()
-            os.fsync(handle.fileno())
+            transaction = _transaction.get()
+            if transaction is None or not transaction.deferred:
+                os.fsync(handle.fileno())
             written = os.fstat(handle.fileno()).st_size
         if written != expected:
             raise OutputError(f"{path}: cannot write (wrote {written} of {expected} bytes)")
@@ -371,8 +423,9 @@ def atomic_path(target, verify=None):
         yield tmp
         if not tmp.is_file():
             raise OutputError(f"{path}: writer produced no file")
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
+        transaction = _transaction.get()
+        if transaction is None or not transaction.deferred:
+            _fsync_file(tmp)
         if verify is not None:
             verify(tmp)
         _finish(tmp, path, _file_sha256(tmp))

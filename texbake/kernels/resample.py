@@ -511,8 +511,9 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
     way, since a texel near a pole reaches past its box in longitude and latitude) hold a bright
     value beside a much darker one."""
     margin = (y1 - y0) + 1.0
+    # np.int64(0): a literal 0 would compile _blocks_concentrated again, for Literal[int](0)
     return _blocks_concentrated(block_max, block_min, int(math.floor((y0 - margin) / BLOCK)),
-                                int(math.floor((y1 + margin) / BLOCK)), 0, block_max.shape[1] - 1, bright)
+                                int(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
 
 
 @numba.njit(cache=True)
@@ -879,7 +880,9 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             else:
                 for c in range(channels):
                     acc[c] = 0.0
-                total = _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc)
+                # float64 arguments, as _split_texel's: one specialisation of _box_sum, not two
+                total = _box_sum(pano, row_weight, x_centre, np.float64(y0), np.float64(y1), np.float64(width_px),
+                                 acc)
                 for c in range(channels):
                     acc[c] /= total
             for c in range(channels):

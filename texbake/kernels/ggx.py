@@ -188,8 +188,9 @@ def _select_face(x, y, z):
 
 
 @numba.njit(cache=True, inline="always")
-def _bilinear_padded(flat, offset, size, channels, face, s, t, weight, acc):
-    """Add ``weight`` x the bilinear value at face coords (s, t) in [0, 1] to ``acc``."""
+def _padded_taps(offset, size, channels, face, s, t, weight):
+    """The bilinear taps at face coords (s, t) in [0, 1] of a padded level: the top-left and
+    bottom-left tap indices, and the four weights times ``weight``."""
     stride = size + 2
     x = s * size + 0.5  # +1 for the border, -0.5 to texel centres
     y = t * size + 0.5
@@ -200,13 +201,14 @@ def _bilinear_padded(flat, offset, size, channels, face, s, t, weight, acc):
     base = offset + face * stride * stride * channels
     top = base + (y0 * stride + x0) * channels
     bottom = top + stride * channels
-    w00 = weight * (1.0 - fx) * (1.0 - fy)
-    w01 = weight * fx * (1.0 - fy)
-    w10 = weight * (1.0 - fx) * fy
-    w11 = weight * fx * fy
-    for c in range(channels):
-        acc[c] += (w00 * flat[top + c] + w01 * flat[top + channels + c]
-                   + w10 * flat[bottom + c] + w11 * flat[bottom + channels + c])
+    return (top, bottom, weight * (1.0 - fx) * (1.0 - fy), weight * fx * (1.0 - fy), weight * (1.0 - fx) * fy,
+            weight * fx * fy)
+
+
+@numba.njit(cache=True, inline="always")
+def _tap_value(flat, top, bottom, channels, c, w00, w01, w10, w11):
+    return (w00 * flat[top + c] + w01 * flat[top + channels + c]
+            + w10 * flat[bottom + c] + w11 * flat[bottom + channels + c])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -228,6 +230,10 @@ def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_
             bx, by, bz = p, sign + ry * ry * q, -ry
             for c in range(channels):
                 acc[c] = 0.0
+            # RGB sums in locals: LLVM cannot keep ``acc`` in registers, since it might alias ``flat``
+            red = 0.0
+            green = 0.0
+            blue = 0.0
             total = 0.0
             for k in range(count):
                 lx = table[k, 0] * tx + table[k, 1] * bx + table[k, 2] * rx
@@ -240,14 +246,25 @@ def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_
                 t = 0.5 * ((lx * axis_v[f, 0] + ly * axis_v[f, 1] + lz * axis_v[f, 2]) / m + 1.0)
                 lower = min(int(lod), top_level)
                 fraction = lod - lower
-                if lower == top_level or fraction <= 0.0:
-                    _bilinear_padded(flat, offsets[lower], sizes[lower], channels, f, s, t, weight, acc)
-                else:
-                    _bilinear_padded(flat, offsets[lower], sizes[lower], channels, f, s, t,
-                                     weight * (1.0 - fraction), acc)
-                    _bilinear_padded(flat, offsets[lower + 1], sizes[lower + 1], channels, f, s, t,
-                                     weight * fraction, acc)
+                # one level, or the two around lod, lower first
+                single = lower == top_level or fraction <= 0.0
+                for part in range(1 if single else 2):
+                    level = lower + part
+                    share = weight if single else (weight * fraction if part else weight * (1.0 - fraction))
+                    top, bottom, w00, w01, w10, w11 = _padded_taps(offsets[level], sizes[level], channels, f, s, t,
+                                                                   share)
+                    if channels == 3:
+                        red += _tap_value(flat, top, bottom, 3, 0, w00, w01, w10, w11)
+                        green += _tap_value(flat, top, bottom, 3, 1, w00, w01, w10, w11)
+                        blue += _tap_value(flat, top, bottom, 3, 2, w00, w01, w10, w11)
+                    else:
+                        for c in range(channels):
+                            acc[c] += _tap_value(flat, top, bottom, channels, c, w00, w01, w10, w11)
                 total += weight
+            if channels == 3:
+                acc[0] = red
+                acc[1] = green
+                acc[2] = blue
             for c in range(channels):
                 out[face, j, i, c] = acc[c] / total
 

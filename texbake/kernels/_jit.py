@@ -6,6 +6,11 @@ machine), only to choose how ``np.correlate`` and ``np.convolve`` take inner pro
 texbake's kernels call neither, so the probe is answered "no BLAS" before numba asks:
 those two would use numba's plain loop, while ``np.dot`` and ``np.linalg`` still look for
 the BLAS themselves if a kernel ever calls them.  Kernel modules import numba from here.
+
+``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the
+kernel owns: without numba's reference counting a call passes its arrays without an atomic
+increment and decrement each (atomics the two threads contend for: 15-25% of the area
+filter on real skies).  Such a helper cannot allocate; numba refuses to compile one that does.
 """
 
 import sys
@@ -13,7 +18,11 @@ import sys
 import numba
 import numba.np.linalg as _linalg
 
-__all__ = ["numba"]
+__all__ = ["numba", "BORROWS_ARRAYS"]
+
+#: njit options of a helper that only reads and writes the arrays it is given (numba's private
+#: ``_nrt`` flag, in one place should numba rename it).
+BORROWS_ARRAYS = {"_nrt": False}
 
 
 def _no_blas():

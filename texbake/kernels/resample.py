@@ -76,7 +76,7 @@ import math
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import BORROWS_ARRAYS, numba
 from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
@@ -321,7 +321,7 @@ def _gather_general(start, stop, pano, texels, u, v, out):
         _bilinear(pano, u[k], v[k], out[face, j, i])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, minimum):
     """Longitude x latitude box of the face-plane square centred at (a, b), half-size h.
 
@@ -432,7 +432,7 @@ def _wrap_column(col, width):
     return col
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
     """Add the row-weighted sums of ``pano`` over the box to ``acc``; return the weight.
 
@@ -474,7 +474,7 @@ def _decode_box(boxes, face, j, i, u_shift, width):
     return u * width, boxes[face, j, i, 1], boxes[face, j, i, 2], abs(width_px), width_px < 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _blocks_concentrated(block_max, block_min, r0, r1, c0, c1, bright):
     """Whether block rows r0..r1 (clamped) and columns c0..c1 (wrapping) hold a bright
     value beside a much darker one."""
@@ -493,7 +493,7 @@ def _blocks_concentrated(block_max, block_min, r0, r1, c0, c1, bright):
     return peak > bright and low < CONTRAST * peak
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
     """Whether the blocks over pixels [x0, x1] x [y0, y1], grown by one block each way,
     hold a bright value beside a much darker one.  Every ``_is_concentrated`` box inside
@@ -516,7 +516,7 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
                                 int(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
     darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
@@ -532,7 +532,7 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
                                 int(math.floor((x_centre + half_width) / BLOCK)), bright)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
                  scratch):
     """Mean over k x k sub-texels, each its own box, weighted by its solid angle."""
@@ -656,7 +656,7 @@ def _cross_section(dy, ay, inverse_by, slope, shear, x_c):
     return x_mid + min(t0 * shear, t1 * shear), x_mid + max(t0 * shear, t1 * shear)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc):
     """Mean over the texel's footprint, taken as the parallelogram its centre's Jacobian maps the
     face-plane square to, in panorama pixels; each pixel weighted by its exact overlap and its
@@ -744,7 +744,7 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, acc,
                           scratch):
     """Mean over k x k sub-texels' parallelograms (``_footprint_mean``), each weighted by its solid
@@ -778,7 +778,7 @@ def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face,
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
                offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start,
                acc, scratch, exact, out):
@@ -889,7 +889,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 out[face, j, i, c] = acc[c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale, offset,
                  half, boxes, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
                  j_stop, i_stop, acc, scratch, exact, out):

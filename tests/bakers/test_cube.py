@@ -439,12 +439,13 @@ def test_bilinear_equals_an_independent_float64_bilinear(rng, preset, yaw, chann
     np.testing.assert_allclose(faces, expected, rtol=0, atol=100.0 * 2.0 ** -16)
 
 
-def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
-    """The area filter's precomputed 3 x 2 fast path gives what summing each box gives,
-    and covers most texels at the matched size (else the fast path silently vanished)."""
+@pytest.mark.parametrize("size, wide_share", [(64, (0.0, 0.1)), (32, (0.5, 1.0))])
+def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, wide_share):
+    """The area filter's precomputed fast paths (3 x 2 and 4 x 3 pixels) give what summing
+    each box gives, and cover most texels at the matched size and at half of it (else a fast
+    path silently vanished); the 4 x 3 plan is most of them at half the matched size."""
     pano = (rng.random((128, 256, 3), dtype=np.float32) * 10.0) ** 2
     pano[60:63, 100:103] = 1e5  # a sun, so the refinement pass runs too
-    size = 64
     args = (pano, size, 0, _rotation_about_y(20.0), conventions.FACE_MAJOR, conventions.FACE_U,
             conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
     resample._TABLES.clear()
@@ -452,7 +453,10 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
     plans = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
     assert len(plans) == 1  # all six faces' (tables this small stay in memory together)
     pixels = plans[0][0]
-    assert (pixels != resample.GENERAL_PIXEL).mean() > 0.85
+    in_plan = pixels != resample.GENERAL_PIXEL
+    assert in_plan.mean() > 0.75
+    wide = in_plan & (pixels >= resample.WIDE_PLAN)
+    assert wide_share[0] <= wide.mean() <= wide_share[1]
 
     original = resample.area_plan
 
@@ -466,6 +470,35 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch):
     resample._TABLES.clear()
     # float32 weights: a few 1e-8 of the box's brightest pixel (values here reach 100)
     np.testing.assert_allclose(planned, summed, rtol=2e-6, atol=100.0 * 1e-6)
+
+
+@pytest.mark.parametrize("size", [64, 32])
+def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
+    """A planned box reads whole 3 x 2 or 4 x 3 pixel blocks; the pixels past its end must get
+    exactly no weight: a stripe a million times brighter than the sky every fourth column
+    would show a weight of a few 1e-8 as a relative error of 1e-3 in texels beside it."""
+    pano = rng.random((128, 256, 3), dtype=np.float32) + 1.0
+    pano[:, ::4] = 1e6
+    args = (pano, size, 0, _rotation_about_y(20.0), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    resample._TABLES.clear()
+    # no refinement, which would redo the texels beside the stripes
+    planned = resample.resample_faces(*args, refine=0.0)
+    original = resample.area_plan
+
+    def nothing_planned(*plan_args):
+        pixels, weights, reach = original(*plan_args)
+        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
+
+    monkeypatch.setattr(resample, "area_plan", nothing_planned)
+    resample._TABLES.clear()
+    summed = resample.resample_faces(*args, refine=0.0)
+    resample._TABLES.clear()
+    between = summed.max(axis=-1) < 10.0
+    assert between.mean() > 0.01
+    np.testing.assert_allclose(planned[between], summed[between], rtol=1e-5, atol=0)
+    # over a stripe, float32 weights: a few 1e-8 of the stripe
+    np.testing.assert_allclose(planned, summed, rtol=1e-5, atol=1e6 * 2e-7)
 
 
 @pytest.mark.parametrize("filter_name", ["nearest", "bilinear", "area"])

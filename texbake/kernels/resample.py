@@ -61,8 +61,9 @@ Filters
     per 1024 columns; a sun of 3 pixels on an 8192-wide panorama loses 1.6% at a
     cube corner at W/64 (4% at W/128).
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
-    size up) are read from a per-yaw plan of float32 weights, like bilinear taps
-    (relative error about 1e-6 against the float64 sums); the rest are summed.
+    size up), or within 4 x 3 (most at half that size), are read from a per-yaw
+    plan of float32 weights, like bilinear taps (relative error about 1e-6
+    against the float64 sums); the rest are summed.
     Remaining error: the box is a rectangle in longitude and latitude while the
     footprint is a sheared or rotated quadrilateral, so detail at the texel's
     scale leaks in from its neighbours; benchmarks/accuracy_vs_time.py measures
@@ -135,6 +136,8 @@ GENERAL_RECORD = np.uint64(0xFFFFFFFFFFFFFFFF)
 FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 #: The area plan's pixel index of a texel its box table handles (see ``area_plan``).
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
+#: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
+WIDE_PLAN = np.uint32(0x80000000)
 
 
 @numba.njit(cache=True, inline="always")
@@ -570,6 +573,56 @@ def _planned_box(flat, top, bottom, channels, c, column_0, column_1, column_2, l
     return upper_sum + lower * (lower_sum - upper_sum)
 
 
+@numba.njit(cache=True, inline="always")
+def _plan_columns(x0, x1, first, width_px, weights, face, j, i):
+    """Store the first two columns' shares of a box within 3 columns from ``first``.
+
+    The kernel takes the third column's share as 1 minus these, in float32; so where the box
+    ends in the first or second column, that column's share is stored as the same difference,
+    and the columns past the end get exactly 0 (a rounding residual of 1e-8 there would carry
+    that much of a sun beside the box into it)."""
+    if x1 <= first + 1.0:
+        weights[face, j, i, 0] = 1.0
+        weights[face, j, i, 1] = 0.0
+        return
+    column_0 = np.float32((first + 1.0 - x0) / width_px)
+    weights[face, j, i, 0] = column_0
+    weights[face, j, i, 1] = np.float32(1.0) - column_0 if x1 <= first + 2.0 else np.float32(1.0 / width_px)
+
+
+@numba.njit(cache=True, inline="always")
+def _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixels, weights, face, j, i):
+    """The plan of a box within 4 x 3 pixels from (row, first): the shares of its second to
+    fourth columns and of its second and third rows, exactly 0 past its end.  The kernel adds
+    each share times the difference from the first column (row), so a flat region stays flat
+    to the bit and nothing past the box's end is read into it."""
+    weights[face, j, i, 0] = max(min(x1, first + 2.0) - (first + 1.0), 0.0) / width_px
+    weights[face, j, i, 1] = max(min(x1, first + 3.0) - (first + 2.0), 0.0) / width_px
+    weights[face, j, i, 2] = max(x1 - (first + 3.0), 0.0) / width_px
+    row_0 = (min(y1, row + 1.0) - y0) * row_weight[row]
+    row_1 = max(min(y1, row + 2.0) - (row + 1.0), 0.0) * row_weight[row + 1]
+    row_2 = max(y1 - (row + 2.0), 0.0) * row_weight[row + 2]
+    total = row_0 + row_1 + row_2
+    weights[face, j, i, 3] = np.float32(row_1 / total)
+    weights[face, j, i, 4] = np.float32(row_2 / total)
+    pixels[face, j, i] = np.uint32(row * width + first) | WIDE_PLAN
+
+
+@numba.njit(cache=True, inline="always")
+def _planned_row(flat, base, channels, column_1, column_2, column_3):
+    first = flat[base]
+    return (first + column_1 * (flat[base + channels] - first) + column_2 * (flat[base + 2 * channels] - first)
+            + column_3 * (flat[base + 3 * channels] - first))
+
+
+@numba.njit(cache=True, inline="always")
+def _planned_wide_box(flat, top, stride, channels, c, column_1, column_2, column_3, row_1, row_2):
+    upper = _planned_row(flat, top + c, channels, column_1, column_2, column_3)
+    middle = _planned_row(flat, top + stride + c, channels, column_1, column_2, column_3)
+    lower = _planned_row(flat, top + 2 * stride + c, channels, column_1, column_2, column_3)
+    return upper + row_1 * (middle - upper) + row_2 * (lower - upper)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, weights, reach):
     rows, size = boxes.shape[1:3]
@@ -593,18 +646,24 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
                 x1 = x0 + width_px
                 first = int(math.floor(x0))
                 row = min(int(y0), height - 1)
-                if (split or first < 0 or first + 2 >= width or x1 - first > 3.0
-                        or row + 1 >= height or y1 - row > 2.0):
+                if split or first < 0 or x1 - first > 4.0 or y1 - row > 3.0:
+                    pixels[face, j, i] = GENERAL_PIXEL
+                    continue
+                if x1 - first > 3.0 or y1 - row > 2.0:
+                    if first + 3 >= width or row + 2 >= height:
+                        pixels[face, j, i] = GENERAL_PIXEL
+                    else:
+                        _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixels, weights,
+                                       face, j, i)
+                    continue
+                if first + 2 >= width or row + 1 >= height:
                     pixels[face, j, i] = GENERAL_PIXEL
                     continue
                 # the box's overlap with the 3 x 2 pixels from (row, first); zero past its end
-                column_0 = min(x1, first + 1.0) - x0
-                column_1 = max(min(x1, first + 2.0) - (first + 1.0), 0.0)
+                _plan_columns(x0, x1, first, width_px, weights, face, j, i)
                 row_0 = (min(y1, row + 1.0) - y0) * row_weight[row]
                 row_1 = max(y1 - (row + 1.0), 0.0) * row_weight[row + 1]
                 pixels[face, j, i] = row * width + first
-                weights[face, j, i, 0] = column_0 / width_px
-                weights[face, j, i, 1] = column_1 / width_px
                 weights[face, j, i, 2] = row_1 / (row_0 + row_1)
         reach[face, tile, 0] = reach_x0
         reach[face, tile, 1] = reach_x1
@@ -792,7 +851,29 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
         b0 = j * scale + offset
         for i in range(i_start, i_stop):
             pixel = pixels[face, j - row0, i]
-            if pixel != GENERAL_PIXEL:
+            if pixel != GENERAL_PIXEL and pixel >= WIDE_PLAN:
+                top = np.int64(pixel ^ WIDE_PLAN) * channels
+                column_1 = weights[face, j - row0, i, 0]
+                column_2 = weights[face, j - row0, i, 1]
+                column_3 = weights[face, j - row0, i, 2]
+                row_1 = weights[face, j - row0, i, 3]
+                row_2 = weights[face, j - row0, i, 4]
+                magnitude = np.float32(0.0)
+                if channels == 3:
+                    for c in range(3):
+                        value = _planned_wide_box(pano_flat, top, width * 3, 3, c, column_1, column_2, column_3,
+                                                  row_1, row_2)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                else:
+                    for c in range(channels):
+                        value = _planned_wide_box(pano_flat, top, width * channels, channels, c, column_1,
+                                                  column_2, column_3, row_1, row_2)
+                        out[face, j, i, c] = value
+                        magnitude += abs(value)
+                if magnitude <= FLOAT32_MAX:
+                    continue
+            elif pixel != GENERAL_PIXEL:
                 # the common case, planned: a box within 3 x 2 pixels, weights precomputed
                 top = np.int64(pixel) * channels
                 bottom = top + width * channels
@@ -1019,13 +1100,13 @@ _TABLES = {}
 #: What the tables kept in memory may add up to, least recently used out first.
 MAX_CACHED_TABLE_BYTES = 64 << 20
 #: The area filter's boxes and plan, bytes a texel.
-TABLE_BYTES_PER_TEXEL = 32
+TABLE_BYTES_PER_TEXEL = 40
 #: Area-filter tables stay in memory between bakes up to this size for all six faces (256 faces);
 #: bigger ones are built or loaded from the store a band at a time, so they never outweigh the
-#: faces they make (at 2048 faces all of them are 768 MiB).
+#: faces they make (at 2048 faces all of them are 960 MiB).
 MAX_KEPT_AREA_TABLE_BYTES = 16 << 20
 #: About what one band of area-filter tables may take.
-BAND_TABLE_BYTES = 8 << 20
+BAND_TABLE_BYTES = 10 << 20
 #: Tables kept between processes: an object with ``load(key) -> tuple | None`` and
 #: ``save(key, arrays)``, installed by the callers that own files (see ``set_table_store``).
 _STORE = [None]
@@ -1153,8 +1234,10 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
 
     Most texels' boxes lie within 3 x 2 pixels without wrapping; for those the plan
     holds the top-left pixel index and the box's weights (the first two columns'
-    shares, and the lower row's), so the kernel reads them like bilinear taps.  The
-    others hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
+    shares, and the lower row's), so the kernel reads them like bilinear taps.  Boxes
+    within 4 x 3 pixels (most of them at half the matched size) hold the index with
+    ``WIDE_PLAN`` set and the shares of the second to fourth columns and of the second
+    and third rows.  The others hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
     32 x 32 tile's reach in pixels, for the per-tile concentration test.
 
     Returns
@@ -1162,19 +1245,19 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
     pixels : numpy.ndarray
         ``(F, R, N)`` uint32, for the ``F`` faces and ``R`` rows of ``boxes``.
     weights : numpy.ndarray
-        ``(F, R, N, 3)`` float32.
+        ``(F, R, N, 5)`` float32.
     reach : numpy.ndarray
         ``(F, tiles, 4)`` float64: first and last column, first and last row of each tile.
     """
     height, width = int(pano_shape[0]), int(pano_shape[1])
-    if height * width >= int(GENERAL_PIXEL):
-        raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 32-bit indices")
+    if height * width >= int(WIDE_PLAN):
+        raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 31-bit indices")
     faces, rows, size = boxes.shape[:3]
 
     def build():
         tiles = -(-rows // TILE) * -(-size // TILE)
         pixels = np.empty((faces, rows, size), np.uint32)
-        weights = np.zeros((faces, rows, size, 3), np.float32)
+        weights = np.zeros((faces, rows, size, 5), np.float32)
         reach = np.empty((faces, tiles, 4), np.float64)
         run_tasks(_area_plan, faces * tiles, boxes, float(u_shift), height, width, row_weight, pixels, weights,
                   reach)
@@ -1308,7 +1391,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
 
     u_sign = _u_sign(preset_id)
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
-    # bigger ones a band of one face at a time: all of them take 32 bytes a texel, more than
+    # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
     # the faces they make
     if keeps_area_tables(size):
         groups, step = [(0, 6)], size

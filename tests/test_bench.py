@@ -111,7 +111,7 @@ def test_sections_update_the_previous_report_and_record_when(bench, tmp_path, mo
     (tmp_path / "accuracy-vs-time.json").write_text(json.dumps(dict(earlier, quick=False)))
     with pytest.raises(ConfigError, match="is not a quick report"):
         bench.run(quick=True, output=tmp_path, sections=["noise"])
-    (tmp_path / "accuracy-vs-time.json").write_text(json.dumps(dict(earlier, quick=True)))
+    (tmp_path / "accuracy-vs-time.json").write_text(json.dumps(dict(earlier, quick=True, machine={"cpu": "older"})))
     with pytest.raises(ConfigError, match="expected some of"):
         bench.run(quick=True, output=tmp_path, sections=["nosuch"])
     results = bench.run(quick=True, output=tmp_path, sections=["noise", "cube"])
@@ -119,8 +119,13 @@ def test_sections_update_the_previous_report_and_record_when(bench, tmp_path, mo
     assert results["noise"] == {"measured": "noise"} and results["ibl"] == {"old": "ibl"}
     assert results["section_runs"]["ibl"] == "an earlier run"
     assert results["section_runs"]["noise"] == results["section_runs"]["cube"] != "an earlier run"
-    assert "ibl an earlier run" in bench._section_dates(results)
+    # sections keep the CPU they were measured on: the report's machine is the latest run's
+    assert results["section_hosts"] == dict({name: "older" for name in fake}, noise="test", cube="test")
+    assert "ibl an earlier run on older" in bench._section_dates(results)
+    assert "cube " in bench._section_dates(results) and "on test" in bench._section_dates(results)
     assert bench._section_dates({"section_runs": {"a": "x", "b": "x"}}) == ""
+    same = dict(results, section_hosts={name: "test" for name in fake})
+    assert " on " not in bench._section_dates(same)
 
 
 def test_the_cli_offers_every_section(bench):

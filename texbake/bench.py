@@ -1336,13 +1336,23 @@ def _table(rows, columns):
     return "\n".join(lines)
 
 
+def _section_hosts(results: dict) -> dict:
+    """The CPU each section was measured on (sections from reports older than the record: the
+    report's machine)."""
+    hosts = results.get("section_hosts") or {}
+    return {name: hosts.get(name, results["machine"]["cpu"]) for name in SECTIONS if name in results}
+
+
 def _section_dates(results: dict) -> str:
-    """When each section was measured, if they were not all measured in one run."""
+    """When each section was measured, and on which CPU if not all on one, if they were not
+    all measured in one run."""
     runs = results.get("section_runs") or {}
     if len(set(runs.values())) <= 1:
         return ""
+    hosts = _section_hosts(results)
+    several = len(set(hosts.values())) > 1
     return "Sections measured in different runs (each section's ratios come from its own interleaved rounds): " + \
-        ", ".join(f"{name} {date}" for name, date in runs.items()) + "."
+        ", ".join(f"{name} {date}" + (f" on {hosts[name]}" if several else "") for name, date in runs.items()) + "."
 
 
 def write_report(results: dict, folder: Path) -> None:
@@ -1585,7 +1595,9 @@ def _plot(results, path):
 def summary_table(results: dict) -> str:
     """The README's summary: one line per headline measurement, with the machine."""
     m = results["machine"]
-    lines = [f"Measured by `texbake bench` on {m['cpu']}, {m['cores']} cores, numba {m['numba']} "
+    hosts = set(_section_hosts(results).values()) or {m["cpu"]}
+    on = f"on {m['cpu']}, " if len(hosts) == 1 else ""
+    lines = [f"Measured by `texbake bench` {on}{m['cores']} cores, numba {m['numba']} "
              f"({'quick' if results['quick'] else 'full'} run). {_section_dates(results)}".rstrip(), "",
              "| what | error | time |", "|---|---|---|"]
     for row in results["cube"]["accuracy"]:
@@ -1709,6 +1721,7 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
                               "section; run every section once")
     now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     runs = results.get("section_runs") or {name: "an earlier run" for name in SECTIONS}
+    hosts = _section_hosts(results) if results else {}
     results.update({"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8})
     from texbake.pipeline import install_table_store
 
@@ -1718,8 +1731,10 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
         start = time.perf_counter()
         results[name] = SECTIONS[name](quick)
         runs[name] = now
+        hosts[name] = results["machine"]["cpu"]
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     results["section_runs"] = runs
+    results["section_hosts"] = hosts
     write_report(results, folder)
     if update_docs:
         update_readme(results, repo / "README.md")

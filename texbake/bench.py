@@ -1596,7 +1596,7 @@ def summary_table(results: dict) -> str:
     """The README's summary: one line per headline measurement, with the machine."""
     m = results["machine"]
     hosts = set(_section_hosts(results).values()) or {m["cpu"]}
-    on = f"on {m['cpu']}, " if len(hosts) == 1 else ""
+    on = f"on {m['cpu']}, " if len(hosts) == 1 else "with "
     lines = [f"Measured by `texbake bench` {on}{m['cores']} cores, numba {m['numba']} "
              f"({'quick' if results['quick'] else 'full'} run). {_section_dates(results)}".rstrip(), "",
              "| what | error | time |", "|---|---|---|"]

@@ -220,16 +220,26 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
         else:
             click.echo(line, err=True)
 
+    import contextlib
+
+    ahead = contextlib.nullcontext()
     if not dry_run and not scheduler:
         from .kernels import asset_kernels
 
         announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
+        if jobs == 1:
+            from .scene import plan_scene
+            from .warmup import compiling_ahead
+
+            # the specs as the plan bakes them (a GGX chain added for an ibl effect, mips dropped, ...)
+            ahead = compiling_ahead([(planned.entry.type, planned.spec, planned.entry.file)
+                                     for planned in plan_scene(loaded, all_assets) if planned.action == "bake"])
 
     def notify(line):
         click.echo(line, err=True)
 
     explain = notify if verbose else None
-    with cluster_executor(scheduler, connect_timeout, dry_run, notify, explain) as running:
+    with ahead, cluster_executor(scheduler, connect_timeout, dry_run, notify, explain) as running:
         manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
                                     progress=progress, wait=not no_wait, notify=notify, explain=explain,
                                     executor=running)

@@ -69,9 +69,13 @@ def _bake_one(asset_type: str, options: dict, output, as_json: bool, **extra) ->
     from .kernels import asset_kernels
     from .pipeline import run_asset
 
+    from .warmup import compiling_ahead
+
     spec = spec_from_mapping(spec_class(asset_type), options)
     announce_compile(asset_kernels(asset_type, spec))
-    _emit(run_asset(asset_type, spec, output, **extra), as_json)
+    with compiling_ahead([(asset_type, spec, output)]):
+        report = run_asset(asset_type, spec, output, **extra)
+    _emit(report, as_json)
 
 
 #: The placeholder for an input's stem in output paths when a command bakes several inputs.
@@ -113,6 +117,7 @@ def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: b
     from .bakers.common import spec_from_mapping
     from .kernels import asset_kernels
     from .pipeline import stage_asset
+    from .warmup import compiling_ahead
 
     specs = {}
     for source in inputs:
@@ -120,6 +125,7 @@ def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: b
         specs[source] = spec_from_mapping(spec_class(asset_type), fields)
     announce_compile(sorted({m for spec in specs.values() for m in asset_kernels(asset_type, spec)}))
     code, reports = 0, []
+    ahead = compiling_ahead([(asset_type, spec, outputs[source]) for source, spec in specs.items()])
 
     def record(outcome) -> None:
         nonlocal code
@@ -133,7 +139,7 @@ def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: b
             reports.append(entry)
 
     pending = None
-    with ThreadPoolExecutor(1, thread_name_prefix="texbake-commit") as committer:
+    with ahead, ThreadPoolExecutor(1, thread_name_prefix="texbake-commit") as committer:
         for source, spec in specs.items():
             run_extra = {k: v[source] for k, v in extras.get("run", {}).items()}
             staged = _attempt(source, lambda: stage_asset(asset_type, spec, outputs[source], **run_extra)[1])

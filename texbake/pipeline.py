@@ -77,10 +77,6 @@ def run_cube(spec, output, timer) -> dict:
         raise ConfigError(f"{output}: the cube, --sh and --irradiance outputs must be different files")
     from .bakers import ibl as ibl_stages
 
-    if spec.specular != "none" or spec.sh or spec.irradiance:
-        # loading the kernels (compiling them on a first run) is not the bake's cost
-        with timer.stage("compile"):
-            ibl_stages.warm_up(spec.estimator if spec.specular == "ggx" else "adaptive")
     with timer.stage("read"):
         pixels, info = read_image(spec.input, role="color", max_bytes=parse_memory(spec.max_memory))
     with timer.stage("bake"):

@@ -7,15 +7,31 @@ tiny versions of every asset kind with the settings that select separate kernels
 cube filter and lat-long preset, the GGX chain with both estimators, SH9 and irradiance,
 each noise basis and material, each normal-map kernel, the BRDF table) through the same
 code path as the CLI, in a temporary folder that is removed afterwards.
+
+A first run without a warm-up compiles on one core while the other idles: most of a cube's
+compilation is the area filter's, which comes first.  ``compiling_ahead`` starts a second
+process meanwhile that bakes tiny versions of the same assets with the cube filter left
+out, so the mips, the GGX chain, SH9, the half-float writer and the other assets' kernels
+are in numba's cache by the time the bake reaches them.  It writes nothing
+but numba's cache (whose files numba replaces atomically), and it is stopped when the bake
+ends.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+#: ``off`` keeps first runs from compiling ahead in a second process.
+AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
 
 
 def _cases(folder: Path) -> list:
@@ -82,3 +98,168 @@ def warm_up(progress=None) -> dict:
             if progress:
                 progress(f"texbake: warmup: {asset_type} kernels ready ({spent:.1f} s)")
     return seconds
+
+
+def _tiny_fields(asset_type: str, fields: dict, folder: Path) -> dict:
+    """An asset's Spec fields for a tiny bake that selects the same kernels."""
+    tiny = dict(fields)
+    if asset_type == "cube":
+        tiny.update(input=str(folder / "sky.exr"), size=16 if fields.get("specular", "none") != "none" else 8,
+                    min_face=min(int(fields.get("min_face", 4)), 4), samples=16, irradiance_size=4)
+        for key in ("sh", "irradiance"):
+            if fields.get(key):
+                tiny[key] = str(folder / f"ahead-{key}{Path(fields[key]).suffix}")
+    elif asset_type == "noise3d":
+        # the smallest volume each period fits in (sizes and periods are per axis)
+        period = fields.get("period", 4)
+        tiny["size"] = [max(8, int(p)) for p in period] if isinstance(period, (list, tuple)) else max(8, int(period))
+    elif asset_type == "normalmap":
+        tiny["input"] = str(folder / "height.png")
+    elif asset_type == "brdf_lut":
+        tiny.update(size=8, samples=16)
+    return tiny
+
+
+def _plan_entries(assets) -> list:
+    """``assets`` as ``compiling_ahead`` hands them to its process: JSON-ready asset type,
+    Spec fields and output suffix, in the order the bake meets them."""
+    import dataclasses
+
+    return [{"type": asset_type, "fields": dataclasses.asdict(spec), "suffix": Path(str(output)).suffix}
+            for asset_type, spec, output in assets]
+
+
+def _available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _worth_compiling_ahead(assets) -> bool:
+    """Whether a second process would compile something before the bake needs it: the bake
+    is busy compiling the cube filter first, or meets several kinds of asset in turn."""
+    from .kernels import asset_kernels, cold_modules
+
+    if os.environ.get(AHEAD_VARIABLE, "").lower() in ("off", "0", "no", "false") or _available_cores() < 2:
+        return False
+    needed = sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)})
+    cold = cold_modules(needed)
+    ahead = set(cold) - {"resample"}
+    return bool(ahead) and ("resample" in cold or len({asset_type for asset_type, _, _ in assets}) > 1)
+
+
+@contextlib.contextmanager
+def compiling_ahead(assets):
+    """While the body bakes ``assets``, compile their later kernels in a second process.
+
+    Parameters
+    ----------
+    assets : list of tuple
+        ``(asset type, Spec, output path)`` in the order the body bakes them.
+
+    Yields
+    ------
+    bool
+        Whether a second process is compiling.
+
+    Notes
+    -----
+    Only on a first run (some of the kernels not in numba's cache), with two cores or more,
+    and unless ``TEXBAKE_COMPILE_AHEAD=off``.  The process runs at a lower priority, writes
+    its tiny bakes into a temporary folder this process owns and removes, and is stopped
+    when the body ends, finished or not (or killed with this process, on Linux).
+    """
+    import shutil
+
+    helper = folder = None
+    if assets and _worth_compiling_ahead(assets):
+        folder = tempfile.mkdtemp(prefix="texbake-ahead-")
+        plan = {"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets)}
+        try:
+            helper = subprocess.Popen([sys.executable, "-m", "texbake.warmup", "--ahead"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      env=dict(os.environ, NUMBA_NUM_THREADS="1"))
+            helper.stdin.write(json.dumps(plan).encode())
+            helper.stdin.close()
+        except OSError:  # no process to spare: the bake compiles everything itself, as without
+            if helper is not None:
+                helper.kill()
+                helper.wait()
+            helper = None
+    try:
+        yield helper is not None
+    finally:
+        if helper is not None:
+            helper.terminate()
+            try:
+                helper.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                helper.kill()
+                helper.wait()
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Have the kernel kill this process when ``parent`` dies (Linux), or exit if it has."""
+    with contextlib.suppress(Exception):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:
+        sys.exit(0)
+
+
+def _faces_unfiltered(pano, size, *args, out=None, **kwargs):
+    """Stands in for the cube filter in the process compiling ahead: the faces' type, not their values."""
+    faces = out if out is not None else np.empty((6, size, size, pano.shape[2]), np.float32)
+    faces[...] = 0.5
+    return faces
+
+
+def compile_ahead(assets: list, folder) -> None:
+    """Bake tiny versions of ``assets`` (``_plan_entries``) in ``folder`` with the cube
+    filter left out: what ``compiling_ahead``'s process runs.  An asset whose tiny version
+    fails is skipped: the bake compiles its kernels itself.
+
+    Cubes come first, in the bake's order: the bake meets their later stages right after
+    compiling the filter.  The other assets follow last first, so that the bake, reaching
+    them in its order, and this process, in the opposite one, compile different kernels."""
+    import OpenEXR
+
+    from .bakers import spec_class
+    from .bakers.common import spec_from_mapping
+    from .demo import rock, sky
+    from .formats.image import write_image
+    from .kernels import resample
+    from .pipeline import run_asset
+
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(5)
+    resample.resample_faces = _faces_unfiltered
+    folder = Path(folder)
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
+    write_image(folder / "height.png", np.rint(rock(32) * 65535).astype(np.uint16)[..., None])
+    ordered = [entry for entry in assets if entry["type"] == "cube"] + \
+        [entry for entry in reversed(assets) if entry["type"] != "cube"]
+    done = set()
+    for index, entry in enumerate(ordered):
+        try:
+            fields = _tiny_fields(entry["type"], entry["fields"], folder)
+            key = json.dumps([entry["type"], fields, entry["suffix"]], sort_keys=True, default=str)
+            if key in done:
+                continue
+            done.add(key)
+            spec = spec_from_mapping(spec_class(entry["type"]), fields)
+            run_asset(entry["type"], spec, folder / f"ahead-{index}{entry['suffix']}")
+        except Exception:  # noqa: BLE001 - the bake meets (and reports) any real problem itself
+            continue
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
+    _plan = json.loads(sys.stdin.read())
+    _die_with_parent(_plan["parent"])
+    compile_ahead(_plan["assets"], _plan["folder"])

@@ -202,7 +202,7 @@ def bake_cube_set(spec, pano, version: str, *, storage: str = "ktx", sh: bool = 
     sh, irradiance : bool
         Also compute the SH9 coefficients / the irradiance cube.
     timer : Timer, optional
-        Receives the ``bake``, ``pyramid``, ``ggx``, ``irradiance`` and ``sh`` stages.
+        Receives the ``bake``, ``compile``, ``pyramid``, ``ggx``, ``irradiance`` and ``sh`` stages.
 
     Returns
     -------
@@ -221,6 +221,10 @@ def bake_cube_set(spec, pano, version: str, *, storage: str = "ktx", sh: bool = 
     texture.storage = spec.format
     if spec.specular == "none" and not sh and not irradiance:
         return _laid_out(CubeSet(texture, None, None, {}), spec.layout)
+    # loading the kernels (compiling them on a first run) is not the stages' cost; after the
+    # cube, so that a first run's process compiling ahead has them ready (texbake.warmup)
+    with timer.stage("compile"):
+        warm_up(spec.estimator if spec.specular == "ggx" else "adaptive")
     result = bake_ibl(texture.levels[0], spec, {"latlong": spec.latlong, "yaw": float(spec.yaw)}, version, timer,
                       sh=sh, irradiance=irradiance)
     if result.levels is not None:

@@ -1,0 +1,154 @@
+"""First runs compile in a second process (texbake.warmup.compiling_ahead): it must compile
+the specialisations the bake then loads, change no output byte, leave nothing behind, and
+die with the bake."""
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc, uses PR_SET_PDEATHSIG")
+
+SCENE = """output: out
+assets:
+  sky: {type: cube, input: sky.exr, size: 16, filter: bilinear, min_face: 4}
+  lut: {type: brdf_lut, size: 8, samples: 16}
+  rock: {type: normalmap, input: height.png}
+effects:
+  - {type: ibl, cube: sky, lut: lut, diffuse: sh}
+  - {type: bump, normal: rock}
+"""
+
+
+def _scene(folder: Path) -> Path:
+    import OpenEXR
+
+    from texbake.demo import rock, sky
+    from texbake.formats.image import write_image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
+    write_image(folder / "height.png", np.rint(rock(16) * 65535).astype(np.uint16)[..., None])
+    (folder / "scene.yaml").write_text(SCENE)
+    return folder / "scene.yaml"
+
+
+def _helpers() -> list:
+    """Pids of processes compiling ahead."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                command = (entry / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"texbake.warmup" in command and b"--ahead" in command:
+                found.append(int(entry.name))
+    return found
+
+
+# the kernel modules a cold bake of SCENE compiles itself, and their functions, when the
+# process compiling ahead has finished first: only the cube filter (and the lat-long mappings
+# it inlines) is left to it
+LISTENER = """
+import sys
+from numba.core import event
+compiled = set()
+class Listener(event.Listener):
+    def on_start(self, ev):
+        function = ev.data["dispatcher"].py_func
+        compiled.add(function.__module__ + "." + function.__qualname__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Listener())
+from texbake.cli import main
+try:
+    main(["bake", sys.argv[1]])
+except SystemExit as exit:
+    assert not exit.code, exit.code
+print("COMPILED", sorted(compiled))
+"""
+
+
+def test_the_process_compiling_ahead_leaves_the_bake_only_the_cube_filter(tmp_path):
+    from texbake.scene import load_scene, plan_scene
+    from texbake.warmup import _plan_entries
+
+    scene = _scene(tmp_path / "scene")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
+    planned = [(p.entry.type, p.spec, p.entry.file) for p in plan_scene(load_scene(scene)) if p.action == "bake"]
+    plan = {"parent": 0, "folder": str(tmp_path / "ahead"), "assets": _plan_entries(planned)}
+    (tmp_path / "ahead").mkdir()
+    ahead = subprocess.run([sys.executable, "-c", "import json, sys\nfrom texbake.warmup import compile_ahead\n"
+                            "plan = json.load(sys.stdin)\ncompile_ahead(plan['assets'], plan['folder'])"],
+                           input=json.dumps(plan), capture_output=True, text=True, env=env)
+    assert ahead.returncode == 0, ahead.stderr
+    bake = subprocess.run([sys.executable, "-c", LISTENER, str(scene)], capture_output=True, text=True, env=env,
+                          cwd=scene.parent)
+    assert bake.returncode == 0, bake.stderr
+    compiled = [name for name in json.loads(bake.stdout.split("COMPILED", 1)[1].strip().replace("'", '"'))
+                if name.startswith("texbake.")]  # (numba's own overloads compile with whichever needs them)
+    # the GGX chain, SH9, half floats, the BRDF table and the normal map were all loaded
+    assert all(name.split(".")[-2] in ("resample", "sphere", "conventions") for name in compiled), compiled
+    assert any(".resample." in name for name in compiled)
+
+
+def _digests(folder: Path) -> dict:
+    """The baked files' digests (not the manifest, which records timings and paths)."""
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())
+            if p.is_file() and p.name != "manifest.json" and not p.name.startswith(".")}
+
+
+def test_compiling_ahead_changes_no_byte_and_leaves_nothing_behind(tmp_path):
+    outputs = {}
+    for setting in ("on", "off"):
+        scene = _scene(tmp_path / setting)
+        temporary = tmp_path / f"tmp-{setting}"
+        temporary.mkdir()
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / f"cache-{setting}"), TEXBAKE_COMPILE_AHEAD=setting,
+                   TMPDIR=str(temporary))
+        result = subprocess.run([sys.executable, "-m", "texbake.cli", "bake", str(scene)], capture_output=True,
+                                text=True, env=env)
+        assert result.returncode == 0, result.stderr
+        outputs[setting] = _digests(scene.parent / "out")
+        assert not list(temporary.iterdir())  # the ahead folder is gone
+        assert not _helpers()
+    assert outputs["on"] == outputs["off"] and len(outputs["on"]) >= 4
+
+
+def test_the_process_compiling_ahead_dies_with_a_killed_bake(tmp_path):
+    scene = _scene(tmp_path / "scene")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="on")
+    bake = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=env)
+    deadline = time.monotonic() + 60
+    while not _helpers() and time.monotonic() < deadline and bake.poll() is None:
+        time.sleep(0.05)
+    helpers = _helpers()
+    assert helpers, "a cold bake of a cube and two other assets compiles ahead"
+    time.sleep(2.0)  # past its start, into its compiling
+    assert bake.poll() is None and _helpers() == helpers
+    os.kill(bake.pid, signal.SIGKILL)
+    bake.wait()
+    # at once: left alone, its tiny bakes would keep it compiling for several seconds more
+    deadline = time.monotonic() + 3
+    while any(Path(f"/proc/{pid}").exists() and b"zombie" not in _state(pid) for pid in helpers) \
+            and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in helpers if Path(f"/proc/{pid}").exists() and b"zombie" not in _state(pid)]
+
+
+def _state(pid: int) -> bytes:
+    try:
+        status = Path(f"/proc/{pid}/status").read_bytes()
+    except OSError:
+        return b"zombie"
+    return status.split(b"State:", 1)[1].split(b"\n", 1)[0].lower()

@@ -124,9 +124,11 @@ def test_compiling_ahead_changes_no_byte_and_leaves_nothing_behind(tmp_path):
     assert outputs["on"] == outputs["off"] and len(outputs["on"]) >= 4
 
 
-def test_the_process_compiling_ahead_dies_with_a_killed_bake(tmp_path):
+def test_the_process_compiling_ahead_dies_with_a_killed_bake_and_cleans_up(tmp_path):
     scene = _scene(tmp_path / "scene")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="on")
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="on", TMPDIR=str(temporary))
     bake = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env=env)
     deadline = time.monotonic() + 60
@@ -144,6 +146,7 @@ def test_the_process_compiling_ahead_dies_with_a_killed_bake(tmp_path):
             and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not [pid for pid in helpers if Path(f"/proc/{pid}").exists() and b"zombie" not in _state(pid)]
+    assert not list(temporary.iterdir())  # its folder of tiny bakes went with it
 
 
 def _state(pid: int) -> bytes:

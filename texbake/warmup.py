@@ -167,8 +167,9 @@ def compiling_ahead(assets):
     -----
     Only on a first run (some of the kernels not in numba's cache), with two cores or more,
     and unless ``TEXBAKE_COMPILE_AHEAD=off``.  The process runs at a lower priority, writes
-    its tiny bakes into a temporary folder this process owns and removes, and is stopped
-    when the body ends, finished or not (or killed with this process, on Linux).
+    its tiny bakes into a temporary folder this process removes, and is stopped when the
+    body ends, finished or not; if this process is killed, it removes the folder and exits
+    (on Linux).
     """
     import shutil
 
@@ -191,25 +192,31 @@ def compiling_ahead(assets):
         yield helper is not None
     finally:
         if helper is not None:
-            helper.terminate()
-            try:
-                helper.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                helper.kill()
-                helper.wait()
+            # at once: what it has not compiled yet is of no use now (numba replaces cache
+            # files atomically, so none is left half written)
+            helper.kill()
+            helper.wait()
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
 
 
-def _die_with_parent(parent: int) -> None:
-    """Have the kernel kill this process when ``parent`` dies (Linux), or exit if it has."""
+def _die_with_parent(parent: int, folder: str) -> None:
+    """Remove ``folder`` and exit when ``parent`` dies (asked of the kernel, on Linux) or
+    has died already: a bake killed outright leaves no process and no folder behind."""
+    import shutil
+    import signal
+
+    def stop(*_):
+        shutil.rmtree(folder, ignore_errors=True)
+        os._exit(0)
+
+    signal.signal(signal.SIGTERM, stop)
     with contextlib.suppress(Exception):
         import ctypes
-        import signal
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     if os.getppid() != parent:
-        sys.exit(0)
+        stop()
 
 
 def _faces_unfiltered(pano, size, *args, out=None, **kwargs):
@@ -261,5 +268,5 @@ def compile_ahead(assets: list, folder) -> None:
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
     _plan = json.loads(sys.stdin.read())
-    _die_with_parent(_plan["parent"])
+    _die_with_parent(_plan["parent"], _plan["folder"])
     compile_ahead(_plan["assets"], _plan["folder"])

@@ -155,3 +155,22 @@ def _state(pid: int) -> bytes:
     except OSError:
         return b"zombie"
     return status.split(b"State:", 1)[1].split(b"\n", 1)[0].lower()
+
+
+def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
+    """With a second process compiling, the wait is about the longer of its lane and the cube
+    filter's, plus what sharing the machine costs: less than the sum, more than either lane."""
+    import re
+
+    from texbake import kernels
+
+    monkeypatch.setattr(kernels, "cold_modules", lambda names: list(names))
+    modules = ["resample", "mips", "sphere", "ggx", "halves"]
+
+    def seconds(ahead):
+        return int(re.search(r"about (\d+) s", kernels.first_use_notice(modules, ahead)).group(1))
+
+    lanes = (kernels.COMPILE_SECONDS["resample"], sum(kernels.COMPILE_SECONDS[m] for m in modules[1:]))
+    assert max(lanes) < seconds(True) < seconds(False) == sum(lanes)
+    monkeypatch.setattr(kernels, "cold_modules", lambda names: [])
+    assert kernels.first_use_notice(modules, True) is None

@@ -67,13 +67,14 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-def announce_compile(modules) -> None:
-    """On a terminal, say before a first-run compile that it is coming and about how long."""
+def announce_compile(modules, ahead: bool = False) -> None:
+    """On a terminal, say before a first-run compile that it is coming and about how long
+    (``ahead``: a second process compiles part of it meanwhile)."""
     if not sys.stderr.isatty():
         return
     from .kernels import first_use_notice
 
-    notice = first_use_notice(modules)
+    notice = first_use_notice(modules, ahead)
     if notice:
         click.echo(notice, err=True)
 
@@ -226,14 +227,18 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
     if not dry_run and not scheduler:
         from .kernels import asset_kernels
 
-        announce_compile(sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)}))
+        modules = sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)})
         if jobs == 1:
             from .scene import plan_scene
-            from .warmup import compiling_ahead
+            from .warmup import compiles_ahead, compiling_ahead
 
             # the specs as the plan bakes them (a GGX chain added for an ibl effect, mips dropped, ...)
-            ahead = compiling_ahead([(planned.entry.type, planned.spec, planned.entry.file)
-                                     for planned in plan_scene(loaded, all_assets) if planned.action == "bake"])
+            baked = [(planned.entry.type, planned.spec, planned.entry.file)
+                     for planned in plan_scene(loaded, all_assets) if planned.action == "bake"]
+            announce_compile(modules, compiles_ahead(baked))
+            ahead = compiling_ahead(baked)
+        else:
+            announce_compile(modules)
 
     def notify(line):
         click.echo(line, err=True)

@@ -136,9 +136,21 @@ def _available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _worth_compiling_ahead(assets) -> bool:
-    """Whether a second process would compile something before the bake needs it: the bake
-    is busy compiling the cube filter first, or meets several kinds of asset in turn."""
+def compiles_ahead(assets) -> bool:
+    """Whether ``compiling_ahead(assets)`` starts a second process: some kernels are not
+    cached, two cores or more, not turned off, and the process would compile something before
+    the bake needs it (the bake is busy compiling the cube filter first, or meets several
+    kinds of asset in turn).
+
+    Parameters
+    ----------
+    assets : list of tuple
+        As for ``compiling_ahead``.
+
+    Returns
+    -------
+    bool
+    """
     from .kernels import asset_kernels, cold_modules
 
     if os.environ.get(AHEAD_VARIABLE, "").lower() in ("off", "0", "no", "false") or _available_cores() < 2:
@@ -174,7 +186,7 @@ def compiling_ahead(assets):
     import shutil
 
     helper = folder = None
-    if assets and _worth_compiling_ahead(assets):
+    if assets and compiles_ahead(assets):
         folder = tempfile.mkdtemp(prefix="texbake-ahead-")
         plan = {"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets)}
         try:

@@ -13,10 +13,13 @@ os.environ.setdefault(
 )
 
 
-#: Rough first-run compile time per kernel module on a 2-core machine (seconds; `texbake
-#: warmup`'s compile events, every variant a bake can need).
-COMPILE_SECONDS = {"resample": 14, "mips": 1, "sphere": 1, "ggx": 7, "brdf": 1, "noise": 4, "gradient": 1, "bc6h": 14,
+#: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
+#: events of one bake's variants, numba's own overloads included, on the Intel host).
+COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
+#: What a second process compiling at the same time costs the first (2 vCPUs share a core's
+#: caches and memory): its share of the shorter lane, measured on the demo's first bake.
+SHARED_CORE_SLOWDOWN = 0.3
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
@@ -78,10 +81,17 @@ def cold_modules(names) -> list:
     return cold
 
 
-def first_use_notice(names) -> str | None:
-    """One line announcing a first-run compile of ``names``, or None when all are cached."""
+def first_use_notice(names, ahead: bool = False) -> str | None:
+    """One line announcing a first-run compile of ``names``, or None when all are cached.
+
+    With ``ahead`` (``texbake.warmup.compiling_ahead`` will run), the cube filter compiles in
+    one process and the rest in the other, so the wait is about the longer of the two."""
     cold = cold_modules(names)
     if not cold:
         return None
     seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)
+    if ahead:
+        filter_lane = COMPILE_SECONDS["resample"] if "resample" in cold else 0
+        other_lane = seconds - filter_lane
+        seconds = round(max(filter_lane, other_lane) + SHARED_CORE_SLOWDOWN * min(filter_lane, other_lane))
     return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

@@ -174,3 +174,26 @@ def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
     assert max(lanes) < seconds(True) < seconds(False) == sum(lanes)
     monkeypatch.setattr(kernels, "cold_modules", lambda names: [])
     assert kernels.first_use_notice(modules, True) is None
+
+
+def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch):
+    from texbake import warmup
+    from texbake.bakers import spec_class
+    from texbake.bakers.common import spec_from_mapping
+
+    spec = spec_from_mapping(spec_class("brdf_lut"), {"size": 8, "samples": 16})
+    monkeypatch.setattr(warmup, "compiles_ahead", lambda assets: True)
+
+    def no_space(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(warmup.tempfile, "mkdtemp", no_space)
+    with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
+        assert started is False
+    monkeypatch.undo()
+    monkeypatch.setattr(warmup, "compiles_ahead", lambda assets: True)
+    monkeypatch.setattr(warmup.subprocess, "Popen", no_space)
+    before = set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*"))
+    with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
+        assert started is False
+    assert set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*")) == before

@@ -187,15 +187,17 @@ def compiling_ahead(assets):
 
     helper = folder = None
     if assets and compiles_ahead(assets):
-        folder = tempfile.mkdtemp(prefix="texbake-ahead-")
-        plan = {"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets)}
         try:
+            folder = tempfile.mkdtemp(prefix="texbake-ahead-")
+            # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped
+            plan = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets)},
+                              default=str).encode()
             helper = subprocess.Popen([sys.executable, "-m", "texbake.warmup", "--ahead"], stdin=subprocess.PIPE,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       env=dict(os.environ, NUMBA_NUM_THREADS="1"))
-            helper.stdin.write(json.dumps(plan).encode())
+            helper.stdin.write(plan)
             helper.stdin.close()
-        except OSError:  # no process to spare: the bake compiles everything itself, as without
+        except OSError:  # no folder or process to spare: the bake compiles everything itself, as without
             if helper is not None:
                 helper.kill()
                 helper.wait()

@@ -439,6 +439,22 @@ def test_bilinear_equals_an_independent_float64_bilinear(rng, preset, yaw, chann
     np.testing.assert_allclose(faces, expected, rtol=0, atol=100.0 * 2.0 ** -16)
 
 
+def _area_without_plan(monkeypatch, *args, **kwargs):
+    """The area filter with every texel's box summed (the plan's fast paths emptied)."""
+    original = resample.area_plan
+
+    def nothing_planned(*plan_args):
+        pixels, weights, reach = original(*plan_args)
+        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
+
+    with monkeypatch.context() as patch:
+        patch.setattr(resample, "area_plan", nothing_planned)
+        resample._TABLES.clear()
+        summed = resample.resample_faces(*args, **kwargs)
+    resample._TABLES.clear()
+    return summed
+
+
 @pytest.mark.parametrize("size, wide_share", [(64, (0.0, 0.1)), (32, (0.5, 1.0))])
 def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, wide_share):
     """The area filter's precomputed fast paths (3 x 2 and 4 x 3 pixels) give what summing
@@ -457,17 +473,7 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, wide_share):
     assert in_plan.mean() > 0.75
     wide = in_plan & (pixels >= resample.WIDE_PLAN)
     assert wide_share[0] <= wide.mean() <= wide_share[1]
-
-    original = resample.area_plan
-
-    def nothing_planned(*plan_args):
-        pixels, weights, reach = original(*plan_args)
-        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
-
-    monkeypatch.setattr(resample, "area_plan", nothing_planned)
-    resample._TABLES.clear()
-    summed = resample.resample_faces(*args)
-    resample._TABLES.clear()
+    summed = _area_without_plan(monkeypatch, *args)
     # float32 weights: a few 1e-8 of the box's brightest pixel (values here reach 100)
     np.testing.assert_allclose(planned, summed, rtol=2e-6, atol=100.0 * 1e-6)
 
@@ -484,16 +490,7 @@ def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
     resample._TABLES.clear()
     # no refinement, which would redo the texels beside the stripes
     planned = resample.resample_faces(*args, refine=0.0)
-    original = resample.area_plan
-
-    def nothing_planned(*plan_args):
-        pixels, weights, reach = original(*plan_args)
-        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
-
-    monkeypatch.setattr(resample, "area_plan", nothing_planned)
-    resample._TABLES.clear()
-    summed = resample.resample_faces(*args, refine=0.0)
-    resample._TABLES.clear()
+    summed = _area_without_plan(monkeypatch, *args, refine=0.0)
     between = summed.max(axis=-1) < 10.0
     assert between.mean() > 0.01
     np.testing.assert_allclose(planned[between], summed[between], rtol=1e-5, atol=0)

@@ -79,6 +79,17 @@ def announce_compile(modules, ahead: bool = False) -> None:
         click.echo(notice, err=True)
 
 
+def first_run(assets):
+    """Announce a first-run compile of ``assets`` (``(asset type, Spec, output)``, in the order
+    they are baked) and return the context that compiles their later kernels meanwhile."""
+    from .kernels import asset_kernels
+    from .warmup import compiles_ahead, compiling_ahead
+
+    start = compiles_ahead(assets)
+    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), start)
+    return compiling_ahead(assets, start)
+
+
 class _Commands(click.Group):
     """The command table; the baker commands load their Specs (and numpy) only when used.
 
@@ -225,20 +236,17 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
 
     ahead = contextlib.nullcontext()
     if not dry_run and not scheduler:
-        from .kernels import asset_kernels
-
-        modules = sorted({m for entry in loaded.assets.values() for m in asset_kernels(entry.type, entry.spec)})
         if jobs == 1:
             from .scene import plan_scene
-            from .warmup import compiles_ahead, compiling_ahead
 
             # the specs as the plan bakes them (a GGX chain added for an ibl effect, mips dropped, ...)
-            baked = [(planned.entry.type, planned.spec, planned.entry.file)
-                     for planned in plan_scene(loaded, all_assets) if planned.action == "bake"]
-            announce_compile(modules, compiles_ahead(baked))
-            ahead = compiling_ahead(baked)
+            ahead = first_run([(planned.entry.type, planned.spec, planned.entry.file)
+                               for planned in plan_scene(loaded, all_assets) if planned.action == "bake"])
         else:
-            announce_compile(modules)
+            from .kernels import asset_kernels
+
+            announce_compile(sorted({m for entry in loaded.assets.values()
+                                     for m in asset_kernels(entry.type, entry.spec)}))
 
     def notify(line):
         click.echo(line, err=True)

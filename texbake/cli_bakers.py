@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import click
 
-from .cli import _emit, _guarded, announce_compile
+from .cli import _emit, _guarded, first_run
 
 
 def spec_options(asset_type: str):
@@ -66,14 +66,10 @@ def _bake_one(asset_type: str, options: dict, output, as_json: bool, **extra) ->
     """Options -> Spec, the first-run notice, the bake, the summary: every baker command."""
     from .bakers import spec_class
     from .bakers.common import spec_from_mapping
-    from .kernels import asset_kernels
     from .pipeline import run_asset
 
-    from .warmup import compiles_ahead, compiling_ahead
-
     spec = spec_from_mapping(spec_class(asset_type), options)
-    announce_compile(asset_kernels(asset_type, spec), compiles_ahead([(asset_type, spec, output)]))
-    with compiling_ahead([(asset_type, spec, output)]):
+    with first_run([(asset_type, spec, output)]):
         report = run_asset(asset_type, spec, output, **extra)
     _emit(report, as_json)
 
@@ -115,19 +111,14 @@ def _bake_many(asset_type: str, inputs, options: dict, outputs: dict, as_json: b
 
     from .bakers import spec_class
     from .bakers.common import spec_from_mapping
-    from .kernels import asset_kernels
     from .pipeline import stage_asset
-    from .warmup import compiles_ahead, compiling_ahead
 
     specs = {}
     for source in inputs:
         fields = dict(options, input=source, **{k: v[source] for k, v in extras.get("spec", {}).items()})
         specs[source] = spec_from_mapping(spec_class(asset_type), fields)
-    assets = [(asset_type, spec, outputs[source]) for source, spec in specs.items()]
-    announce_compile(sorted({m for spec in specs.values() for m in asset_kernels(asset_type, spec)}),
-                     compiles_ahead(assets))
     code, reports = 0, []
-    ahead = compiling_ahead(assets)
+    ahead = first_run([(asset_type, spec, outputs[source]) for source, spec in specs.items()])
 
     def record(outcome) -> None:
         nonlocal code

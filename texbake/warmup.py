@@ -162,13 +162,15 @@ def compiles_ahead(assets) -> bool:
 
 
 @contextlib.contextmanager
-def compiling_ahead(assets):
+def compiling_ahead(assets, start: bool | None = None):
     """While the body bakes ``assets``, compile their later kernels in a second process.
 
     Parameters
     ----------
     assets : list of tuple
         ``(asset type, Spec, output path)`` in the order the body bakes them.
+    start : bool, optional
+        ``compiles_ahead(assets)``, when the caller has it already.
 
     Yields
     ------
@@ -186,7 +188,9 @@ def compiling_ahead(assets):
     import shutil
 
     helper = folder = None
-    if assets and compiles_ahead(assets):
+    if start is None:
+        start = bool(assets) and compiles_ahead(assets)
+    if start:
         try:
             folder = tempfile.mkdtemp(prefix="texbake-ahead-")
             # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped

@@ -18,7 +18,8 @@ os.environ.setdefault(
 COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
 #: What a second process compiling at the same time costs the first (2 vCPUs share a core's
-#: caches and memory): its share of the shorter lane, measured on the demo's first bake.
+#: caches and memory), as a share of the shorter lane: roughly fitted to a default cube's and
+#: the demo scene's first runs with and without it.
 SHARED_CORE_SLOWDOWN = 0.3
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),

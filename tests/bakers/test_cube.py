@@ -439,6 +439,20 @@ def test_bilinear_equals_an_independent_float64_bilinear(rng, preset, yaw, chann
     np.testing.assert_allclose(faces, expected, rtol=0, atol=100.0 * 2.0 ** -16)
 
 
+@pytest.mark.parametrize("filter_name", ["bilinear", "area"])
+def test_resample_fills_the_buffer_it_is_given_and_refuses_a_strided_one(rng, filter_name):
+    pano = rng.random((32, 64, 3), dtype=np.float32)
+    size = 8
+    args = (pano, size, sphere.PRESET_IDS["openexr"], np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, filter_name)
+    buffer = np.full((6, size, size, 3), np.nan, np.float32)
+    assert resample.resample_faces(*args, out=buffer) is buffer
+    np.testing.assert_array_equal(buffer, resample.resample_faces(*args))
+    strided = np.empty((6, size, size, 6), np.float32)[..., ::2]
+    with pytest.raises(ValueError, match="C-contiguous"):
+        resample.resample_faces(*args, out=strided)
+
+
 def _area_without_plan(monkeypatch, *args, **kwargs):
     """The area filter with every texel's box summed (the plan's fast paths emptied)."""
     original = resample.area_plan

@@ -267,53 +267,85 @@ def _lerp_taps(top_left, top_right, bottom_left, bottom_right, fx, fy):
     return upper + fy * (lower - upper)
 
 
-# fastmath without 'nnan' / 'ninf', so the overflow test survives; the result still does
-# not depend on the thread count, and LLVM may fuse the lerps.
-@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "nsz", "arcp"})
-def _gather(start, stop, pano, records, mode, out):
-    size = records.shape[1]
-    height, width, channels = pano.shape
-    flat = pano.reshape(-1)
+@numba.njit(cache=True, inline="always")
+def _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, channels, mode, overflowed):
+    # flat indices: with out[face, j, i, c] and records[face, j, i] the gather took 1.5-2x
+    # as long; and no float64 path here, which alone slowed the float32 loop by a third
     stride = channels * width
     tiles = (size + TILE - 1) // TILE
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
+            row_start = (face * size + j) * size
             for i in range(i_start, min(size, i_start + TILE)):
-                record = records[face, j, i]
+                texel = row_start + i
+                record = record_flat[texel]
                 if record == GENERAL_RECORD:
                     continue  # _gather_general's
                 top = np.int64(record & PIXEL_MASK) * channels
+                target = texel * channels
                 if mode == 0:
                     for c in range(channels):
-                        out[face, j, i, c] = flat[top + c]
+                        out_flat[target + c] = flat[top + c]
                     continue
                 fx = np.float32((record >> np.uint64(32)) & WEIGHT_MASK) * weight_scale
                 fy = np.float32(record >> np.uint64(48)) * weight_scale
                 bottom = top + stride
                 magnitude = np.float32(0.0)
-                if channels == 3:
-                    # a literal trip count lets LLVM unroll the common RGB case
-                    for c in range(3):
-                        value = _lerp_taps(flat[top + c], flat[top + 3 + c], flat[bottom + c], flat[bottom + 3 + c],
-                                           fx, fy)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
-                else:
-                    for c in range(channels):
-                        value = _lerp_taps(flat[top + c], flat[top + channels + c], flat[bottom + c],
-                                           flat[bottom + channels + c], fx, fy)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
-                if magnitude <= FLOAT32_MAX:
+                for c in range(channels):
+                    value = _lerp_taps(flat[top + c], flat[top + channels + c], flat[bottom + c],
+                                       flat[bottom + channels + c], fx, fy)
+                    out_flat[target + c] = value
+                    magnitude += abs(value)
+                if not magnitude <= FLOAT32_MAX:
+                    overflowed[task] = True
+
+
+# fastmath without 'nnan' / 'ninf', so the overflow test survives; the result still does
+# not depend on the thread count, and LLVM may fuse the lerps.
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "nsz", "arcp"})
+def _gather(start, stop, pano, records, mode, out, overflowed):
+    """Texels of tiles ``start <= task < stop`` from their tap records; a tile where a bilinear
+    lerp overflowed float32 is flagged in ``overflowed`` for ``_gather_overflowed``."""
+    channels = pano.shape[2]
+    flat, record_flat, out_flat = pano.reshape(-1), records.reshape(-1), out.reshape(-1)
+    size, width = records.shape[1], pano.shape[1]
+    # a literal channel count lets LLVM unroll the common RGB case
+    if channels == 3 and mode == 1:
+        _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, 3, 1, overflowed)
+    else:
+        _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, channels, mode, overflowed)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _gather_overflowed(pano, records, out, tasks):
+    """The bilinear texels of tiles ``tasks`` whose float32 lerp overflowed (taps near float32's
+    limit, where a difference or the magnitude did), again in float64."""
+    size = records.shape[1]
+    height, width, channels = pano.shape
+    flat = pano.reshape(-1)
+    stride = channels * width
+    tiles = (size + TILE - 1) // TILE
+    for task in tasks:
+        face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
+        for j in range(j_start, min(size, j_start + TILE)):
+            for i in range(i_start, min(size, i_start + TILE)):
+                record = records[face, j, i]
+                # the float32 sum, as _gather_tiles made it
+                magnitude = np.float32(0.0)
+                for c in range(channels):
+                    magnitude += abs(out[face, j, i, c])
+                if record == GENERAL_RECORD or magnitude <= FLOAT32_MAX:
                     continue
-                # taps near float32's limit: a difference (or this sum) overflowed; float64 cannot
+                top = np.int64(record & PIXEL_MASK) * channels
+                bottom = top + stride
+                fx = np.float64(np.float32((record >> np.uint64(32)) & WEIGHT_MASK) * np.float32(1.0 / WEIGHT_ONE))
+                fy = np.float64(np.float32(record >> np.uint64(48)) * np.float32(1.0 / WEIGHT_ONE))
                 for c in range(channels):
                     out[face, j, i, c] = _lerp_taps(np.float64(flat[top + c]), np.float64(flat[top + channels + c]),
                                                     np.float64(flat[bottom + c]),
-                                                    np.float64(flat[bottom + channels + c]),
-                                                    np.float64(fx), np.float64(fy))
+                                                    np.float64(flat[bottom + channels + c]), fx, fy)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1334,7 +1366,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     filter_name : {'nearest', 'bilinear', 'area'}
         The filter.
     out : numpy.ndarray, optional
-        ``(6, N, N, C)`` float32 array to fill (every texel is written).
+        C-contiguous ``(6, N, N, C)`` float32 array to fill (every texel is written).
     refine : float
         Area filter: sub-texels per panorama row for texels next to a concentration
         of energy (0 turns the refinement off).
@@ -1354,6 +1386,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     height, width, channels = pano32.shape
     if out is None:
         out = np.empty((6, size, size, channels), dtype=np.float32)
+    elif out.shape != (6, size, size, channels) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"resample_faces: out must be a C-contiguous (6, {size}, {size}, {channels}) float32 array")
     shift = yaw_u_shift(np.asarray(rotation, np.float64), preset_id)
     if shift is None:
         raise ValueError("resample_faces: only rotations about +Y (yaw) are supported")
@@ -1363,7 +1397,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         records, general = tap_records(size, preset_id, pano32.shape, layout_key, major64, axis_u64, axis_v64, scale,
                                        offset, shift, mode)
         tiles = -(-size // TILE)
-        run_tasks(_gather, 6 * tiles * tiles, pano32, records, mode, out)
+        overflowed = np.zeros(6 * tiles * tiles, np.bool_)
+        run_tasks(_gather, 6 * tiles * tiles, pano32, records, mode, out, overflowed)
+        if overflowed.any():
+            _gather_overflowed(pano32, records, out, np.flatnonzero(overflowed))
         if general[0].size:
             run_tasks(_gather_general, general[0].size, pano32, *general, out)
         return out

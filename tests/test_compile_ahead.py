@@ -78,27 +78,67 @@ print("COMPILED", sorted(compiled))
 """
 
 
-def test_the_process_compiling_ahead_leaves_the_bake_only_the_cube_filter(tmp_path):
+def _compiled_after_ahead(tmp_path, scene_text=SCENE, area_helpers=False) -> list:
+    """The texbake functions a cold bake of the scene compiles itself once the process
+    compiling ahead has finished."""
     from texbake.scene import load_scene, plan_scene
     from texbake.warmup import _plan_entries
 
     scene = _scene(tmp_path / "scene")
+    scene.write_text(scene_text)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
     planned = [(p.entry.type, p.spec, p.entry.file) for p in plan_scene(load_scene(scene)) if p.action == "bake"]
-    plan = {"parent": 0, "folder": str(tmp_path / "ahead"), "assets": _plan_entries(planned)}
+    plan = {"parent": 0, "folder": str(tmp_path / "ahead"), "assets": _plan_entries(planned),
+            "area_helpers": area_helpers}
     (tmp_path / "ahead").mkdir()
     ahead = subprocess.run([sys.executable, "-c", "import json, sys\nfrom texbake.warmup import compile_ahead\n"
-                            "plan = json.load(sys.stdin)\ncompile_ahead(plan['assets'], plan['folder'])"],
+                            "plan = json.load(sys.stdin)\n"
+                            "compile_ahead(plan['assets'], plan['folder'], plan['area_helpers'])"],
                            input=json.dumps(plan), capture_output=True, text=True, env=env)
     assert ahead.returncode == 0, ahead.stderr
     bake = subprocess.run([sys.executable, "-c", LISTENER, str(scene)], capture_output=True, text=True, env=env,
                           cwd=scene.parent)
     assert bake.returncode == 0, bake.stderr
-    compiled = [name for name in json.loads(bake.stdout.split("COMPILED", 1)[1].strip().replace("'", '"'))
-                if name.startswith("texbake.")]  # (numba's own overloads compile with whichever needs them)
+    return [name for name in json.loads(bake.stdout.split("COMPILED", 1)[1].strip().replace("'", '"'))
+            if name.startswith("texbake.")]  # (numba's own overloads compile with whichever needs them)
+
+
+def test_the_process_compiling_ahead_leaves_the_bake_only_the_cube_filter(tmp_path):
+    compiled = _compiled_after_ahead(tmp_path)
     # the GGX chain, SH9, half floats, the BRDF table and the normal map were all loaded
     assert all(name.split(".")[-2] in ("resample", "sphere", "conventions") for name in compiled), compiled
     assert any(".resample." in name for name in compiled)
+
+
+def test_the_process_compiling_ahead_compiles_the_area_filters_helpers(tmp_path):
+    """With the signatures the kernels call them with: the bake loads every one of them and
+    compiles the rest of the filter itself."""
+    from texbake.kernels import resample
+
+    compiled = _compiled_after_ahead(tmp_path, SCENE.replace("filter: bilinear", "filter: area"), True)
+    ahead = {f"texbake.kernels.resample.{name}" for name, _ in resample.AREA_AHEAD}
+    assert not ahead & set(compiled), compiled
+    assert {"texbake.kernels.resample._area", "texbake.kernels.resample._area_tile"} <= set(compiled)
+
+
+SIGNATURES = """
+from numba.core import sigutils
+from texbake import demo
+from texbake.bakers import cube
+from texbake.kernels import resample
+cube.bake(cube.CubeSpec(input="x", size=8).validate(), demo.sky(32, 64))
+for name, signature in resample.AREA_AHEAD:
+    called = getattr(resample, name).signatures
+    assert called == [tuple(sigutils.normalize_signature(signature)[0])], (name, called)
+"""
+
+
+def test_the_area_helpers_compiled_ahead_have_the_signatures_the_kernels_call(tmp_path):
+    """Each as the cold bake compiles it (a wrong one would cost the process compiling ahead
+    time on a specialisation nothing uses)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    result = subprocess.run([sys.executable, "-c", SIGNATURES], capture_output=True, text=True, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
 
 
 def _digests(folder: Path) -> dict:
@@ -174,6 +214,20 @@ def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
     assert max(lanes) < seconds(True) < seconds(False) == sum(lanes)
     monkeypatch.setattr(kernels, "cold_modules", lambda names: [])
     assert kernels.first_use_notice(modules, True) is None
+
+
+def test_the_second_process_takes_the_area_helpers_when_that_shortens_the_wait():
+    from texbake import kernels
+
+    cube = ["mips", "resample", "sphere", "halves"]
+    bake, ahead, moved = kernels.compile_lanes(cube, area=True)
+    assert moved and max(bake, ahead) < max(kernels.compile_lanes(cube, area=False)[:2])
+    assert bake + ahead == sum(kernels.COMPILE_SECONDS[m] for m in cube)
+    # the demo scene's other kernels keep the second process busier than the filter the bake
+    demo = cube + ["ggx", "brdf", "noise", "gradient"]
+    assert not kernels.compile_lanes(demo, area=True)[2]
+    assert not kernels.compile_lanes(["resample", "mips"], area=False)[2]
+    assert not kernels.compile_lanes(["mips", "halves"], area=True)[2]  # the filter is cached
 
 
 def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch):

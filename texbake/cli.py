@@ -67,14 +67,15 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-def announce_compile(modules, ahead: bool = False) -> None:
+def announce_compile(modules, ahead: bool = False, area: bool = False) -> None:
     """On a terminal, say before a first-run compile that it is coming and about how long
-    (``ahead``: a second process compiles part of it meanwhile)."""
+    (``ahead``: a second process compiles part of it meanwhile; ``area``: a cube with the
+    area filter is among the assets)."""
     if not sys.stderr.isatty():
         return
     from .kernels import first_use_notice
 
-    notice = first_use_notice(modules, ahead)
+    notice = first_use_notice(modules, ahead, area)
     if notice:
         click.echo(notice, err=True)
 
@@ -83,10 +84,11 @@ def first_run(assets):
     """Announce a first-run compile of ``assets`` (``(asset type, Spec, output)``, in the order
     they are baked) and return the context that compiles their later kernels meanwhile."""
     from .kernels import asset_kernels
-    from .warmup import compiles_ahead, compiling_ahead
+    from .warmup import compiles_ahead, compiling_ahead, filters_by_area
 
     start = compiles_ahead(assets)
-    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), start)
+    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), start,
+                     any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets))
     return compiling_ahead(assets, start)
 
 

@@ -10,11 +10,11 @@ code path as the CLI, in a temporary folder that is removed afterwards.
 
 A first run without a warm-up compiles on one core while the other idles: most of a cube's
 compilation is the area filter's, which comes first.  ``compiling_ahead`` starts a second
-process meanwhile that bakes tiny versions of the same assets with the cube filter left
-out, so the mips, the GGX chain, SH9, the half-float writer and the other assets' kernels
-are in numba's cache by the time the bake reaches them.  It writes nothing
-but numba's cache (whose files numba replaces atomically), and it is stopped when the bake
-ends.
+process meanwhile that compiles the area filter's per-texel helpers, which the bake meets
+last, then bakes tiny versions of the same assets with the cube filter left out, so the
+mips, the GGX chain, SH9, the half-float writer and the other assets' kernels are in
+numba's cache by the time the bake reaches them.  It writes nothing but numba's cache
+(whose files numba replaces atomically), and it is stopped when the bake ends.
 """
 
 from __future__ import annotations
@@ -161,6 +161,33 @@ def compiles_ahead(assets) -> bool:
     return bool(ahead) and ("resample" in cold or len({asset_type for asset_type, _, _ in assets}) > 1)
 
 
+def filters_by_area(asset_type: str, spec) -> bool:
+    """Whether an asset (its Spec, or the Spec's fields) is a cube with the area filter.
+
+    Parameters
+    ----------
+    asset_type : str
+        The asset's type.
+    spec : Spec or dict
+        Its Spec, or the Spec's fields.
+
+    Returns
+    -------
+    bool
+    """
+    filter_name = spec.get("filter") if isinstance(spec, dict) else getattr(spec, "filter", None)
+    return asset_type == "cube" and filter_name == "area"
+
+
+def _takes_area_helpers(assets) -> bool:
+    """Whether the second process compiles the area filter's per-texel helpers too
+    (``kernels.compile_lanes``)."""
+    from .kernels import asset_kernels, cold_modules, compile_lanes
+
+    cold = cold_modules(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}))
+    return compile_lanes(cold, any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets))[2]
+
+
 @contextlib.contextmanager
 def compiling_ahead(assets, start: bool | None = None):
     """While the body bakes ``assets``, compile their later kernels in a second process.
@@ -194,8 +221,8 @@ def compiling_ahead(assets, start: bool | None = None):
         try:
             folder = tempfile.mkdtemp(prefix="texbake-ahead-")
             # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped
-            plan = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets)},
-                              default=str).encode()
+            plan = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets),
+                               "area_helpers": _takes_area_helpers(assets)}, default=str).encode()
             helper = subprocess.Popen([sys.executable, "-m", "texbake.warmup", "--ahead"], stdin=subprocess.PIPE,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       env=dict(os.environ, NUMBA_NUM_THREADS="1"))
@@ -244,14 +271,16 @@ def _faces_unfiltered(pano, size, *args, out=None, **kwargs):
     return faces
 
 
-def compile_ahead(assets: list, folder) -> None:
+def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     """Bake tiny versions of ``assets`` (``_plan_entries``) in ``folder`` with the cube
     filter left out: what ``compiling_ahead``'s process runs.  An asset whose tiny version
     fails is skipped: the bake compiles its kernels itself.
 
-    Cubes come first, in the bake's order: the bake meets their later stages right after
-    compiling the filter.  The other assets follow last first, so that the bake, reaching
-    them in its order, and this process, in the opposite one, compile different kernels."""
+    With ``area_helpers`` the area filter's per-texel helpers come first
+    (``resample.compile_area_ahead``).  Then cubes, in the bake's order: the bake meets their
+    later stages right after compiling the filter.  The other assets follow last first, so
+    that the bake, reaching them in its order, and this process, in the opposite one, compile
+    different kernels."""
     import OpenEXR
 
     from .bakers import spec_class
@@ -268,6 +297,10 @@ def compile_ahead(assets: list, folder) -> None:
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
                  {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
     write_image(folder / "height.png", np.rint(rock(32) * 65535).astype(np.uint16)[..., None])
+    if area_helpers:
+        # first: the bake meets them once it has compiled the filter's tables and first pass
+        with contextlib.suppress(Exception):
+            resample.compile_area_ahead()
     ordered = [entry for entry in assets if entry["type"] == "cube"] + \
         [entry for entry in reversed(assets) if entry["type"] != "cube"]
     done = set()
@@ -287,4 +320,4 @@ def compile_ahead(assets: list, folder) -> None:
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
     _plan = json.loads(sys.stdin.read())
     _die_with_parent(_plan["parent"], _plan["folder"])
-    compile_ahead(_plan["assets"], _plan["folder"])
+    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False))

@@ -21,6 +21,10 @@ COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "
 #: caches and memory), as a share of the shorter lane: roughly fitted to a default cube's and
 #: the demo scene's first runs with and without it.
 SHARED_CORE_SLOWDOWN = 0.3
+#: The part of "resample"'s figure that is the area filter's per-texel helpers
+#: (``resample.AREA_AHEAD``, their compile events on the Intel host), which the second
+#: process can take over.
+AREA_HELPER_SECONDS = 3.5
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
@@ -82,17 +86,45 @@ def cold_modules(names) -> list:
     return cold
 
 
-def first_use_notice(names, ahead: bool = False) -> str | None:
+def compile_lanes(cold, area: bool = False) -> tuple:
+    """Estimated compile seconds of the two processes of a first run that compiles ahead.
+
+    Parameters
+    ----------
+    cold : list of str
+        The kernel modules not in numba's cache (``cold_modules``).
+    area : bool
+        Whether a cube with the area filter is among the assets.
+
+    Returns
+    -------
+    tuple
+        ``(bake, ahead, area_ahead)``: seconds the bake's process compiles (the cube filter),
+        seconds the second process compiles (the rest), and whether the second process
+        compiles the area filter's per-texel helpers too, which it does when that shortens
+        the longer of the two (a lone cube: yes; the demo scene, whose other kernels keep the
+        second process busy longer than the filter keeps the bake: no).
+    """
+    bake = COMPILE_SECONDS["resample"] if "resample" in cold else 0
+    ahead = sum(COMPILE_SECONDS.get(name, 2) for name in cold) - bake
+    area_ahead = bool(area and bake) and max(bake - AREA_HELPER_SECONDS, ahead + AREA_HELPER_SECONDS) < max(bake,
+                                                                                                          ahead)
+    if area_ahead:
+        bake, ahead = bake - AREA_HELPER_SECONDS, ahead + AREA_HELPER_SECONDS
+    return bake, ahead, area_ahead
+
+
+def first_use_notice(names, ahead: bool = False, area: bool = False) -> str | None:
     """One line announcing a first-run compile of ``names``, or None when all are cached.
 
     With ``ahead`` (``texbake.warmup.compiling_ahead`` will run), the cube filter compiles in
-    one process and the rest in the other, so the wait is about the longer of the two."""
+    one process and the rest in the other (``compile_lanes``; ``area``: a cube with the area
+    filter is among the assets), so the wait is about the longer of the two."""
     cold = cold_modules(names)
     if not cold:
         return None
     seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)
     if ahead:
-        filter_lane = COMPILE_SECONDS["resample"] if "resample" in cold else 0
-        other_lane = seconds - filter_lane
-        seconds = round(max(filter_lane, other_lane) + SHARED_CORE_SLOWDOWN * min(filter_lane, other_lane))
+        lanes = compile_lanes(cold, area)[:2]
+        seconds = round(max(lanes) + SHARED_CORE_SLOWDOWN * min(lanes))
     return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

@@ -1128,6 +1128,40 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
+#: The area filter's per-texel helpers, in the order a cold bake meets them last, with the
+#: signatures the kernels call them with (a test holds these to what a bake compiles): the
+#: process compiling ahead (``texbake.warmup``) compiles them while the bake compiles the
+#: tables and the first pass, so that the bake loads them from numba's cache.
+_ARRAY_3 = "float32[:, :, ::1]"
+_VECTOR = "float64[::1]"
+_BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
+_BLOCKS = "float64[:, ::1], float64[:, ::1]"
+AREA_AHEAD = (
+    ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
+                        f"float64, {_VECTOR})"),
+    ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
+                     f"float64, {_VECTOR}, {_VECTOR})"),
+    ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
+    ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
+                              f"float64, {_VECTOR}, {_VECTOR})"),
+    ("_refine_tile", f"({_ARRAY_3}, {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, float64, "
+                     f"float64, float32[:, :, :, ::1], float64, float64, float64, float64, float64, float64, int64, "
+                     f"int64, int64, int64, int64, int64, {_VECTOR}, {_VECTOR}, bool_[:, ::1], "
+                     f"float32[:, :, :, ::1])"),
+)
+
+
+def compile_area_ahead() -> None:
+    """Compile the area filter's per-texel helpers (``AREA_AHEAD``) into numba's cache, or
+    load them from it."""
+    from numba.core import sigutils
+
+    for name, signature in AREA_AHEAD:
+        # numba's cache index is keyed by the signature as given: a tuple of types, as a call's
+        argument_types, _ = sigutils.normalize_signature(signature)
+        globals()[name].compile(tuple(argument_types))
+
+
 _TABLES = {}
 #: What the tables kept in memory may add up to, least recently used out first.
 MAX_CACHED_TABLE_BYTES = 64 << 20

@@ -84,6 +84,93 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     np.testing.assert_allclose(acc, clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
 
 
+def _window_mean(pano, record, weights):
+    """The window's weighted mean in plain numpy, from ``_footprint_window``'s record."""
+    size = resample.FOOTPRINT_WINDOW
+    row, col = divmod(int(record), pano.shape[1])
+    block = pano[row:row + size, col:col + size].astype(np.float64)
+    shares = weights.astype(np.float64).reshape(size, size)
+    return (shares[..., None] * block).sum(axis=(0, 1)) / shares.sum()
+
+
+@pytest.mark.parametrize("face, a, b", [(4, 0.1, -0.3), (0, -0.83, 0.77), (2, 0.6, -0.55), (5, 0.97, 0.02),
+                                        (3, -0.4, 0.9)])
+def test_footprint_window_weights_give_the_exact_overlap_mean(face, a, b):
+    """The weights a refined texel keeps between bakes: over a sky with a sun in it, their mean
+    is the clipped-polygon mean, as ``_footprint_mean``'s is."""
+    rng = np.random.default_rng(face)
+    height, width = 128, 256
+    pano = np.exp(rng.normal(0.0, 3.0, (height, width, 3))).astype(np.float32)
+    row_weight = sphere.latlong_row_bands(height)
+    half = 1.0 / 48
+    centre, corners = parallelogram(face, a, b, half, height, width)
+    pano[int(centre[1]), int(centre[0]) % width] = 1e5  # a sun inside the footprint
+    weights = np.full(resample.FOOTPRINT_WINDOW ** 2, np.nan, np.float32)
+    record = resample._footprint_window(pano, row_weight, *_bases(), face, a, b, half,
+                                        resample._u_sign(sphere.PRESET_IDS["openexr"]), float(centre[0]),
+                                        float(centre[1]), np.empty(resample.FOOTPRINT_WINDOW ** 2), weights)
+    assert record < resample.FOOTPRINT_GENERAL
+    assert (weights >= 0).all() and abs(weights.sum() - 1.0) < 1e-6
+    np.testing.assert_allclose(_window_mean(pano, record, weights),
+                               clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
+
+
+def test_footprint_window_declines_what_it_cannot_hold():
+    """Near a pole it says so (the sub-texels take over); a footprint wider than the window or
+    across the u = 0/1 seam is left to ``_footprint_mean``."""
+    height, width = 128, 256
+    pano = np.ones((height, width, 1), np.float32)
+    row_weight = sphere.latlong_row_bands(height)
+    scratch, weights = np.empty(resample.FOOTPRINT_WINDOW ** 2), np.empty(resample.FOOTPRINT_WINDOW ** 2, np.float32)
+    u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
+
+    def record(face, a, b, half):
+        centre, _ = parallelogram(face, a, b, half, height, width)
+        return resample._footprint_window(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),
+                                          float(centre[1]), scratch, weights)
+
+    assert record(2, 0.05, 0.0, 1.0 / 48) == resample.FOOTPRINT_POLE
+    assert record(4, 0.1, -0.3, 1.0 / 16) == resample.FOOTPRINT_GENERAL  # about 5 rows tall
+    # the -Z face's centre is u = 0 in the openexr preset: its footprint straddles the seam
+    assert record(5, 0.0, 0.0, 1.0 / 48) == resample.FOOTPRINT_GENERAL
+    assert record(4, 0.1, -0.3, 1.0 / 48) < resample.FOOTPRINT_GENERAL
+
+
+@pytest.mark.parametrize("size", [128, 256])
+def test_kept_footprints_change_no_byte(monkeypatch, size):
+    """A real sky with a sun: the first bake fills the footprint windows, the second reads
+    them; both equal a bake that keeps none, on one thread and on two."""
+    import numba
+
+    from texbake.bench import real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    pano = np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1)
+    pano[100:103, 300:303] = 5e4
+
+    def bake():
+        return cube.bake(cube.CubeSpec(input="x", size=size, mips=False).validate(), pano).levels[0]
+
+    assert resample.keeps_area_tables(size)
+    resample._TABLES.clear()
+    first, second = bake(), bake()
+    kept = [key for key in resample._TABLES if key[0] == "footprints"]
+    assert kept and all((resample._TABLES[key][0] != resample.FOOTPRINT_UNKNOWN).any() for key in kept)
+    threads = numba.get_num_threads()
+    try:
+        with monkeypatch.context() as patch:
+            patch.setattr(resample, "footprint_tables", lambda *args: resample._NO_FOOTPRINTS)
+            numba.set_num_threads(1)
+            none_kept = bake()
+    finally:
+        numba.set_num_threads(threads)
+        resample._TABLES.clear()
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(first, none_kept)
+
+
 def test_footprint_mean_declines_near_a_pole():
     height, width = 128, 256
     pano = np.ones((height, width, 1), np.float32)

@@ -138,6 +138,13 @@ FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)
+#: Refined texels whose footprint is within this many pixels square (92% of them at W/4, 70%
+#: at W/8) are means over a window of precomputed weights, kept between bakes of one size.
+FOOTPRINT_WINDOW = 4
+#: Footprint records: not computed yet, near a pole, or not within a window.
+FOOTPRINT_UNKNOWN = np.uint32(0xFFFFFFFF)
+FOOTPRINT_POLE = np.uint32(0xFFFFFFFE)
+FOOTPRINT_GENERAL = np.uint32(0xFFFFFFFD)
 
 
 @numba.njit(cache=True, inline="always")
@@ -747,19 +754,13 @@ def _cross_section(dy, ay, inverse_by, slope, shear, x_c):
     return x_mid + min(t0 * shear, t1 * shear), x_mid + max(t0 * shear, t1 * shear)
 
 
-@numba.njit(cache=True, **BORROWS_ARRAYS)
-def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc):
-    """Mean over the texel's footprint, taken as the parallelogram its centre's Jacobian maps the
-    face-plane square to, in panorama pixels; each pixel weighted by its exact overlap and its
-    row's solid angle.
-
-    ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
-    phi = atan2(x, z).  Returns False (``acc`` untouched) where a parallelogram is not a fair
-    stand-in for the footprint: near a pole, whose meridians bend it.  Within each row the two
-    sides of the parallelogram's cross-section move linearly between its corners' rows, so a
-    pixel's overlap is the integral of a clamped linear function: exact, without clipping.
-    """
-    height, width, channels = pano.shape
+@numba.njit(cache=True, inline="always")
+def _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, y_c):
+    """The texel's footprint as the parallelogram its centre's Jacobian maps the face-plane
+    square to, in panorama pixels: ``(ok, ax, ay, bx, by, reach_y)``, its edge vectors (the
+    one with the larger row extent first) and its half-height in rows.  ``ok`` is False
+    where a parallelogram is not a fair stand-in for the footprint: near a pole, whose
+    meridians bend it."""
     dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
     r2 = dx * dx + dy * dy + dz * dz
     rho2 = dx * dx + dz * dz
@@ -776,19 +777,33 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     reach_y = 0.5 * (abs(ay) + abs(by))
     # the footprint's half-size in rows of arc (a pixel's width is sin(theta) rows of arc)
     extent = max(reach_y, 0.5 * (abs(ax) + abs(bx)) * rho / math.sqrt(r2))
-    if min(y_c, height - y_c) < FLAT_POLE_RATIO * 2.0 * extent:
-        return False
+    ok = min(y_c, height - y_c) >= FLAT_POLE_RATIO * 2.0 * extent
     # the row direction's parameter: the edge with the larger row extent (never zero off a pole)
     if abs(ay) < abs(by):
         ax, ay, bx, by = bx, by, ax, ay
+    return ok, ax, ay, bx, by, reach_y
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out, row_0, column_0):
+    """Sum over the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2) of its pixels, each
+    weighted by its exact overlap and its row's solid angle; returns the total weight.
+
+    With a negative ``row_0``, the weighted pixels' channels go into ``out``.  Otherwise
+    their weights do instead, pixel (row, column) at ``(row - row_0) * FOOTPRINT_WINDOW +
+    column - column_0``, and the return is -1 where a pixel is outside that window.  ``out``
+    is zeroed first.  Within each row the two sides of the parallelogram's cross-section move
+    linearly between its corners' rows, so a pixel's overlap is the integral of a clamped
+    linear function: exact, without clipping."""
+    height, width, channels = pano.shape
+    window = row_0 >= 0
+    out[:] = 0.0
     # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
     slope = ax / ay
     shear = bx - by * slope
     inverse_by = 1.0 / by if by != 0.0 else 0.0
     # between the corners' rows both sides of the cross-section move linearly
     inner = 0.5 * abs(abs(ay) - abs(by))
-    for c in range(channels):
-        acc[c] = 0.0
     total = 0.0
     for row in range(int(math.floor(y_c - reach_y)), int(math.floor(y_c + reach_y)) + 1):
         y_low = max(float(row), y_c - reach_y)
@@ -820,19 +835,85 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
                 if share <= 0.0:
                     continue
                 weight = piece_w * share
-                wrapped = _wrap_column(col, width)
-                if channels == 3:
-                    for c in range(3):
-                        acc[c] += weight * pano[row, wrapped, c]
+                if window:
+                    window_row = row - row_0
+                    window_column = col - column_0
+                    if not (0 <= window_row < FOOTPRINT_WINDOW and 0 <= window_column < FOOTPRINT_WINDOW):
+                        return -1.0
+                    out[window_row * FOOTPRINT_WINDOW + window_column] += weight
                 else:
-                    for c in range(channels):
-                        acc[c] += weight * pano[row, wrapped, c]
+                    wrapped = _wrap_column(col, width)
+                    if channels == 3:
+                        for c in range(3):
+                            out[c] += weight * pano[row, wrapped, c]
+                    else:
+                        for c in range(channels):
+                            out[c] += weight * pano[row, wrapped, c]
                 total += weight
+    return total
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc):
+    """Mean over the texel's footprint (``_parallelogram``), each pixel weighted by its exact
+    overlap and its row's solid angle (``_parallelogram_sum``).
+
+    ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
+    phi = atan2(x, z).  Returns False (``acc`` untouched) near a pole, where a parallelogram
+    is not a fair stand-in for the footprint.
+    """
+    height, width, channels = pano.shape
+    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
+                                                 y_c)
+    if not ok:
+        return False
+    # -height, not a literal -1, which numba would compile a specialisation of its own for
+    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, acc, -height, -width)
     if not total > 0.0:
         return False
     for c in range(channels):
         acc[c] /= total
     return True
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, window,
+                      weights):
+    """``_footprint_mean``'s weights where the footprint lies within FOOTPRINT_WINDOW x
+    FOOTPRINT_WINDOW pixels of one side of the u = 0/1 seam: into ``weights`` (float32, each
+    pixel's share, row by row), for ``_windowed_mean``; ``window`` is float64 scratch of the
+    same size.  Returns the first pixel's index, FOOTPRINT_GENERAL where the footprint needs
+    ``_footprint_mean`` and FOOTPRINT_POLE where it is near a pole (``_footprint_mean`` fails
+    there)."""
+    height, width, channels = pano.shape
+    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
+                                                 y_c)
+    if not ok:
+        return FOOTPRINT_POLE
+    row_0 = int(math.floor(y_c - reach_y))
+    column_0 = int(math.floor(x_c - 0.5 * (abs(ax) + abs(bx))))
+    if row_0 < 0 or row_0 + FOOTPRINT_WINDOW > height or column_0 < 0 or column_0 + FOOTPRINT_WINDOW > width:
+        return FOOTPRINT_GENERAL
+    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, window, row_0, column_0)
+    if not total > 0.0:
+        return FOOTPRINT_GENERAL
+    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
+        weights[k] = np.float32(window[k] / total)
+    return np.uint32(row_0 * width + column_0)
+
+
+@numba.njit(cache=True, inline="always")
+def _windowed_mean(flat, top, stride, channels, c, weights, weight_sum):
+    """The window's mean of channel ``c`` from its weights (``_footprint_window``), in float64
+    as ``_footprint_mean``'s: pixels near float32's limit cannot overflow it, and it is never
+    negative where the pixels are not."""
+    total = 0.0
+    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
+        weight = weights[k]
+        if weight != 0.0:
+            total += np.float64(weight) * flat[top + (k // FOOTPRINT_WINDOW) * stride
+                                               + (k % FOOTPRINT_WINDOW) * channels + c]
+    return total / weight_sum
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
@@ -1003,10 +1084,14 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale, offset,
-                 half, boxes, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
-                 j_stop, i_stop, acc, scratch, exact, out):
-    """Refinement of one tile's texels next to a bright source, over the first pass's values."""
+def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale,
+                 offset, half, boxes, footprints, footprint_weights, u_shift, u_sign, refine, reduction, bright, reach,
+                 face, row0, j_start, i_start, j_stop, i_stop, acc, scratch, window, texel_weights, exact, out):
+    """Refinement of one tile's texels next to a bright source, over the first pass's values.
+
+    ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
+    windows of the band's texels between bakes, filled as texels are first refined; empty,
+    each is made anew in ``texel_weights``."""
     height, width, channels = pano.shape
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
@@ -1024,8 +1109,30 @@ def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, maj
             if rows < REFINE_MIN_ROWS:
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
-            if not (flat and (_footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                              x_centre, 0.5 * (y0 + y1), acc)
+            record = FOOTPRINT_GENERAL
+            weights = texel_weights
+            if flat:
+                if footprints.shape[0]:
+                    record = footprints[face, j - row0, i]
+                    weights = footprint_weights[face, j - row0, i]
+                if record == FOOTPRINT_UNKNOWN or not footprints.shape[0]:
+                    record = _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                               x_centre, 0.5 * (y0 + y1), window, weights)
+                    if footprints.shape[0]:
+                        footprints[face, j - row0, i] = record
+            if record < FOOTPRINT_GENERAL:
+                top = np.int64(record) * channels
+                # over the weights as stored, so a flat window stays flat to the bit
+                weight_sum = 0.0
+                for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
+                    weight_sum += weights[k]
+                for c in range(channels):
+                    out[face, j, i, c] = _windowed_mean(pano_flat, top, width * channels, channels, c, weights,
+                                                        weight_sum)
+                continue
+            if not (flat and ((record != FOOTPRINT_POLE
+                               and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                                   x_centre, 0.5 * (y0 + y1), acc))
                               or _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
                                                        half, u_sign, u_shift, acc, scratch))):
                 # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
@@ -1038,7 +1145,8 @@ def _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, maj
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
-          offset, half, boxes, pixels, weights, reach_table, u_shift, u_sign, refine, reduction, bright, row0, out):
+          offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, u_shift, u_sign, refine,
+          reduction, bright, row0, out):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1048,6 +1156,8 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
     # once per range: allocated per tile, they cost a third of a 256-face bake on two threads
     acc = np.empty(channels)
     scratch = np.empty(channels)
+    window = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW)
+    texel_weights = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32)
     exact = np.empty((TILE, TILE), np.bool_)
     for task in range(start, stop):
         face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
@@ -1063,9 +1173,10 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
                                                   reach_table[face, tile, 3], bright):
             continue
         # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
-        _refine_tile(pano, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale, offset,
-                     half, boxes, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
-                     j_stop, i_stop, acc, scratch, exact, out)
+        _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v,
+                     scale, offset, half, boxes, footprints, footprint_weights, u_shift, u_sign, refine, reduction,
+                     bright, reach, face, row0, j_start, i_start, j_stop, i_stop, acc, scratch, window, texel_weights,
+                     exact, out)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1144,10 +1255,10 @@ AREA_AHEAD = (
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR})"),
-    ("_refine_tile", f"({_ARRAY_3}, {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, float64, "
-                     f"float64, float32[:, :, :, ::1], float64, float64, float64, float64, float64, float64, int64, "
-                     f"int64, int64, int64, int64, int64, {_VECTOR}, {_VECTOR}, bool_[:, ::1], "
-                     f"float32[:, :, :, ::1])"),
+    ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
+                     f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], float64, "
+                     f"float64, float64, float64, float64, float64, int64, int64, int64, int64, int64, int64, "
+                     f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
 )
 
 
@@ -1191,18 +1302,19 @@ def set_table_store(store) -> None:
     _STORE[0] = store
 
 
-def _cached(key, build, keep: bool = True):
-    """The tuple of arrays ``build()`` makes for ``key``: from memory, the store, or built;
-    kept in memory for the next call when ``keep``."""
+def _cached(key, build, keep: bool = True, persist: bool = True):
+    """The tuple of arrays ``build()`` makes for ``key``: from memory, the store (when
+    ``persist``), or built; kept in memory for the next call when ``keep``."""
     if key in _TABLES:
         # most recently used last, so eviction takes the oldest use
         value = _TABLES[key] = _TABLES.pop(key)
         return value
-    store = _STORE[0]
+    store = _STORE[0] if persist else None
     value = store.load(key) if store is not None else None
     if value is None:
         value = build()
-        TABLE_COUNTS["built"] += 1
+        # (what is never stored is not counted: the counts tell what the store saved)
+        TABLE_COUNTS["built"] += int(persist)
         if store is not None:
             store.save(key, value)
     else:
@@ -1330,6 +1442,54 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
         return pixels, weights, reach
 
     return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size))
+
+
+_NO_FOOTPRINTS = (np.empty((0, 0, 0), np.uint32),
+                  np.empty((0, 0, 0, FOOTPRINT_WINDOW * FOOTPRINT_WINDOW), np.float32))
+
+
+def footprint_tables(box_key, u_shift: float, shape):
+    """The area filter's footprint windows of a band of texels, kept between bakes.
+
+    A refined texel's mean over its parallelogram footprint (``_footprint_mean``) depends on
+    the panorama's values only through the window of pixels it covers, so its weights are
+    kept: a batch of panoramas of one size (or one panorama baked again) pays for each
+    texel's geometry once.  The kernel fills them as texels are first refined, and reads
+    them back after; every refined texel is a mean over its window's weights, so the
+    result is the same whether they were kept or not.  Kept in memory only (not in the
+    table store: mostly unfilled), and only for face sizes whose tables are kept.
+
+    Parameters
+    ----------
+    box_key : tuple
+        ``box_table_key`` of the band.
+    u_shift : float
+        The yaw's u shift.
+    shape : tuple
+        ``(faces, rows, size)`` of the band.
+
+    Returns
+    -------
+    footprints : numpy.ndarray
+        ``(F, R, N)`` uint32: each texel's first window pixel, or FOOTPRINT_UNKNOWN (not yet
+        refined), FOOTPRINT_POLE or FOOTPRINT_GENERAL; empty where nothing is kept.
+    weights : numpy.ndarray
+        ``(F, R, N, FOOTPRINT_WINDOW^2)`` float32 shares of the window's pixels.
+
+    Notes
+    -----
+    The kernel writes into them, so two bakes of one face size must not run at once in one
+    process (the tables in memory are not shared that way elsewhere either).
+    """
+    faces, rows, size = (int(n) for n in shape)
+    if not keeps_area_tables(size):
+        return _NO_FOOTPRINTS
+
+    def build():
+        return (np.full((faces, rows, size), FOOTPRINT_UNKNOWN, np.uint32),
+                np.zeros((faces, rows, size, FOOTPRINT_WINDOW * FOOTPRINT_WINDOW), np.float32))
+
+    return _cached(("footprints",) + tuple(box_key) + (float(u_shift),), build, persist=False)
 
 
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
@@ -1478,10 +1638,12 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             pixels, weights, reach = area_plan(
                 boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
                 shift, row_weight)
+            footprints, footprint_weights = footprint_tables(
+                box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), shift, boxes.shape[:3])
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
-                      float(offset), float(half), boxes, pixels, weights, reach, shift, u_sign, float(refine),
-                      float(factor), bright, int(row0), out[faces[0]:faces[1]],
+                      float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, shift,
+                      u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]],
                       ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
-            del boxes, pixels, weights, reach
+            del boxes, pixels, weights, reach, footprints, footprint_weights
     return out

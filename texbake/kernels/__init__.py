@@ -15,7 +15,7 @@ os.environ.setdefault(
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
 #: events of one bake's variants, numba's own overloads included, on the Intel host).
-COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
+COMPILE_SECONDS = {"resample": 10, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
 #: What a second process compiling at the same time costs the first (2 vCPUs share a core's
 #: caches and memory), as a share of the shorter lane: roughly fitted to a default cube's and
@@ -24,7 +24,7 @@ SHARED_CORE_SLOWDOWN = 0.3
 #: The part of "resample"'s figure that is the area filter's per-texel helpers
 #: (``resample.AREA_AHEAD``, their compile events on the Intel host), which the second
 #: process can take over.
-AREA_HELPER_SECONDS = 3.5
+AREA_HELPER_SECONDS = 4.5
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}

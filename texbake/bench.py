@@ -543,14 +543,21 @@ def bench_noise(quick: bool) -> dict:
     throughput = []
     import numba
 
+    def at(threads, spec):
+        numba.set_num_threads(threads)
+        field_values(spec)
+
     for kind in ("perlin", "simplex"):
         spec = Noise3DSpec(noise=kind, size=big, period=8, fractal="none").validate()
-        for threads in (1, numba.config.NUMBA_NUM_THREADS):
-            numba.set_num_threads(threads)
-            seconds = median_time(lambda: field_values(spec), 3)
+        counts = sorted({1, numba.config.NUMBA_NUM_THREADS})
+        # interleaved: the scaling is a ratio of two runs, and this VM drifts between them
+        try:
+            medians = interleaved_medians({threads: (lambda t=threads: at(t, spec)) for threads in counts}, 5)
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        for threads in counts:
             throughput.append({"case": f"texbake {kind} tileable, {big}^3, {threads} thread(s)",
-                               "msamples_per_s": big**3 / seconds / 1e6})
-        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+                               "msamples_per_s": big**3 / medians[threads] / 1e6})
     fbm = Noise3DSpec(size=128, period=4, octaves=4, fractal="fbm").validate()
     throughput.append({"case": "texbake perlin fBm 4 octaves 128^3 (ms)", "ms": median_time(lambda: field_values(fbm), 3) * 1e3})
     volume = field_values(Noise3DSpec(size=size, period=4).validate())

@@ -1639,7 +1639,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                 boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
                 shift, row_weight)
             footprints, footprint_weights = footprint_tables(
-                box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), shift, boxes.shape[:3])
+                box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), shift,
+                boxes.shape[:3]) if refine > 0 else _NO_FOOTPRINTS
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
                       float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, shift,

@@ -251,3 +251,19 @@ def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch
     with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
         assert started is False
     assert set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*")) == before
+
+
+def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):
+    """numba writes a cache file as ``<file>.tmp.<uuid>`` and renames it: the process compiling
+    ahead, stopped in between, removes the one it has open, and nothing else."""
+    from texbake import warmup
+
+    writing = tmp_path / "resample._area-1146.py311.nbi.tmp.0123456789abcdef"
+    closed = tmp_path / "resample._area-1146.py311.1.nbc.tmp.fedcba9876543210"
+    closed.write_bytes(b"another process's")
+    unrelated = tmp_path / "notes.tmp.txt"
+    with open(writing, "wb") as handle, open(unrelated, "wb"):
+        handle.write(b"half an index")
+        warmup._remove_open_temporaries()
+        assert not writing.exists()
+    assert closed.exists() and unrelated.exists()

@@ -32,6 +32,8 @@ import numpy as np
 
 #: ``off`` keeps first runs from compiling ahead in a second process.
 AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
+#: How long the bake waits for the process compiling ahead to stop by itself when it ends.
+STOP_GRACE_SECONDS = 0.05
 
 
 def _cases(folder: Path) -> list:
@@ -237,12 +239,32 @@ def compiling_ahead(assets, start: bool | None = None):
         yield helper is not None
     finally:
         if helper is not None:
-            # at once: what it has not compiled yet is of no use now (numba replaces cache
-            # files atomically, so none is left half written)
-            helper.kill()
-            helper.wait()
+            # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
+            # it answers between two Python steps by removing the cache file numba may be
+            # writing (numba replaces cache files atomically, but a killed writer leaves its
+            # temporary); SIGKILL if it is inside a long LLVM call instead, where it writes none
+            helper.terminate()
+            try:
+                helper.wait(timeout=STOP_GRACE_SECONDS)
+            except subprocess.TimeoutExpired:
+                helper.kill()
+                helper.wait()
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
+
+
+def _remove_open_temporaries() -> None:
+    """Remove the temporaries numba's cache writer has open in this process (``<cache
+    file>.tmp.<uuid>``, renamed over the cache file once written): this process is about to
+    exit, and they would stay behind as garbage."""
+    fds = Path("/proc/self/fd")
+    with contextlib.suppress(OSError):
+        for fd in fds.iterdir():
+            with contextlib.suppress(OSError):
+                target = os.readlink(fd)
+                name = os.path.basename(target)
+                if ".tmp." in name and name.split(".tmp.", 1)[0].endswith((".nbi", ".nbc")):
+                    os.unlink(target)
 
 
 def _die_with_parent(parent: int, folder: str) -> None:
@@ -252,6 +274,7 @@ def _die_with_parent(parent: int, folder: str) -> None:
     import signal
 
     def stop(*_):
+        _remove_open_temporaries()
         shutil.rmtree(folder, ignore_errors=True)
         os._exit(0)
 

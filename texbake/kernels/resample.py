@@ -138,8 +138,9 @@ FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)
-#: Refined texels whose footprint is within this many pixels square (92% of them at W/4, 70%
-#: at W/8) are means over a window of precomputed weights, kept between bakes of one size.
+#: Refined texels whose footprint is within this many pixels square (92-96% of them at W/4,
+#: 71-83% at W/8, on the two real skies) are means over a window of precomputed weights, kept
+#: between bakes of one size.
 FOOTPRINT_WINDOW = 4
 #: Footprint records: not computed yet, near a pole, or not within a window.
 FOOTPRINT_UNKNOWN = np.uint32(0xFFFFFFFF)

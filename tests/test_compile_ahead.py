@@ -236,7 +236,7 @@ def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch
     from texbake.bakers.common import spec_from_mapping
 
     spec = spec_from_mapping(spec_class("brdf_lut"), {"size": 8, "samples": 16})
-    monkeypatch.setattr(warmup, "compiles_ahead", lambda assets: True)
+    monkeypatch.setattr(warmup, "ahead_plan", lambda assets: warmup.AheadPlan(True, False, (), False))
 
     def no_space(*args, **kwargs):
         raise OSError(28, "No space left on device")
@@ -245,7 +245,7 @@ def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch
     with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
         assert started is False
     monkeypatch.undo()
-    monkeypatch.setattr(warmup, "compiles_ahead", lambda assets: True)
+    monkeypatch.setattr(warmup, "ahead_plan", lambda assets: warmup.AheadPlan(True, False, (), False))
     monkeypatch.setattr(warmup.subprocess, "Popen", no_space)
     before = set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*"))
     with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:

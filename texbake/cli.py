@@ -67,15 +67,15 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-def announce_compile(modules, ahead: bool = False, area: bool = False) -> None:
+def announce_compile(modules, plan=None) -> None:
     """On a terminal, say before a first-run compile that it is coming and about how long
-    (``ahead``: a second process compiles part of it meanwhile; ``area``: a cube with the
-    area filter is among the assets)."""
+    (``plan``: ``warmup.ahead_plan``'s, whose second process compiles part of it meanwhile)."""
     if not sys.stderr.isatty():
         return
     from .kernels import first_use_notice
 
-    notice = first_use_notice(modules, ahead, area)
+    notice = (first_use_notice(modules, plan.start, plan.area, plan.cold) if plan is not None
+              else first_use_notice(modules))
     if notice:
         click.echo(notice, err=True)
 
@@ -84,12 +84,11 @@ def first_run(assets):
     """Announce a first-run compile of ``assets`` (``(asset type, Spec, output)``, in the order
     they are baked) and return the context that compiles their later kernels meanwhile."""
     from .kernels import asset_kernels
-    from .warmup import compiles_ahead, compiling_ahead, filters_by_area
+    from .warmup import ahead_plan, compiling_ahead
 
-    start = compiles_ahead(assets)
-    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), start,
-                     any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets))
-    return compiling_ahead(assets, start)
+    plan = ahead_plan(assets)
+    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), plan)
+    return compiling_ahead(assets, plan)
 
 
 class _Commands(click.Group):

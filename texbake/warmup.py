@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -138,11 +139,25 @@ def _available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def compiles_ahead(assets) -> bool:
-    """Whether ``compiling_ahead(assets)`` starts a second process: some kernels are not
-    cached, two cores or more, not turned off, and the process would compile something before
-    the bake needs it (the bake is busy compiling the cube filter first, or meets several
-    kinds of asset in turn).
+class AheadPlan(typing.NamedTuple):
+    """What a first run's second process does (``ahead_plan``)."""
+
+    #: Whether it starts at all.
+    start: bool
+    #: Whether it compiles the area filter's per-texel helpers first (``kernels.compile_lanes``).
+    area_helpers: bool
+    #: The kernel modules the assets need that are not in numba's cache.
+    cold: tuple
+    #: Whether a cube with the area filter is among the assets.
+    area: bool
+
+
+def ahead_plan(assets) -> AheadPlan:
+    """Whether ``compiling_ahead(assets)`` starts a second process, and what it compiles.
+
+    It starts when some kernels are not cached, with two cores or more, not turned off, and
+    when the process would compile something before the bake needs it (the bake is busy
+    compiling the cube filter first, or meets several kinds of asset in turn).
 
     Parameters
     ----------
@@ -151,16 +166,18 @@ def compiles_ahead(assets) -> bool:
 
     Returns
     -------
-    bool
+    AheadPlan
     """
-    from .kernels import asset_kernels, cold_modules
+    from .kernels import asset_kernels, cold_modules, compile_lanes
 
-    if os.environ.get(AHEAD_VARIABLE, "").lower() in ("off", "0", "no", "false") or _available_cores() < 2:
-        return False
     needed = sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)})
-    cold = cold_modules(needed)
+    cold = tuple(cold_modules(needed))
+    area = any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets)
+    if os.environ.get(AHEAD_VARIABLE, "").lower() in ("off", "0", "no", "false") or _available_cores() < 2:
+        return AheadPlan(False, False, cold, area)
     ahead = set(cold) - {"resample"}
-    return bool(ahead) and ("resample" in cold or len({asset_type for asset_type, _, _ in assets}) > 1)
+    start = bool(ahead) and ("resample" in cold or len({asset_type for asset_type, _, _ in assets}) > 1)
+    return AheadPlan(start, start and compile_lanes(cold, area)[2], cold, area)
 
 
 def filters_by_area(asset_type: str, spec) -> bool:
@@ -181,25 +198,16 @@ def filters_by_area(asset_type: str, spec) -> bool:
     return asset_type == "cube" and filter_name == "area"
 
 
-def _takes_area_helpers(assets) -> bool:
-    """Whether the second process compiles the area filter's per-texel helpers too
-    (``kernels.compile_lanes``)."""
-    from .kernels import asset_kernels, cold_modules, compile_lanes
-
-    cold = cold_modules(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}))
-    return compile_lanes(cold, any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets))[2]
-
-
 @contextlib.contextmanager
-def compiling_ahead(assets, start: bool | None = None):
+def compiling_ahead(assets, plan: AheadPlan | None = None):
     """While the body bakes ``assets``, compile their later kernels in a second process.
 
     Parameters
     ----------
     assets : list of tuple
         ``(asset type, Spec, output path)`` in the order the body bakes them.
-    start : bool, optional
-        ``compiles_ahead(assets)``, when the caller has it already.
+    plan : AheadPlan, optional
+        ``ahead_plan(assets)``, when the caller has it already.
 
     Yields
     ------
@@ -217,18 +225,18 @@ def compiling_ahead(assets, start: bool | None = None):
     import shutil
 
     helper = folder = None
-    if start is None:
-        start = bool(assets) and compiles_ahead(assets)
-    if start:
+    if plan is None:
+        plan = ahead_plan(assets)
+    if assets and plan.start:
         try:
             folder = tempfile.mkdtemp(prefix="texbake-ahead-")
             # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped
-            plan = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets),
-                               "area_helpers": _takes_area_helpers(assets)}, default=str).encode()
+            request = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets),
+                                  "area_helpers": plan.area_helpers}, default=str).encode()
             helper = subprocess.Popen([sys.executable, "-m", "texbake.warmup", "--ahead"], stdin=subprocess.PIPE,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       env=dict(os.environ, NUMBA_NUM_THREADS="1"))
-            helper.stdin.write(plan)
+            helper.stdin.write(request)
             helper.stdin.close()
         except OSError:  # no folder or process to spare: the bake compiles everything itself, as without
             if helper is not None:

@@ -114,13 +114,15 @@ def compile_lanes(cold, area: bool = False) -> tuple:
     return bake, ahead, area_ahead
 
 
-def first_use_notice(names, ahead: bool = False, area: bool = False) -> str | None:
+def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) -> str | None:
     """One line announcing a first-run compile of ``names``, or None when all are cached.
 
     With ``ahead`` (``texbake.warmup.compiling_ahead`` will run), the cube filter compiles in
     one process and the rest in the other (``compile_lanes``; ``area``: a cube with the area
-    filter is among the assets), so the wait is about the longer of the two."""
-    cold = cold_modules(names)
+    filter is among the assets), so the wait is about the longer of the two.  ``cold``:
+    ``cold_modules(names)``, when the caller has it already."""
+    if cold is None:
+        cold = cold_modules(names)
     if not cold:
         return None
     seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)

@@ -1110,16 +1110,17 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             if rows < REFINE_MIN_ROWS:
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
+            kept = footprints.shape[0] > 0
             record = FOOTPRINT_GENERAL
             weights = texel_weights
             if flat:
-                if footprints.shape[0]:
-                    record = footprints[face, j - row0, i]
+                record = footprints[face, j - row0, i] if kept else FOOTPRINT_UNKNOWN
+                if kept:
                     weights = footprint_weights[face, j - row0, i]
-                if record == FOOTPRINT_UNKNOWN or not footprints.shape[0]:
+                if record == FOOTPRINT_UNKNOWN:
                     record = _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
                                                x_centre, 0.5 * (y0 + y1), window, weights)
-                    if footprints.shape[0]:
+                    if kept:
                         footprints[face, j - row0, i] = record
             if record < FOOTPRINT_GENERAL:
                 top = np.int64(record) * channels
@@ -1636,12 +1637,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             band = (faces, row0, rows)
             boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
                                texel_solid_angles)
-            pixels, weights, reach = area_plan(
-                boxes, box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), pano32.shape,
-                shift, row_weight)
-            footprints, footprint_weights = footprint_tables(
-                box_table_key(size, preset_id, pano32.shape, layout_key, *band, half), shift,
-                boxes.shape[:3]) if refine > 0 else _NO_FOOTPRINTS
+            box_key = box_table_key(size, preset_id, pano32.shape, layout_key, *band, half)
+            pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, shift, row_weight)
+            footprints, footprint_weights = (footprint_tables(box_key, shift, boxes.shape[:3]) if refine > 0
+                                             else _NO_FOOTPRINTS)
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
                       float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, shift,

@@ -146,6 +146,19 @@ FOOTPRINT_WINDOW = 4
 FOOTPRINT_UNKNOWN = np.uint32(0xFFFFFFFF)
 FOOTPRINT_POLE = np.uint32(0xFFFFFFFE)
 FOOTPRINT_GENERAL = np.uint32(0xFFFFFFFD)
+#: A texel's pixel weights in ``pole_tables``: its first slot (then one slot per kind), or none.
+POLE_NONE = np.uint32(0xFFFFFFFF)
+POLE_CONCENTRATED = 0
+POLE_SMOOTH = 1
+POLE_REFINED = 2
+POLE_KINDS = 3
+#: Weight-list entries a texel's weights may take while they are tabulated (16 bytes each).
+MAX_POLE_ENTRIES = 1 << 22
+#: Pixels a tabulated texel may weigh: a texel at a pole of a panorama many times the face's
+#: width covers whole rings of rows, which its sub-texels sum about as fast as a table is read.
+MAX_POLE_PIXELS = 4096
+#: Weights a band's pole tables may hold (12 bytes each), so they leave the other tables room.
+MAX_POLE_TABLE_ENTRIES = 1 << 19
 
 
 @numba.njit(cache=True, inline="always")
@@ -475,14 +488,38 @@ def _wrap_column(col, width):
     return col
 
 
+@numba.njit(cache=True, inline="always")
+def _add_entry(entries, pixel, weight):
+    """Append (pixel index, weight) to a weight list (``entries[0]`` holds the count, -1 once
+    it overflowed: the list is then void)."""
+    count = int(entries[0])
+    if count < 0:
+        return
+    if 2 * count + 3 > entries.shape[0]:
+        entries[0] = -1.0
+        return
+    entries[1 + 2 * count] = pixel
+    entries[2 + 2 * count] = weight
+    entries[0] = count + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _scale_entries(entries, mark, factor):
+    """Scale the weights of a weight list's entries from ``mark`` on."""
+    for k in range(mark, int(entries[0])):
+        entries[2 + 2 * k] *= factor
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
+def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc, entries):
     """Add the row-weighted sums of ``pano`` over the box to ``acc``; return the weight.
 
     The box is ``[x_centre - width_px / 2, x_centre + width_px / 2] x [y0, y1]`` in
     pixels and rows; columns wrap, and ``width_px >= W`` takes whole rows.  The general
     path of the area filter (sub-texels, the u = 0/1 seam, other channel counts); the
-    kernel inlines the same sums for its common case.
+    kernel inlines the same sums for its common case.  With a non-empty ``entries`` (a
+    weight list, ``_add_entry``) the pixels' weights go there instead of their values
+    into ``acc``.
     """
     height, width, channels = pano.shape
     x0 = x_centre - 0.5 * width_px
@@ -492,6 +529,7 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
     # x_centre is in [0, W) and width_px <= W, so columns stay within [-W, 2W)
     first = int(math.floor(x0))
     last = min(int(math.floor(x1)), first + width - 1)
+    listing = entries.shape[0] > 0
     total = 0.0
     row = min(int(y0), height - 1)
     while row < height and row < y1:
@@ -500,6 +538,9 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc):
             for k in range(first, last + 1):
                 weight = row_w * (min(x1, k + 1.0) - max(x0, float(k)))
                 col = _wrap_column(k, width)
+                if listing:
+                    _add_entry(entries, row * width + col, weight)
+                    continue
                 for c in range(channels):
                     acc[c] += weight * pano[row, col, c]
             total += row_w * (x1 - x0)
@@ -577,11 +618,14 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
-                 scratch):
-    """Mean over k x k sub-texels, each its own box, weighted by its solid angle."""
+                 scratch, entries):
+    """Mean over k x k sub-texels, each its own box, weighted by its solid angle: into ``acc``,
+    or as pixel weights appended to a non-empty weight list ``entries`` (``_add_entry``)."""
     height, width, channels = pano.shape
     step = 2.0 * half / k
     sub_half = 0.5 * step
+    listing = entries.shape[0] > 0
+    start = int(entries[0]) if listing else 0
     for c in range(channels):
         acc[c] = 0.0
     weight_sum = 0.0
@@ -596,10 +640,15 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
             u -= math.floor(u)
             for c in range(channels):
                 scratch[c] = 0.0
-            total = _box_sum(pano, row_weight, u * width, y0, y1, width_px, scratch)
+            mark = int(entries[0]) if listing else 0
+            total = _box_sum(pano, row_weight, u * width, y0, y1, width_px, scratch, entries)
+            if listing:
+                _scale_entries(entries, mark, omega / total)
             for c in range(channels):
                 acc[c] += omega * scratch[c] / total
             weight_sum += omega
+    if listing:
+        _scale_entries(entries, start, 1.0 / weight_sum)
     for c in range(channels):
         acc[c] /= weight_sum
 
@@ -786,18 +835,20 @@ def _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, widt
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out, row_0, column_0):
+def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out, row_0, column_0, entries):
     """Sum over the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2) of its pixels, each
     weighted by its exact overlap and its row's solid angle; returns the total weight.
 
-    With a negative ``row_0``, the weighted pixels' channels go into ``out``.  Otherwise
-    their weights do instead, pixel (row, column) at ``(row - row_0) * FOOTPRINT_WINDOW +
-    column - column_0``, and the return is -1 where a pixel is outside that window.  ``out``
-    is zeroed first.  Within each row the two sides of the parallelogram's cross-section move
+    With a non-empty ``entries`` (a weight list, ``_add_entry``) the pixels' weights are
+    appended to it.  Otherwise, with a negative ``row_0``, the weighted pixels' channels go
+    into ``out``; with another, their weights do instead, pixel (row, column) at ``(row -
+    row_0) * FOOTPRINT_WINDOW + column - column_0``, and the return is -1 where a pixel is
+    outside that window.  ``out`` is zeroed first.  Within each row the two sides of the parallelogram's cross-section move
     linearly between its corners' rows, so a pixel's overlap is the integral of a clamped
     linear function: exact, without clipping."""
     height, width, channels = pano.shape
-    window = row_0 >= 0
+    listing = entries.shape[0] > 0
+    window = row_0 >= 0 and not listing
     out[:] = 0.0
     # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
     slope = ax / ay
@@ -836,7 +887,9 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
                 if share <= 0.0:
                     continue
                 weight = piece_w * share
-                if window:
+                if listing:
+                    _add_entry(entries, row * width + _wrap_column(col, width), weight)
+                elif window:
                     window_row = row - row_0
                     window_column = col - column_0
                     if not (0 <= window_row < FOOTPRINT_WINDOW and 0 <= window_column < FOOTPRINT_WINDOW):
@@ -855,23 +908,27 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc):
+def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc, entries):
     """Mean over the texel's footprint (``_parallelogram``), each pixel weighted by its exact
     overlap and its row's solid angle (``_parallelogram_sum``).
 
     ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
     phi = atan2(x, z).  Returns False (``acc`` untouched) near a pole, where a parallelogram
-    is not a fair stand-in for the footprint.
+    is not a fair stand-in for the footprint.  With a non-empty weight list ``entries``
+    (``_add_entry``), the pixels' weights are appended to it instead.
     """
     height, width, channels = pano.shape
     ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
                                                  y_c)
     if not ok:
         return False
+    mark = int(entries[0]) if entries.shape[0] > 0 else 0
     # -height, not a literal -1, which numba would compile a specialisation of its own for
-    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, acc, -height, -width)
+    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, acc, -height, -width, entries)
     if not total > 0.0:
         return False
+    if entries.shape[0] > 0:
+        _scale_entries(entries, mark, 1.0 / total)
     for c in range(channels):
         acc[c] /= total
     return True
@@ -895,7 +952,9 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
     column_0 = int(math.floor(x_c - 0.5 * (abs(ax) + abs(bx))))
     if row_0 < 0 or row_0 + FOOTPRINT_WINDOW > height or column_0 < 0 or column_0 + FOOTPRINT_WINDOW > width:
         return FOOTPRINT_GENERAL
-    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, window, row_0, column_0)
+    # an empty slice of the window: no weight list, and no array of another type to compile for
+    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, window, row_0, column_0,
+                               window[:0])
     if not total > 0.0:
         return FOOTPRINT_GENERAL
     for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
@@ -919,46 +978,98 @@ def _windowed_mean(flat, top, stride, channels, c, weights, weight_sum):
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, acc,
-                          scratch):
+                          scratch, entries):
     """Mean over k x k sub-texels' parallelograms (``_footprint_mean``), each weighted by its solid
     angle, for the smallest k up to MAX_FOOTPRINT_SPLIT whose sub-texels are all far enough from
-    the pole; False (``acc`` undefined) when even the finest split is too near it.
+    the pole; False (``acc`` undefined) when even the finest split is too near it.  With a
+    non-empty weight list ``entries`` (``_add_entry``), the pixels' weights are appended to it
+    instead (none are, on False).
 
     A parallelogram stands in for a footprint when the texel is small against its distance from
     the pole, so halving the texel halves the distance it needs: most texels too near for one
     parallelogram are a few of their sizes away, where four or nine suffice."""
     height, width, channels = pano.shape
+    listing = entries.shape[0] > 0
+    start = entries[0] if listing else 0.0
     for k in range(2, MAX_FOOTPRINT_SPLIT + 1):
         step = 2.0 * half / k
         for c in range(channels):
             acc[c] = 0.0
+        if listing:
+            # a split that failed leaves nothing behind
+            entries[0] = start
         weight_sum = 0.0
         for sub in range(k * k):
             b = b0 - half + (sub // k + 0.5) * step
             a = a0 - half + (sub % k + 0.5) * step
             u, v = _plane_uv(preset, major, axis_u, axis_v, u_shift, face, a, b)
+            mark = int(entries[0]) if listing else 0
             if not _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, 0.5 * step, u_sign,
-                                   u * width, v * height, scratch):
+                                   u * width, v * height, scratch, entries):
                 break
             omega = _small_square_solid_angle(a, b, step)
+            if listing:
+                _scale_entries(entries, mark, omega)
             for c in range(channels):
                 acc[c] += omega * scratch[c]
             weight_sum += omega
         else:
+            if listing:
+                _scale_entries(entries, int(start), 1.0 / weight_sum)
             for c in range(channels):
                 acc[c] /= weight_sum
             return True
+    if listing:
+        entries[0] = start
     return False
+
+
+@numba.njit(cache=True, inline="always")
+def _pole_split(rows, reduction, concentrated):
+    """Sub-texels a side and the boxes' smallest extent for a texel reaching within POLE_ROWS
+    of a pole, split in the first pass (finer where its rings of rows hold a concentration)."""
+    sub_rows = POLE_SUB_ROWS if concentrated else POLE_SMOOTH_SUB_ROWS
+    k = min(max(int(math.ceil(rows * reduction / sub_rows)), 2), MAX_SUBTEXELS)
+    return k, (1e-6 if rows >= REFINE_MIN_ROWS else 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _refine_split(refine, reduction, rows):
+    """Sub-texels a side of a refined texel that no parallelogram stands in for (``rows`` are
+    the shrunk panorama's: sub-texels keep their height in the input's rows)."""
+    return min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
+
+
+@numba.njit(cache=True, inline="always")
+def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc):
+    """The texel's value of ``kind`` (POLE_CONCENTRATED, POLE_SMOOTH or POLE_REFINED) from its
+    pixel weights (``pole_tables``) into ``acc``; False where none are tabulated."""
+    if pole_slots.shape[0] == 0 or pole_slots[face, row, i] == POLE_NONE:
+        return False
+    slot = np.int64(pole_slots[face, row, i]) + kind
+    begin = pole_offsets[slot]
+    end = pole_offsets[slot + 1]
+    if begin == end:
+        return False
+    for c in range(channels):
+        acc[c] = 0.0
+    for k in range(begin, end):
+        weight = pole_weights[k]
+        base = np.int64(pole_pixels[k]) * channels
+        for c in range(channels):
+            acc[c] += weight * flat[base + c]
+    return True
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
-               offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0, j_start, i_start,
-               acc, scratch, exact, out):
+               offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights, u_shift,
+               u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out):
     """First pass over one tile; marks in ``exact`` the texels that need no refinement.
 
     Rows ``j`` are the face's; the tables hold a band of them from ``row0``."""
     height, width, channels = pano.shape
+    no_entries = acc[:0]
     j_stop = min(size, j_start + TILE)
     i_stop = min(size, i_start + TILE)
     for j in range(j_start, j_stop):
@@ -1020,22 +1131,21 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             pole_split = split and _near_pole(major, face, a0, b0, half, reach)
             if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
                     pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
-                    0.5 * (y0 + y1), acc):
+                    0.5 * (y0 + y1), acc, no_entries):
                 # a tall texel's parallelogram is exact where sub-texel boxes only approach it,
                 # and it needs no refinement
                 exact[j - j_start, i - i_start] = True
+            elif pole_split:
+                concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
+                if not _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
+                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc):
+                    k, minimum = _pole_split(_texel_rows(a0, b0, half, height), reduction, concentrated)
+                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                                 minimum, acc, scratch, no_entries)
             elif split:
-                rows = _texel_rows(a0, b0, half, height)
-                if pole_split:
-                    sub_rows = POLE_SUB_ROWS if _ring_concentrated(block_max, block_min, y0, y1,
-                                                                   bright) else POLE_SMOOTH_SUB_ROWS
-                    k = min(max(int(math.ceil(rows * reduction / sub_rows)), 2), MAX_SUBTEXELS)
-                    minimum = 1e-6 if rows >= REFINE_MIN_ROWS else 1.0
-                else:
-                    k = min(int(math.ceil(rows / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
-                    minimum = 1.0
+                k = min(int(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
                 _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                             minimum, acc, scratch)
+                             1.0, acc, scratch, no_entries)
             elif channels == 3 and first >= 0 and last < width:
                 # the common case, inline: no wrap, so each row is a partial first pixel,
                 # whole pixels and a partial last pixel (the same weights in every row)
@@ -1077,7 +1187,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                     acc[c] = 0.0
                 # float64 arguments, as _split_texel's: one specialisation of _box_sum, not two
                 total = _box_sum(pano, row_weight, x_centre, np.float64(y0), np.float64(y1), np.float64(width_px),
-                                 acc)
+                                 acc, no_entries)
                 for c in range(channels):
                     acc[c] /= total
             for c in range(channels):
@@ -1086,14 +1196,17 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale,
-                 offset, half, boxes, footprints, footprint_weights, u_shift, u_sign, refine, reduction, bright, reach,
-                 face, row0, j_start, i_start, j_stop, i_stop, acc, scratch, window, texel_weights, exact, out):
+                 offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
+                 pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start, j_stop,
+                 i_stop, acc, scratch, window, texel_weights, exact, out):
     """Refinement of one tile's texels next to a bright source, over the first pass's values.
 
     ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
     windows of the band's texels between bakes, filled as texels are first refined; empty,
-    each is made anew in ``texel_weights``."""
+    each is made anew in ``texel_weights``.  Texels too near a pole for one parallelogram
+    are read from their pixel weights (``pole_tables``) where these are tabulated."""
     height, width, channels = pano.shape
+    no_entries = acc[:0]
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
         for i in range(i_start, i_stop):
@@ -1110,6 +1223,11 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             if rows < REFINE_MIN_ROWS:
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
+            if flat and _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
+                                   j - row0, i, POLE_REFINED, acc):
+                for c in range(channels):
+                    out[face, j, i, c] = acc[c]
+                continue
             kept = footprints.shape[0] > 0
             record = FOOTPRINT_GENERAL
             weights = texel_weights
@@ -1134,21 +1252,19 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 continue
             if not (flat and ((record != FOOTPRINT_POLE
                                and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                                   x_centre, 0.5 * (y0 + y1), acc))
+                                                   x_centre, 0.5 * (y0 + y1), acc, no_entries))
                               or _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
-                                                       half, u_sign, u_shift, acc, scratch))):
-                # rows are the shrunk panorama's: sub-texels keep their height in the input's rows
-                k = min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
-                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                             1e-6, acc, scratch)
+                                                       half, u_sign, u_shift, acc, scratch, no_entries))):
+                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                             _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, no_entries)
             for c in range(channels):
                 out[face, j, i, c] = acc[c]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
-          offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, u_shift, u_sign, refine,
-          reduction, bright, row0, out):
+          offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
+          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, row0, out):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1166,8 +1282,8 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         j_start = row0 + band_row
         exact[:, :] = False
         _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
-                   scale, offset, half, boxes, pixels, weights, u_shift, u_sign, reduction, reach, face, row0,
-                   j_start, i_start, acc, scratch, exact, out)
+                   scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
+                   u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out)
         j_stop = min(size, j_start + TILE)
         i_stop = min(size, i_start + TILE)
         if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],
@@ -1176,9 +1292,115 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
             continue
         # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
         _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v,
-                     scale, offset, half, boxes, footprints, footprint_weights, u_shift, u_sign, refine, reduction,
-                     bright, reach, face, row0, j_start, i_start, j_stop, i_stop, acc, scratch, window, texel_weights,
-                     exact, out)
+                     scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
+                     pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
+                     j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset, half, boxes, u_shift, u_sign,
+                  refine, reduction, row0, radius, wide_footprints, slots):
+    """Pixel weights of the band's texels near a pole whose value needs sub-texels, and with
+    ``wide_footprints`` of those on pole faces whose parallelogram is wider than a footprint
+    window (``pole_tables``): fills ``slots`` and returns the slots' offsets, pixels and weights."""
+    height, width, channels = pano.shape
+    faces, rows, size = slots.shape
+    reach = _pole_reach(height)
+    acc = np.empty(channels)
+    scratch = np.empty(channels)
+    entries = np.empty(1 + 2 * (1 << 16))
+    offsets = np.zeros(1024 * POLE_KINDS + 1, np.int64)
+    pixels = np.empty(1 << 16, np.uint32)
+    weights = np.empty(1 << 16, np.float64)
+    merged = np.zeros(0)
+    texels = 0
+    for face in range(faces):
+        if major[face, 1] == 0.0:
+            continue
+        for band_row in range(rows):
+            b0 = (row0 + band_row) * scale + offset
+            if abs(b0) > radius and not wide_footprints:
+                continue
+            for i in range(size):
+                a0 = i * scale + offset
+                if a0 * a0 + b0 * b0 > radius * radius and not wide_footprints:
+                    continue
+                x_centre, y0, y1, width_px, split = _decode_box(boxes, face, band_row, i, u_shift, width)
+                texel_rows = _texel_rows(a0, b0, half, height)
+                pole_split = split and _near_pole(major, face, a0, b0, half, reach)
+                # refined by sub-texels (too near the pole for one parallelogram), or by one
+                # parallelogram too wide for a footprint window
+                refined = wide = False
+                if refine > 0.0 and not split and half <= FOOTPRINT_MAX_HALF and texel_rows >= REFINE_MIN_ROWS:
+                    y_c = 0.5 * (y0 + y1)
+                    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                                                 height, width, y_c)
+                    refined = not ok
+                    reach_x = 0.5 * (abs(ax) + abs(bx))
+                    wide = ok and wide_footprints and (
+                        math.floor(y_c + reach_y) - math.floor(y_c - reach_y) >= FOOTPRINT_WINDOW
+                        or math.floor(x_centre + reach_x) - math.floor(x_centre - reach_x) >= FOOTPRINT_WINDOW)
+                if not (pole_split or refined or wide):
+                    continue
+                if POLE_KINDS * (texels + 1) + 1 > offsets.shape[0]:
+                    offsets = np.concatenate((offsets, np.zeros(offsets.shape[0], np.int64)))
+                slots[face, band_row, i] = POLE_KINDS * texels
+                for kind in range(POLE_KINDS):
+                    slot = POLE_KINDS * texels + kind
+                    offsets[slot + 1] = offsets[slot]
+                    if (kind == POLE_REFINED) != (refined or wide) or offsets[slot] >= MAX_POLE_TABLE_ENTRIES:
+                        continue
+                    if kind != POLE_REFINED and (y1 - y0 + 2.0) * min(width_px + 2.0, width) > MAX_POLE_PIXELS:
+                        continue
+                    while True:
+                        entries[0] = 0.0
+                        if wide:
+                            _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                            x_centre, y_c, acc, entries)
+                        elif kind == POLE_REFINED:
+                            if not _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0,
+                                                         b0, half, u_sign, u_shift, acc, scratch, entries):
+                                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                             _refine_split(refine, reduction, texel_rows), u_shift, 1e-6, acc,
+                                             scratch, entries)
+                        else:
+                            k, minimum = _pole_split(texel_rows, reduction, kind == POLE_CONCENTRATED)
+                            _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k,
+                                         u_shift, minimum, acc, scratch, entries)
+                        if entries[0] >= 0.0 or entries.shape[0] > 2 * MAX_POLE_ENTRIES:
+                            break
+                        entries = np.empty(4 * entries.shape[0])
+                    count = int(entries[0])
+                    if count <= 0:
+                        # too many to tabulate: the kernel sums this one itself
+                        continue
+                    # one weight per pixel, in the order the pixels first come
+                    low = high = int(entries[1])
+                    for k in range(count):
+                        low = min(low, int(entries[1 + 2 * k]))
+                        high = max(high, int(entries[1 + 2 * k]))
+                    if merged.shape[0] < high - low + 1:
+                        merged = np.zeros(high - low + 1)
+                    for k in range(count):
+                        merged[int(entries[1 + 2 * k]) - low] += entries[2 + 2 * k]
+                    end = offsets[slot]
+                    if end + min(count, MAX_POLE_PIXELS) > pixels.shape[0]:
+                        grown = max(2 * pixels.shape[0], end + min(count, MAX_POLE_PIXELS))
+                        pixels = np.concatenate((pixels, np.empty(grown - pixels.shape[0], np.uint32)))
+                        weights = np.concatenate((weights, np.empty(grown - weights.shape[0], np.float64)))
+                    for k in range(count):
+                        pixel = int(entries[1 + 2 * k])
+                        if merged[pixel - low] != 0.0:
+                            if end - offsets[slot] < MAX_POLE_PIXELS:
+                                pixels[end] = pixel
+                                weights[end] = merged[pixel - low]
+                            merged[pixel - low] = 0.0
+                            end += 1
+                    # (one that weighs more pixels is summed by the kernel itself)
+                    offsets[slot + 1] = end if end - offsets[slot] <= MAX_POLE_PIXELS else offsets[slot]
+                texels += 1
+    total = offsets[POLE_KINDS * texels]
+    return offsets[:POLE_KINDS * texels + 1].copy(), pixels[:total].copy(), weights[:total].copy()
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1241,8 +1463,9 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
-#: The area filter's per-texel helpers, in the order a cold bake meets them last, with the
-#: signatures the kernels call them with (a test holds these to what a bake compiles): the
+#: The area filter's per-texel helpers, the pole tables' builder first (a cold bake meets it
+#: before the kernels, and it compiles most of the others), then in the order a cold bake meets
+#: them last, with the signatures the kernels call them with (a test holds these to what a bake compiles): the
 #: process compiling ahead (``texbake.warmup``) compiles them while the bake compiles the
 #: tables and the first pass, so that the bake loads them from numba's cache.
 _ARRAY_3 = "float32[:, :, ::1]"
@@ -1250,15 +1473,18 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
+    ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
+                      f"float64, float64, float64, float64, int64, float64, bool_, uint32[:, :, ::1])"),
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
-                        f"float64, {_VECTOR})"),
+                        f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
-                     f"float64, {_VECTOR}, {_VECTOR})"),
+                     f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
-                              f"float64, {_VECTOR}, {_VECTOR})"),
+                              f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
-                     f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], float64, "
+                     f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
+                     f"uint32[:, :, ::1], int64[::1], uint32[::1], {_VECTOR}, float64, "
                      f"float64, float64, float64, float64, float64, int64, int64, int64, int64, int64, int64, "
                      f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
 )
@@ -1494,6 +1720,94 @@ def footprint_tables(box_key, u_shift: float, shape):
     return _cached(("footprints",) + tuple(box_key) + (float(u_shift),), build, persist=False)
 
 
+_NO_POLE_WEIGHTS = (np.empty((0, 0, 0), np.uint32), np.zeros(1, np.int64), np.empty(0, np.uint32),
+                    np.empty(0, np.float64))
+
+
+def _pole_radius(height: int, width: int, half: float) -> float:
+    """Face-plane distance from a pole face's centre within which a texel may need sub-texels
+    for being near the pole (``_near_pole``, ``_parallelogram``'s test), with a margin."""
+    reach = math.tan(POLE_ROWS * math.pi / height) if POLE_ROWS * math.pi / height < 1.0 else math.inf
+    # a footprint's half-size is under 2 h radians (the face plane is never smaller than the
+    # sphere at a pole face), so from 4 FLAT_POLE_RATIO h from the pole on one parallelogram is
+    # a fair stand-in: a quarter more for the margin
+    theta = 1.25 * FLAT_POLE_RATIO * 4.0 * half * max(1.0, width / (2.0 * height))
+    flat = math.tan(theta) if theta < 1.2 else math.inf
+    return max(reach, flat) + 1.5 * math.sqrt(2.0) * half
+
+
+def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift: float, row_weight: np.ndarray, bases,
+                preset_id: int, scale: float, offset: float, half: float, u_sign: float, refine: float,
+                reduction: int):
+    """Pixel weights of a band's texels on pole faces whose value costs the most, kept like its plan.
+
+    A texel reaching within POLE_ROWS rows of a pole is the mean of up to MAX_SUBTEXELS^2
+    sub-texel boxes, and a refined texel too near it for one parallelogram of up to
+    MAX_FOOTPRINT_SPLIT^2 sub-parallelograms or sub-texel boxes, each with its own
+    trigonometry; a refined texel whose parallelogram is too wide for a footprint window
+    (``footprint_tables``: most of a pole face at W/8) is summed over it anew at every bake.
+    Each is a weighted sum of pixels whose weights do not depend on the pixels, so they are
+    tabulated once (both of the first pass's splits, the finer one for rings of rows that
+    hold a concentration of energy, and the refinement's) and the kernel reads them like a
+    plan.  Only for face sizes whose tables are kept in memory (bigger ones would build them
+    for every band of every bake), and only texels weighing at most MAX_POLE_PIXELS pixels,
+    up to MAX_POLE_TABLE_ENTRIES weights a band: which texels are tabulated depends on the
+    geometry alone, so the result does not depend on the tables being kept or loaded.
+
+    Parameters
+    ----------
+    pano : numpy.ndarray
+        The ``(H, W, C)`` float32 panorama the kernel reads (only its shape counts).
+    boxes : numpy.ndarray
+        The band's ``box_tables``.
+    box_key : tuple
+        Its ``box_table_key``.
+    row0 : int
+        Its first face row.
+    u_shift : float
+        The yaw's u shift.
+    row_weight : numpy.ndarray
+        The panorama's row solid-angle weights.
+    bases : tuple of numpy.ndarray
+        The band's faces' ``(F, 3)`` major, u and v axes.
+    preset_id, scale, offset, half, u_sign, refine, reduction
+        As ``_area`` takes them.
+
+    Returns
+    -------
+    slots : numpy.ndarray
+        ``(F, R, N)`` uint32: each texel's first slot (``POLE_KINDS`` of them a texel, by
+        kind), or POLE_NONE; empty where the band has no such texel.
+    offsets : numpy.ndarray
+        int64, slot s's weights are entries ``offsets[s]`` to ``offsets[s + 1]`` (none: not
+        tabulated, the kernel sums it itself).
+    pixels : numpy.ndarray
+        uint32 pixel indices.
+    weights : numpy.ndarray
+        float64 weights, summing to 1 over a slot.
+    """
+    height, width = pano.shape[:2]
+    faces, rows, size = boxes.shape[:3]
+    major = bases[0]
+    # only where the tables stay in memory, so that bakes share them: bigger faces' would be
+    # built again for every band of every bake, for the few texels that need them
+    if not (keeps_area_tables(size) and np.any(major[:, 1] != 0.0)):
+        return _NO_POLE_WEIGHTS
+    radius = _pole_radius(height, width, half)
+    wide_footprints = refine > 0
+
+    def build():
+        slots = np.full((faces, rows, size), POLE_NONE, np.uint32)
+        offsets, pixels, weights = _pole_weights(pano, row_weight, int(preset_id), *bases, float(scale),
+                                                 float(offset), float(half), boxes, float(u_shift), float(u_sign),
+                                                 float(refine), float(reduction), int(row0), float(radius),
+                                                 bool(wide_footprints), slots)
+        return slots, offsets, pixels, weights
+
+    return _cached(("pole",) + tuple(box_key) + (float(u_shift), float(refine), int(reduction)), build,
+                   keeps_area_tables(size))
+
+
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
     """The u shift in [0, 1) equivalent to ``rotation`` if it is a rotation about +Y, else None."""
     if not (np.allclose(rotation[1], [0, 1, 0], atol=0) and np.allclose(rotation[:, 1], [0, 1, 0], atol=0)):
@@ -1641,10 +1955,12 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, shift, row_weight)
             footprints, footprint_weights = (footprint_tables(box_key, shift, boxes.shape[:3]) if refine > 0
                                              else _NO_FOOTPRINTS)
+            poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset, half,
+                                u_sign, refine, factor)
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
-                      float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, shift,
-                      u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]],
+                      float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, *poles,
+                      shift, u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]],
                       ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
-            del boxes, pixels, weights, reach, footprints, footprint_weights
+            del boxes, pixels, weights, reach, footprints, footprint_weights, poles
     return out

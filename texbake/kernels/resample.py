@@ -63,7 +63,11 @@ Filters
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
     size up), or within 4 x 3 (most at half that size), are read from a per-yaw
     plan of float32 weights, like bilinear taps (relative error about 1e-6
-    against the float64 sums); the rest are summed.
+    against the float64 sums); the rest are summed.  Up to 256 faces, the pole
+    faces' costliest texels (those split into sub-texels at a pole, and refined
+    ones whose footprint is too near the pole or too wide for a footprint window)
+    are read from float64 pixel weights tabulated once by the same sums
+    (``pole_tables``).
     Remaining error: the box is a rectangle in longitude and latitude while the
     footprint is a sheared or rotated quadrilateral, so detail at the texel's
     scale leaks in from its neighbours; benchmarks/accuracy_vs_time.py measures

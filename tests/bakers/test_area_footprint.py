@@ -11,6 +11,17 @@ from texbake import conventions
 from texbake.bakers import cube
 from texbake.kernels import resample, sphere
 
+#: The sums' weight list, empty: their values, not their weights.
+NO_LIST = np.empty(0)
+
+
+def listed_mean(pano, entries):
+    """The mean a weight list (``resample._add_entry``) gives ``pano``."""
+    count = int(entries[0])
+    assert count > 0
+    pixels = entries[1:1 + 2 * count:2].astype(np.int64)
+    return entries[2:2 + 2 * count:2] @ pano.reshape(-1, pano.shape[2]).astype(np.float64)[pixels]
+
 
 def clip(polygon, keep):
     """Sutherland-Hodgman against one half-plane, ``keep(point) -> signed distance <= 0``."""
@@ -79,9 +90,16 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     ok = resample._footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
                                   face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
-                                  float(centre[0]), float(centre[1]), acc)
+                                  float(centre[0]), float(centre[1]), acc, NO_LIST)
     assert ok
     np.testing.assert_allclose(acc, clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
+    # as a weight list, the same mean (the pole tables' weights come from it)
+    entries = np.zeros(1 + 2 * 4096)
+    assert resample._footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
+                                    conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
+                                    face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
+                                    float(centre[0]), float(centre[1]), np.empty(3), entries)
+    np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
 
 
 def _window_mean(pano, record, weights):
@@ -180,7 +198,7 @@ def test_footprint_mean_declines_near_a_pole():
     u, v = conventions.openexr_dir_to_uv(*d)
     ok = resample._footprint_mean(pano, sphere.latlong_row_bands(height), conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64), 2,
-                                  0.05, 0.0, 1.0 / 48, -1.0, u * width, v * height, acc)
+                                  0.05, 0.0, 1.0 / 48, -1.0, u * width, v * height, acc, NO_LIST)
     assert not ok and acc[0] == 0.0
 
 
@@ -204,10 +222,14 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
     centre, _ = parallelogram(2, a, b, half, height, width)
     single = np.empty(3)
     assert not resample._footprint_mean(pano, row_weight, *bases, 2, a, b, half, u_sign, float(centre[0]),
-                                        float(centre[1]), single)
+                                        float(centre[1]), single, NO_LIST)
     acc, scratch = np.empty(3), np.empty(3)
     assert resample._split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
-                                          u_sign, 0.0, acc, scratch)
+                                          u_sign, 0.0, acc, scratch, NO_LIST)
+    entries = np.zeros(1 + 2 * 4096)
+    assert resample._split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
+                                          u_sign, 0.0, np.empty(3), scratch, entries)
+    np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
     step = 2 * half / k
     means, weights = [], []
     for sj in range(k):
@@ -225,7 +247,7 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
                 for si in range(coarse)]
         assert any(not resample._footprint_mean(pano, row_weight, *bases, 2, sa, sb, step / 2, u_sign,
                                                 *(float(x) for x in parallelogram(2, sa, sb, step / 2, height,
-                                                                                  width)[0]), single)
+                                                                                  width)[0]), single, NO_LIST)
                    for sa, sb in near)
 
 
@@ -234,7 +256,11 @@ def test_split_footprint_mean_declines_at_the_pole():
     pano = np.ones((128, 256, 1), np.float32)
     acc, scratch = np.empty(1), np.empty(1)
     assert not resample._split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
-                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch)
+                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, NO_LIST)
+    entries = np.zeros(1 + 2 * 4096)
+    assert not resample._split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
+                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, entries)
+    assert entries[0] == 0.0  # a split that fails leaves no weight behind
 
 
 def test_ring_concentrated_sees_a_source_beside_the_pole_rows():

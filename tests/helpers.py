@@ -86,3 +86,27 @@ def interruptible_texbake(*args) -> list:
     code = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
             "sys.argv = ['texbake'] + sys.argv[1:]; runpy.run_module('texbake.cli', run_name='__main__')")
     return [sys.executable, "-c", code, *map(str, args)]
+
+
+def listed_weights(pixels, weights):
+    """Each pixel's weight in an area-filter weight list (``resample._add_entry``), its steps
+    followed in plain Python: ``{pixel: weight}``."""
+    from texbake.kernels import resample
+
+    texel, part, total, divided = {}, {}, 1.0, False
+    for pixel, weight in zip(np.asarray(pixels).astype(np.int64).tolist(), np.asarray(weights).tolist()):
+        if pixel >= 0:
+            part[pixel] = part.get(pixel, 0.0) + weight
+        elif pixel == resample.LIST_BOX_TOTAL:
+            total, divided = weight, False
+        elif pixel == resample.LIST_FOOTPRINT_TOTAL:
+            part, divided = {k: v / weight for k, v in part.items()}, True
+        elif pixel == resample.LIST_OMEGA:
+            for k, v in part.items():
+                texel[k] = texel.get(k, 0.0) + (weight * v if divided else weight * v / total)
+            part = {}
+        else:
+            assert pixel == resample.LIST_END
+            texel = {k: v / weight for k, v in texel.items()}
+    # a lone parallelogram's list ends in its total: its mean is the part itself
+    return texel or part

@@ -360,5 +360,12 @@ def test_warmup_leaves_nothing_to_compile_for_a_first_bake(tmp_path):
     check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            env=dict(os.environ, **env))
     assert check.stdout.strip() == "[]", check.stdout + check.stderr
+    # the area filter's pole tables' builder too: a first bake then builds them at once
+    code = ("from texbake import demo\nfrom texbake.bakers import cube\nfrom texbake.kernels import resample\n"
+            "cube.bake(cube.CubeSpec(input='x', size=8).validate(), demo.sky(32, 64))\n"
+            "print(any(key[0] == 'pole' for key in resample._TABLES))")
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=dict(os.environ, **env))
+    assert check.stdout.strip() == "True", check.stdout + check.stderr
     again = run("warmup", env=env)
     assert "every kernel module is cached" in again.stderr

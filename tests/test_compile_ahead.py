@@ -121,12 +121,38 @@ def test_the_process_compiling_ahead_compiles_the_area_filters_helpers(tmp_path)
     assert {"texbake.kernels.resample._area", "texbake.kernels.resample._area_tile"} <= set(compiled)
 
 
+FIRST_BAKE = """
+from numba.core import event
+from texbake import demo
+from texbake.bakers import cube
+compiled = set()
+class Listener(event.Listener):
+    def on_start(self, ev):
+        compiled.add(ev.data["dispatcher"].py_func.__qualname__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Listener())
+cube.bake(cube.CubeSpec(input="x", size=8).validate(), demo.sky(32, 64))
+assert "_pole_weights" not in compiled and "_area" in compiled, sorted(compiled)
+"""
+
+
+def test_a_first_bake_does_without_the_pole_tables_builder(tmp_path):
+    """It would add about 2 s to a first run for tables that only later bakes of the size use
+    (the bytes are the same without them: tests/bakers/test_area_pole_tables.py)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    result = subprocess.run([sys.executable, "-c", FIRST_BAKE], capture_output=True, text=True, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
 SIGNATURES = """
 from numba.core import sigutils
 from texbake import demo
 from texbake.bakers import cube
 from texbake.kernels import resample
-cube.bake(cube.CubeSpec(input="x", size=8).validate(), demo.sky(32, 64))
+# twice: the second bake of a size builds the pole tables (the first does without their builder)
+for _ in range(2):
+    cube.bake(cube.CubeSpec(input="x", size=8).validate(), demo.sky(32, 64))
 for name, signature in resample.AREA_AHEAD:
     called = getattr(resample, name).signatures
     assert called == [tuple(sigutils.normalize_signature(signature)[0])], (name, called)

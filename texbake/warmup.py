@@ -85,6 +85,7 @@ def warm_up(progress=None) -> dict:
     from .bakers.common import spec_from_mapping
     from .demo import rock, sky
     from .formats.image import write_image
+    from .kernels import resample
     from .pipeline import run_asset
 
     seconds = {}
@@ -97,6 +98,10 @@ def warm_up(progress=None) -> dict:
             start = time.perf_counter()
             run_asset(asset_type, spec_from_mapping(spec_class(asset_type), fields), output)
             seconds[asset_type] = seconds.get(asset_type, 0.0) + time.perf_counter() - start
+        # the area filter's pole tables' builder, which a single bake never asks for
+        start = time.perf_counter()
+        resample.compile_area_ahead()
+        seconds["cube"] = seconds.get("cube", 0.0) + time.perf_counter() - start
         for asset_type, spent in seconds.items():
             if progress:
                 progress(f"texbake: warmup: {asset_type} kernels ready ({spent:.1f} s)")
@@ -331,7 +336,9 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
         with contextlib.suppress(Exception):
-            resample.compile_area_ahead()
+            # (not the pole tables' builder: the process would still be compiling it as the bake
+            # runs its kernels, on the core they would use)
+            resample.compile_area_ahead(builder=False)
     ordered = [entry for entry in assets if entry["type"] == "cube"] + \
         [entry for entry in reversed(assets) if entry["type"] != "cube"]
     done = set()

@@ -17,10 +17,13 @@ NO_LIST = np.empty(0)
 
 def listed_mean(pano, entries):
     """The mean a weight list (``resample._add_entry``) gives ``pano``."""
+    from helpers import listed_weights
+
     count = int(entries[0])
     assert count > 0
-    pixels = entries[1:1 + 2 * count:2].astype(np.int64)
-    return entries[2:2 + 2 * count:2] @ pano.reshape(-1, pano.shape[2]).astype(np.float64)[pixels]
+    texel = listed_weights(entries[1:1 + 2 * count:2], entries[2:2 + 2 * count:2])
+    flat = pano.reshape(-1, pano.shape[2]).astype(np.float64)
+    return sum(weight * flat[pixel] for pixel, weight in texel.items())
 
 
 def clip(polygon, keep):

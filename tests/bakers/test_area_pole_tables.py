@@ -8,6 +8,8 @@ import pytest
 from texbake.bakers import cube
 from texbake.kernels import resample
 
+from helpers import listed_weights
+
 
 def _sunny_sky(row):
     """A real photograph at 1024 x 512 with a 3-pixel sun ``row`` rows from the zenith."""
@@ -34,11 +36,14 @@ def _pole_entries():
 
 @pytest.mark.parametrize("row", [3, 12])
 @pytest.mark.parametrize("size", [64, 128, 256])
-def test_pole_tables_give_what_the_sums_give(monkeypatch, row, size):
-    """Tabulated or summed, every texel within one float32 ulp (measured: the same bytes), on
-    one thread and on two, with the tables built and with them read back."""
+def test_pole_tables_change_no_byte(monkeypatch, row, size):
+    """The texels the tables hold, read from them or listed anew by the kernel: the same bytes,
+    on one thread and on two, as the first bake of a size (which does without them unless their
+    builder is compiled) and a bake that tabulates nothing."""
     pano = _sunny_sky(row)
     resample._TABLES.clear()
+    resample._POLE_ASKED.clear()
+    first = _bake(pano, size, 1)
     built = _bake(pano, size, 1)
     tables = _pole_entries()
     assert tables
@@ -49,33 +54,38 @@ def test_pole_tables_give_what_the_sums_give(monkeypatch, row, size):
     read_back = _bake(pano, size, 2)
     with monkeypatch.context() as patch:
         patch.setattr(resample, "pole_tables", lambda *args: resample._NO_POLE_WEIGHTS)
-        summed = _bake(pano, size, 1)
+        listed = _bake(pano, size, 2)
     resample._TABLES.clear()
-    np.testing.assert_array_equal(built, read_back)
-    np.testing.assert_array_max_ulp(built, summed, maxulp=1)
+    for other in (first, read_back, listed):
+        np.testing.assert_array_equal(built, other)
     assert np.isfinite(built).all()
 
 
 def test_pole_weights_are_each_texels_partition_of_unity():
-    """Positive weights summing to 1 per texel, each pixel once: a constant sky stays that
-    constant within an ulp, as where texels are summed (float32 plans)."""
+    """Each tabulated list ends in its weight sum and weighs its pixels positively, 1 in all;
+    a constant sky stays that constant within an ulp, as where texels are summed (float32
+    plans)."""
     height, width = 512, 1024
     pano = np.full((height, width, 3), 0.37, np.float32)
     resample._TABLES.clear()
+    resample._POLE_ASKED.clear()
+    _bake(pano, 128)
     faces = _bake(pano, 128)
     slots, offsets, pixels, weights = _pole_entries()[0]
     resample._TABLES.clear()
     np.testing.assert_array_max_ulp(faces, np.full_like(faces, 0.37), maxulp=1)
-    assert (weights > 0.0).all() and (pixels < height * width).all()
-    for slot in np.flatnonzero(np.diff(offsets)):
-        share = weights[offsets[slot]:offsets[slot + 1]]
-        assert abs(share.sum() - 1.0) < 1e-12
-        assert np.unique(pixels[offsets[slot]:offsets[slot + 1]]).size == share.size
-        assert share.size <= resample.MAX_POLE_PIXELS
-    assert offsets[-1] <= resample.MAX_POLE_TABLE_ENTRIES + resample.MAX_POLE_PIXELS
+    assert (pixels < height * width).all()
+    tabulated = np.flatnonzero(np.diff(offsets))
+    assert (pixels[offsets[tabulated + 1] - 1] == resample.LIST_END).all()
+    for slot in tabulated[::max(1, tabulated.size // 200)]:
+        texel = listed_weights(pixels[offsets[slot]:offsets[slot + 1]], weights[offsets[slot]:offsets[slot + 1]])
+        assert min(texel.values()) > 0.0
+        assert abs(sum(texel.values()) - 1.0) < 1e-12
+    assert np.diff(offsets).max() <= resample.MAX_LISTED_ENTRIES
+    assert offsets[-1] <= resample.MAX_POLE_TABLE_ENTRIES + resample.MAX_LISTED_ENTRIES
     # only the pole faces (+Y and -Y) hold any
-    tabulated = slots != resample.POLE_NONE
-    assert tabulated[2].any() and tabulated[3].any() and not tabulated[[0, 1, 4, 5]].any()
+    held = slots != resample.POLE_NONE
+    assert held[2].any() and held[3].any() and not held[[0, 1, 4, 5]].any()
 
 
 def test_pole_tables_only_where_the_tables_stay_in_memory():

@@ -29,8 +29,8 @@ __all__ = ["run_tasks", "RANGES_PER_THREAD", "UNEVEN_RANGES_PER_THREAD"]
 #: Task ranges per thread, taken in turn by whichever thread is free: several, so a range
 #: that takes longer (a tile with a sun in it) does not leave the other threads idle.
 RANGES_PER_THREAD = 8
-#: For tasks whose costs differ by orders of magnitude (area-filter tiles at suns and poles,
-#: GGX tiles near bright sources): smaller ranges, so no thread waits long at the end.
+#: For tasks whose costs differ by orders of magnitude (GGX tiles near bright sources):
+#: smaller ranges, so no thread waits long at the end.
 UNEVEN_RANGES_PER_THREAD = 32
 
 _POOLS: dict = {}

@@ -82,7 +82,7 @@ import math
 import numpy as np
 
 from ._jit import BORROWS_ARRAYS, numba
-from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
+from ._tasks import run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
@@ -156,13 +156,19 @@ POLE_CONCENTRATED = 0
 POLE_SMOOTH = 1
 POLE_REFINED = 2
 POLE_KINDS = 3
-#: Weight-list entries a texel's weights may take while they are tabulated (16 bytes each).
-MAX_POLE_ENTRIES = 1 << 22
-#: Pixels a tabulated texel may weigh: a texel at a pole of a panorama many times the face's
-#: width covers whole rings of rows, which its sub-texels sum about as fast as a table is read.
-MAX_POLE_PIXELS = 4096
+#: Entries of a texel's weight list (``_add_entry``): a texel whose list would be longer (at a
+#: pole of a panorama many times the face's width, whole rings of rows) is not tabulated.
+MAX_LISTED_ENTRIES = 1 << 16
+#: A weight list's steps (``_add_entry``), in place of a pixel index: the sum so far is a box's,
+#: over this total (``_split_texel``); a parallelogram's, whose mean it now is
+#: (``_footprint_mean``); add it to the texel's, times this weight; divide that by this sum.
+#: (floats: numba would compile ``_add_entry`` again for each integer literal)
+LIST_BOX_TOTAL = -2.0
+LIST_FOOTPRINT_TOTAL = -3.0
+LIST_OMEGA = -1.0
+LIST_END = -4.0
 #: Weights a band's pole tables may hold (12 bytes each), so they leave the other tables room.
-MAX_POLE_TABLE_ENTRIES = 1 << 19
+MAX_POLE_TABLE_ENTRIES = 1 << 20
 
 
 @numba.njit(cache=True, inline="always")
@@ -492,10 +498,12 @@ def _wrap_column(col, width):
     return col
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _add_entry(entries, pixel, weight):
     """Append (pixel index, weight) to a weight list (``entries[0]`` holds the count, -1 once
-    it overflowed: the list is then void)."""
+    it overflowed: the list is then void).  Besides pixels, a list holds the steps that turn
+    their weighted sums into the texel's mean, as a negative index (``LIST_OMEGA`` and the
+    others) with its operand, so that ``_pole_mean`` sums it exactly as the sums summed."""
     count = int(entries[0])
     if count < 0:
         return
@@ -507,13 +515,6 @@ def _add_entry(entries, pixel, weight):
     entries[0] = count + 1
 
 
-@numba.njit(cache=True, inline="always")
-def _scale_entries(entries, mark, factor):
-    """Scale the weights of a weight list's entries from ``mark`` on."""
-    for k in range(mark, int(entries[0])):
-        entries[2 + 2 * k] *= factor
-
-
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc, entries):
     """Add the row-weighted sums of ``pano`` over the box to ``acc``; return the weight.
@@ -523,7 +524,7 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc, entries):
     path of the area filter (sub-texels, the u = 0/1 seam, other channel counts); the
     kernel inlines the same sums for its common case.  With a non-empty ``entries`` (a
     weight list, ``_add_entry``) the pixels' weights go there instead of their values
-    into ``acc``.
+    into ``acc`` (the total is returned either way).
     """
     height, width, channels = pano.shape
     x0 = x_centre - 0.5 * width_px
@@ -543,7 +544,7 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc, entries):
                 weight = row_w * (min(x1, k + 1.0) - max(x0, float(k)))
                 col = _wrap_column(k, width)
                 if listing:
-                    _add_entry(entries, row * width + col, weight)
+                    _add_entry(entries, np.float64(row * width + col), weight)
                     continue
                 for c in range(channels):
                     acc[c] += weight * pano[row, col, c]
@@ -624,12 +625,12 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
 def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
                  scratch, entries):
     """Mean over k x k sub-texels, each its own box, weighted by its solid angle: into ``acc``,
-    or as pixel weights appended to a non-empty weight list ``entries`` (``_add_entry``)."""
+    and with a non-empty weight list ``entries`` (``_add_entry``) its pixels' weights and the
+    steps appended to it."""
     height, width, channels = pano.shape
     step = 2.0 * half / k
     sub_half = 0.5 * step
     listing = entries.shape[0] > 0
-    start = int(entries[0]) if listing else 0
     for c in range(channels):
         acc[c] = 0.0
     weight_sum = 0.0
@@ -644,15 +645,15 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
             u -= math.floor(u)
             for c in range(channels):
                 scratch[c] = 0.0
-            mark = int(entries[0]) if listing else 0
             total = _box_sum(pano, row_weight, u * width, y0, y1, width_px, scratch, entries)
             if listing:
-                _scale_entries(entries, mark, omega / total)
+                _add_entry(entries, LIST_BOX_TOTAL, total)
+                _add_entry(entries, LIST_OMEGA, omega)
             for c in range(channels):
                 acc[c] += omega * scratch[c] / total
             weight_sum += omega
     if listing:
-        _scale_entries(entries, start, 1.0 / weight_sum)
+        _add_entry(entries, LIST_END, weight_sum)
     for c in range(channels):
         acc[c] /= weight_sum
 
@@ -892,7 +893,7 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
                     continue
                 weight = piece_w * share
                 if listing:
-                    _add_entry(entries, row * width + _wrap_column(col, width), weight)
+                    _add_entry(entries, np.float64(row * width + _wrap_column(col, width)), weight)
                 elif window:
                     window_row = row - row_0
                     window_column = col - column_0
@@ -919,20 +920,19 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
     phi = atan2(x, z).  Returns False (``acc`` untouched) near a pole, where a parallelogram
     is not a fair stand-in for the footprint.  With a non-empty weight list ``entries``
-    (``_add_entry``), the pixels' weights are appended to it instead.
+    (``_add_entry``), the pixels' weights and the total are appended to it as well.
     """
     height, width, channels = pano.shape
     ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
                                                  y_c)
     if not ok:
         return False
-    mark = int(entries[0]) if entries.shape[0] > 0 else 0
     # -height, not a literal -1, which numba would compile a specialisation of its own for
     total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, acc, -height, -width, entries)
     if not total > 0.0:
         return False
     if entries.shape[0] > 0:
-        _scale_entries(entries, mark, 1.0 / total)
+        _add_entry(entries, LIST_FOOTPRINT_TOTAL, total)
     for c in range(channels):
         acc[c] /= total
     return True
@@ -986,8 +986,8 @@ def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face,
     """Mean over k x k sub-texels' parallelograms (``_footprint_mean``), each weighted by its solid
     angle, for the smallest k up to MAX_FOOTPRINT_SPLIT whose sub-texels are all far enough from
     the pole; False (``acc`` undefined) when even the finest split is too near it.  With a
-    non-empty weight list ``entries`` (``_add_entry``), the pixels' weights are appended to it
-    instead (none are, on False).
+    non-empty weight list ``entries`` (``_add_entry``), the pixels' weights and the steps are
+    appended to it as well (none are, on False).
 
     A parallelogram stands in for a footprint when the texel is small against its distance from
     the pole, so halving the texel halves the distance it needs: most texels too near for one
@@ -1007,19 +1007,18 @@ def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face,
             b = b0 - half + (sub // k + 0.5) * step
             a = a0 - half + (sub % k + 0.5) * step
             u, v = _plane_uv(preset, major, axis_u, axis_v, u_shift, face, a, b)
-            mark = int(entries[0]) if listing else 0
             if not _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, 0.5 * step, u_sign,
                                    u * width, v * height, scratch, entries):
                 break
             omega = _small_square_solid_angle(a, b, step)
             if listing:
-                _scale_entries(entries, mark, omega)
+                _add_entry(entries, LIST_OMEGA, omega)
             for c in range(channels):
                 acc[c] += omega * scratch[c]
             weight_sum += omega
         else:
             if listing:
-                _scale_entries(entries, int(start), 1.0 / weight_sum)
+                _add_entry(entries, LIST_END, weight_sum)
             for c in range(channels):
                 acc[c] /= weight_sum
             return True
@@ -1045,9 +1044,48 @@ def _refine_split(refine, reduction, rows):
 
 
 @numba.njit(cache=True, inline="always")
-def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc):
+def _pole_split_weights(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, rows, reduction,
+                        concentrated, u_shift, acc, scratch, entries):
+    """The weight list (``_add_entry``) of a texel split in the first pass for reaching within
+    POLE_ROWS of a pole, as ``_area_tile`` sums it; False where it would be longer than
+    ``entries`` holds."""
+    entries[0] = 0.0
+    k, minimum = _pole_split(rows, reduction, concentrated)
+    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
+                 scratch, entries)
+    return entries[0] > 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _refined_weights(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, x_c, y_c,
+                     record, refine, reduction, rows, acc, scratch, entries):
+    """The weight list (``_add_entry``) of a refined texel whose footprint has no window
+    (``record`` FOOTPRINT_GENERAL or FOOTPRINT_POLE), as ``_refine_tile`` sums it: its
+    parallelogram, or its sub-texels' parallelograms, or sub-texel boxes; False where it would
+    be longer than ``entries`` holds."""
+    entries[0] = 0.0
+    if record != FOOTPRINT_POLE and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half,
+                                                    u_sign, x_c, y_c, acc, entries):
+        # one parallelogram's mean: times a weight of 1 over a weight sum of 1, exactly itself
+        _add_entry(entries, LIST_OMEGA, 1.0)
+        _add_entry(entries, LIST_END, 1.0)
+        return entries[0] > 0.0
+    entries[0] = 0.0
+    if _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
+                             acc, scratch, entries):
+        return entries[0] > 0.0
+    entries[0] = 0.0
+    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                 _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, entries)
+    return entries[0] > 0.0
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc,
+               scratch):
     """The texel's value of ``kind`` (POLE_CONCENTRATED, POLE_SMOOTH or POLE_REFINED) from its
-    pixel weights (``pole_tables``) into ``acc``; False where none are tabulated."""
+    weight list as tabulated (``pole_tables``) into ``acc``, operation for operation as the
+    sums that listed it compute it, so the bytes are theirs; False where none is tabulated."""
     if pole_slots.shape[0] == 0 or pole_slots[face, row, i] == POLE_NONE:
         return False
     slot = np.int64(pole_slots[face, row, i]) + kind
@@ -1057,11 +1095,34 @@ def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channe
         return False
     for c in range(channels):
         acc[c] = 0.0
+        scratch[c] = 0.0
+    total = 1.0
+    divided = False
     for k in range(begin, end):
+        pixel = pole_pixels[k]
         weight = pole_weights[k]
-        base = np.int64(pole_pixels[k]) * channels
-        for c in range(channels):
-            acc[c] += weight * flat[base + c]
+        if pixel >= 0:
+            base = np.int64(pixel) * channels
+            for c in range(channels):
+                scratch[c] += weight * flat[base + c]
+        elif pixel == LIST_BOX_TOTAL:
+            total = weight
+            divided = False
+        elif pixel == LIST_FOOTPRINT_TOTAL:
+            # a parallelogram's mean is taken before its weight (``_split_footprint_mean``)
+            for c in range(channels):
+                scratch[c] /= weight
+            divided = True
+        elif pixel == LIST_OMEGA:
+            for c in range(channels):
+                if divided:
+                    acc[c] += weight * scratch[c]
+                else:
+                    acc[c] += weight * scratch[c] / total
+                scratch[c] = 0.0
+        else:
+            for c in range(channels):
+                acc[c] /= weight
     return True
 
 
@@ -1071,7 +1132,8 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out):
     """First pass over one tile; marks in ``exact`` the texels that need no refinement.
 
-    Rows ``j`` are the face's; the tables hold a band of them from ``row0``."""
+    Rows ``j`` are the face's; the tables hold a band of them from ``row0``.  A texel split at a
+    pole is read from the pole tables where they hold it (``pole_tables``: the same bytes)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
     j_stop = min(size, j_start + TILE)
@@ -1142,7 +1204,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             elif pole_split:
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
                 if not _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc):
+                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc, scratch):
                     k, minimum = _pole_split(_texel_rows(a0, b0, half, height), reduction, concentrated)
                     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
                                  minimum, acc, scratch, no_entries)
@@ -1207,8 +1269,9 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 
     ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
     windows of the band's texels between bakes, filled as texels are first refined; empty,
-    each is made anew in ``texel_weights``.  Texels too near a pole for one parallelogram
-    are read from their pixel weights (``pole_tables``) where these are tabulated."""
+    each is made anew in ``texel_weights``.  A texel whose footprint has no window (too near
+    a pole for one parallelogram, or too wide) is read from the pole tables where they hold
+    it (``pole_tables``: the same bytes)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
     for j in range(j_start, j_stop):
@@ -1228,7 +1291,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
             if flat and _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                   j - row0, i, POLE_REFINED, acc):
+                                   j - row0, i, np.int64(POLE_REFINED), acc, scratch):
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
                 continue
@@ -1301,107 +1364,81 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
                      j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)
 
 
+@numba.njit(cache=True, inline="always")
+def _table_room(pixels, weights, needed):
+    """``pixels`` and ``weights`` with room for ``needed`` entries (doubled when short)."""
+    if needed <= pixels.shape[0]:
+        return pixels, weights
+    grown = max(2 * pixels.shape[0], needed)
+    more_pixels = np.empty(grown, np.int32)
+    more_weights = np.empty(grown, np.float64)
+    more_pixels[:pixels.shape[0]] = pixels
+    more_weights[:weights.shape[0]] = weights
+    return more_pixels, more_weights
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset, half, boxes, u_shift, u_sign,
-                  refine, reduction, row0, radius, wide_footprints, slots):
-    """Pixel weights of the band's texels near a pole whose value needs sub-texels, and with
-    ``wide_footprints`` of those on pole faces whose parallelogram is wider than a footprint
-    window (``pole_tables``): fills ``slots`` and returns the slots' offsets, pixels and weights."""
+                  refine, reduction, row0, slots):
+    """The weight lists of the band's pole-face texels that the kernel would list (``pole_tables``):
+    fills ``slots`` and returns the slots' offsets, pixels and weights."""
     height, width, channels = pano.shape
     faces, rows, size = slots.shape
     reach = _pole_reach(height)
     acc = np.empty(channels)
     scratch = np.empty(channels)
-    entries = np.empty(1 + 2 * (1 << 16))
-    offsets = np.zeros(1024 * POLE_KINDS + 1, np.int64)
-    pixels = np.empty(1 << 16, np.uint32)
+    entries = np.empty(1 + 2 * MAX_LISTED_ENTRIES)
+    window = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW)
+    texel_weights = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32)
+    offsets = np.zeros(1 + POLE_KINDS * faces * rows * size, np.int64)
+    pixels = np.empty(1 << 16, np.int32)
     weights = np.empty(1 << 16, np.float64)
-    merged = np.zeros(0)
     texels = 0
     for face in range(faces):
         if major[face, 1] == 0.0:
             continue
         for band_row in range(rows):
             b0 = (row0 + band_row) * scale + offset
-            if abs(b0) > radius and not wide_footprints:
-                continue
             for i in range(size):
+                if offsets[POLE_KINDS * texels] >= MAX_POLE_TABLE_ENTRIES:
+                    break
                 a0 = i * scale + offset
-                if a0 * a0 + b0 * b0 > radius * radius and not wide_footprints:
-                    continue
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, band_row, i, u_shift, width)
                 texel_rows = _texel_rows(a0, b0, half, height)
                 pole_split = split and _near_pole(major, face, a0, b0, half, reach)
-                # refined by sub-texels (too near the pole for one parallelogram), or by one
-                # parallelogram too wide for a footprint window
-                refined = wide = False
-                if refine > 0.0 and not split and half <= FOOTPRINT_MAX_HALF and texel_rows >= REFINE_MIN_ROWS:
-                    y_c = 0.5 * (y0 + y1)
-                    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                                                 height, width, y_c)
-                    refined = not ok
-                    reach_x = 0.5 * (abs(ax) + abs(bx))
-                    wide = ok and wide_footprints and (
-                        math.floor(y_c + reach_y) - math.floor(y_c - reach_y) >= FOOTPRINT_WINDOW
-                        or math.floor(x_centre + reach_x) - math.floor(x_centre - reach_x) >= FOOTPRINT_WINDOW)
-                if not (pole_split or refined or wide):
+                record = FOOTPRINT_UNKNOWN
+                # a box within the window's size mostly has a footprint the window holds: those
+                # the kernel finds otherwise it lists itself, to the same bytes
+                if (refine > 0.0 and not split and half <= FOOTPRINT_MAX_HALF and texel_rows >= REFINE_MIN_ROWS
+                        and max(width_px, y1 - y0) + 2.0 > FOOTPRINT_WINDOW):
+                    record = _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
+                                               x_centre, 0.5 * (y0 + y1), window, texel_weights)
+                listed = record == FOOTPRINT_GENERAL or record == FOOTPRINT_POLE
+                if not (pole_split or listed):
                     continue
-                if POLE_KINDS * (texels + 1) + 1 > offsets.shape[0]:
-                    offsets = np.concatenate((offsets, np.zeros(offsets.shape[0], np.int64)))
-                slots[face, band_row, i] = POLE_KINDS * texels
+                first = POLE_KINDS * texels
+                slots[face, band_row, i] = first
                 for kind in range(POLE_KINDS):
-                    slot = POLE_KINDS * texels + kind
+                    slot = first + kind
                     offsets[slot + 1] = offsets[slot]
-                    if (kind == POLE_REFINED) != (refined or wide) or offsets[slot] >= MAX_POLE_TABLE_ENTRIES:
+                    if kind == POLE_REFINED:
+                        if not (listed and _refined_weights(pano, row_weight, preset, major, axis_u, axis_v, face,
+                                                            a0, b0, half, u_sign, u_shift, x_centre, 0.5 * (y0 + y1),
+                                                            record, refine, reduction, texel_rows, acc, scratch,
+                                                            entries)):
+                            continue
+                    elif not (pole_split and _pole_split_weights(pano, row_weight, preset, major, axis_u, axis_v,
+                                                                 face, a0, b0, half, texel_rows, reduction,
+                                                                 kind == POLE_CONCENTRATED, u_shift, acc, scratch,
+                                                                 entries)):
                         continue
-                    if kind != POLE_REFINED and (y1 - y0 + 2.0) * min(width_px + 2.0, width) > MAX_POLE_PIXELS:
-                        continue
-                    while True:
-                        entries[0] = 0.0
-                        if wide:
-                            _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                            x_centre, y_c, acc, entries)
-                        elif kind == POLE_REFINED:
-                            if not _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0,
-                                                         b0, half, u_sign, u_shift, acc, scratch, entries):
-                                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                                             _refine_split(refine, reduction, texel_rows), u_shift, 1e-6, acc,
-                                             scratch, entries)
-                        else:
-                            k, minimum = _pole_split(texel_rows, reduction, kind == POLE_CONCENTRATED)
-                            _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k,
-                                         u_shift, minimum, acc, scratch, entries)
-                        if entries[0] >= 0.0 or entries.shape[0] > 2 * MAX_POLE_ENTRIES:
-                            break
-                        entries = np.empty(4 * entries.shape[0])
                     count = int(entries[0])
-                    if count <= 0:
-                        # too many to tabulate: the kernel sums this one itself
-                        continue
-                    # one weight per pixel, in the order the pixels first come
-                    low = high = int(entries[1])
-                    for k in range(count):
-                        low = min(low, int(entries[1 + 2 * k]))
-                        high = max(high, int(entries[1 + 2 * k]))
-                    if merged.shape[0] < high - low + 1:
-                        merged = np.zeros(high - low + 1)
-                    for k in range(count):
-                        merged[int(entries[1 + 2 * k]) - low] += entries[2 + 2 * k]
                     end = offsets[slot]
-                    if end + min(count, MAX_POLE_PIXELS) > pixels.shape[0]:
-                        grown = max(2 * pixels.shape[0], end + min(count, MAX_POLE_PIXELS))
-                        pixels = np.concatenate((pixels, np.empty(grown - pixels.shape[0], np.uint32)))
-                        weights = np.concatenate((weights, np.empty(grown - weights.shape[0], np.float64)))
+                    pixels, weights = _table_room(pixels, weights, end + count)
                     for k in range(count):
-                        pixel = int(entries[1 + 2 * k])
-                        if merged[pixel - low] != 0.0:
-                            if end - offsets[slot] < MAX_POLE_PIXELS:
-                                pixels[end] = pixel
-                                weights[end] = merged[pixel - low]
-                            merged[pixel - low] = 0.0
-                            end += 1
-                    # (one that weighs more pixels is summed by the kernel itself)
-                    offsets[slot + 1] = end if end - offsets[slot] <= MAX_POLE_PIXELS else offsets[slot]
+                        pixels[end + k] = np.int32(entries[1 + 2 * k])
+                        weights[end + k] = entries[2 + 2 * k]
+                    offsets[slot + 1] = end + count
                 texels += 1
     total = offsets[POLE_KINDS * texels]
     return offsets[:POLE_KINDS * texels + 1].copy(), pixels[:total].copy(), weights[:total].copy()
@@ -1467,9 +1504,9 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
-#: The area filter's per-texel helpers, the pole tables' builder first (a cold bake meets it
-#: before the kernels, and it compiles most of the others), then in the order a cold bake meets
-#: them last, with the signatures the kernels call them with (a test holds these to what a bake compiles): the
+#: The area filter's per-texel helpers, in the order a cold bake meets them last (the pole
+#: tables' builder, which a first bake does without, at the end), with the signatures the
+#: kernels call them with (a test holds these to what a bake compiles): the
 #: process compiling ahead (``texbake.warmup``) compiles them while the bake compiles the
 #: tables and the first pass, so that the bake loads them from numba's cache.
 _ARRAY_3 = "float32[:, :, ::1]"
@@ -1477,8 +1514,8 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
-    ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
-                      f"float64, float64, float64, float64, int64, float64, bool_, uint32[:, :, ::1])"),
+    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
+                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
@@ -1488,18 +1525,27 @@ AREA_AHEAD = (
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
                      f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
-                     f"uint32[:, :, ::1], int64[::1], uint32[::1], {_VECTOR}, float64, "
+                     f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "
                      f"float64, float64, float64, float64, float64, int64, int64, int64, int64, int64, int64, "
                      f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
+    # last: a first run does without it (``_pole_builder_ready``)
+    ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
+                      f"float64, float64, float64, float64, int64, uint32[:, :, ::1])"),
 )
 
 
-def compile_area_ahead() -> None:
+def compile_area_ahead(builder: bool = True) -> None:
     """Compile the area filter's per-texel helpers (``AREA_AHEAD``) into numba's cache, or
-    load them from it."""
+    load them from it.
+
+    Parameters
+    ----------
+    builder : bool
+        Also the pole tables' builder (last), which no first bake needs.
+    """
     from numba.core import sigutils
 
-    for name, signature in AREA_AHEAD:
+    for name, signature in AREA_AHEAD if builder else AREA_AHEAD[:-1]:
         # numba's cache index is keyed by the signature as given: a tuple of types, as a call's
         argument_types, _ = sigutils.normalize_signature(signature)
         globals()[name].compile(tuple(argument_types))
@@ -1724,39 +1770,27 @@ def footprint_tables(box_key, u_shift: float, shape):
     return _cached(("footprints",) + tuple(box_key) + (float(u_shift),), build, persist=False)
 
 
-_NO_POLE_WEIGHTS = (np.empty((0, 0, 0), np.uint32), np.zeros(1, np.int64), np.empty(0, np.uint32),
+_NO_POLE_WEIGHTS = (np.empty((0, 0, 0), np.uint32), np.zeros(1, np.int64), np.empty(0, np.int32),
                     np.empty(0, np.float64))
-
-
-def _pole_radius(height: int, width: int, half: float) -> float:
-    """Face-plane distance from a pole face's centre within which a texel may need sub-texels
-    for being near the pole (``_near_pole``, ``_parallelogram``'s test), with a margin."""
-    reach = math.tan(POLE_ROWS * math.pi / height) if POLE_ROWS * math.pi / height < 1.0 else math.inf
-    # a footprint's half-size is under 2 h radians (the face plane is never smaller than the
-    # sphere at a pole face), so from 4 FLAT_POLE_RATIO h from the pole on one parallelogram is
-    # a fair stand-in: a quarter more for the margin
-    theta = 1.25 * FLAT_POLE_RATIO * 4.0 * half * max(1.0, width / (2.0 * height))
-    flat = math.tan(theta) if theta < 1.2 else math.inf
-    return max(reach, flat) + 1.5 * math.sqrt(2.0) * half
 
 
 def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift: float, row_weight: np.ndarray, bases,
                 preset_id: int, scale: float, offset: float, half: float, u_sign: float, refine: float,
                 reduction: int):
-    """Pixel weights of a band's texels on pole faces whose value costs the most, kept like its plan.
+    """The weight lists of a band's costliest pole-face texels, kept like its plan.
 
-    A texel reaching within POLE_ROWS rows of a pole is the mean of up to MAX_SUBTEXELS^2
-    sub-texel boxes, and a refined texel too near it for one parallelogram of up to
-    MAX_FOOTPRINT_SPLIT^2 sub-parallelograms or sub-texel boxes, each with its own
-    trigonometry; a refined texel whose parallelogram is too wide for a footprint window
-    (``footprint_tables``: most of a pole face at W/8) is summed over it anew at every bake.
-    Each is a weighted sum of pixels whose weights do not depend on the pixels, so they are
-    tabulated once (both of the first pass's splits, the finer one for rings of rows that
-    hold a concentration of energy, and the refinement's) and the kernel reads them like a
-    plan.  Only for face sizes whose tables are kept in memory (bigger ones would build them
-    for every band of every bake), and only texels weighing at most MAX_POLE_PIXELS pixels,
-    up to MAX_POLE_TABLE_ENTRIES weights a band: which texels are tabulated depends on the
-    geometry alone, so the result does not depend on the tables being kept or loaded.
+    The kernel takes some texels as the mean of a weight list (``_add_entry``) that depends on
+    the geometry alone: a texel reaching within POLE_ROWS rows of a pole (up to MAX_SUBTEXELS^2
+    sub-texel boxes), and a refined texel whose footprint has no window (``footprint_tables``):
+    too near the pole for one parallelogram (up to MAX_FOOTPRINT_SPLIT^2 sub-parallelograms, or
+    sub-texel boxes), or too wide for the window (most of a pole face at W/8).  Each is made
+    anew at every bake, with its own trigonometry, unless tabulated here once (both of the first
+    pass's splits, the finer one for rings of rows that hold a concentration of energy, and the
+    refinement's); the kernel sums a tabulated list term for term as it sums its own, so the
+    bytes do not depend on which texels are tabulated, or whether any are.  Only for face sizes
+    whose tables are kept in memory (bigger ones would build them for every band of every
+    bake), up to MAX_POLE_TABLE_ENTRIES weights a band, and only once the builder is compiled
+    (``_pole_builder_ready``).
 
     Parameters
     ----------
@@ -1783,33 +1817,55 @@ def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift
         ``(F, R, N)`` uint32: each texel's first slot (``POLE_KINDS`` of them a texel, by
         kind), or POLE_NONE; empty where the band has no such texel.
     offsets : numpy.ndarray
-        int64, slot s's weights are entries ``offsets[s]`` to ``offsets[s + 1]`` (none: not
+        int64, slot s's list is entries ``offsets[s]`` to ``offsets[s + 1]`` (none: not
         tabulated, the kernel sums it itself).
     pixels : numpy.ndarray
-        uint32 pixel indices.
+        int32 pixel indices, or a step (``LIST_OMEGA`` and the others).
     weights : numpy.ndarray
-        float64 weights, summing to 1 over a slot.
+        float64 weights, or the step's operand.
     """
-    height, width = pano.shape[:2]
     faces, rows, size = boxes.shape[:3]
-    major = bases[0]
     # only where the tables stay in memory, so that bakes share them: bigger faces' would be
     # built again for every band of every bake, for the few texels that need them
-    if not (keeps_area_tables(size) and np.any(major[:, 1] != 0.0)):
+    if not (keeps_area_tables(size) and np.any(bases[0][:, 1] != 0.0)):
         return _NO_POLE_WEIGHTS
-    radius = _pole_radius(height, width, half)
-    wide_footprints = refine > 0
+    key = ("pole",) + tuple(box_key) + (float(u_shift), float(refine), int(reduction))
+    if key not in _TABLES and not _pole_builder_ready(key):
+        return _NO_POLE_WEIGHTS
 
     def build():
         slots = np.full((faces, rows, size), POLE_NONE, np.uint32)
         offsets, pixels, weights = _pole_weights(pano, row_weight, int(preset_id), *bases, float(scale),
                                                  float(offset), float(half), boxes, float(u_shift), float(u_sign),
-                                                 float(refine), float(reduction), int(row0), float(radius),
-                                                 bool(wide_footprints), slots)
+                                                 float(refine), float(reduction), int(row0), slots)
         return slots, offsets, pixels, weights
 
-    return _cached(("pole",) + tuple(box_key) + (float(u_shift), float(refine), int(reduction)), build,
-                   keeps_area_tables(size))
+    return _cached(key, build, True)
+
+
+#: How many times this process asked for each pole table it could not build yet.
+_POLE_ASKED: dict = {}
+
+
+def _pole_builder_ready(key) -> bool:
+    """Whether ``_pole_weights`` can build a pole table now: compiled or in numba's cache, or
+    asked for the same table a second time (a process baking one face size again, which the
+    tables then pay back); else the bake lists those texels itself, to the same bytes, and a
+    first run does not compile the builder (about 2 s; the process compiling ahead and
+    ``texbake warmup`` do)."""
+    if _pole_weights.signatures:
+        return True
+    name, signature = AREA_AHEAD[-1]
+    assert name == "_pole_weights"
+    try:
+        from numba.core import sigutils
+
+        argument_types, _ = sigutils.normalize_signature(signature)
+        cached = _pole_weights._cache.load_overload(tuple(argument_types), _pole_weights.targetctx) is not None
+    except Exception:  # noqa: BLE001 - numba's internals moved: judge by the asks alone
+        cached = False
+    _POLE_ASKED[key] = _POLE_ASKED.get(key, 0) + 1
+    return cached or _POLE_ASKED[key] >= 2
 
 
 def yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
@@ -1961,10 +2017,12 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                                              else _NO_FOOTPRINTS)
             poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset, half,
                                 u_sign, refine, factor)
+            # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
+            # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
+            # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
             run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
                       block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
                       float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, *poles,
-                      shift, u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]],
-                      ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
+                      shift, u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]])
             del boxes, pixels, weights, reach, footprints, footprint_weights, poles
     return out

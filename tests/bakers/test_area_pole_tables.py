@@ -95,3 +95,27 @@ def test_pole_tables_only_where_the_tables_stay_in_memory():
     resample._TABLES.clear()
     _bake(np.full((512, 1024, 3), 1.0, np.float32), size)
     assert not _pole_entries()
+
+
+def test_pole_tables_load_from_the_table_store_without_their_builder(tmp_path, monkeypatch):
+    """A later process reads the tables an earlier one saved, compiled builder or not."""
+    from texbake.formats.tables import TableStore
+
+    pano = _sunny_sky(12)
+    resample.set_table_store(TableStore(tmp_path, salt="test"))
+    try:
+        resample._TABLES.clear()
+        resample._POLE_ASKED.clear()
+        _bake(pano, 128)
+        built = _bake(pano, 128)
+        assert _pole_entries()
+        resample._TABLES.clear()
+        with monkeypatch.context() as patch:
+            patch.setattr(resample, "_pole_builder_ready", lambda key: False)
+            loaded = resample.TABLE_COUNTS["loaded"]
+            again = _bake(pano, 128)
+            assert _pole_entries() and resample.TABLE_COUNTS["loaded"] > loaded
+    finally:
+        resample.set_table_store(None)
+        resample._TABLES.clear()
+    np.testing.assert_array_equal(built, again)

@@ -1580,9 +1580,10 @@ def set_table_store(store) -> None:
     _STORE[0] = store
 
 
-def _cached(key, build, keep: bool = True, persist: bool = True):
+def _cached(key, build, keep: bool = True, persist: bool = True, buildable=None):
     """The tuple of arrays ``build()`` makes for ``key``: from memory, the store (when
-    ``persist``), or built; kept in memory for the next call when ``keep``."""
+    ``persist``), or built; kept in memory for the next call when ``keep``.  None where it
+    would have to be built and ``buildable()`` says it cannot be yet."""
     if key in _TABLES:
         # most recently used last, so eviction takes the oldest use
         value = _TABLES[key] = _TABLES.pop(key)
@@ -1590,6 +1591,8 @@ def _cached(key, build, keep: bool = True, persist: bool = True):
     store = _STORE[0] if persist else None
     value = store.load(key) if store is not None else None
     if value is None:
+        if buildable is not None and not buildable():
+            return None
         value = build()
         # (what is never stored is not counted: the counts tell what the store saved)
         TABLE_COUNTS["built"] += int(persist)
@@ -1789,8 +1792,8 @@ def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift
     refinement's); the kernel sums a tabulated list term for term as it sums its own, so the
     bytes do not depend on which texels are tabulated, or whether any are.  Only for face sizes
     whose tables are kept in memory (bigger ones would build them for every band of every
-    bake), up to MAX_POLE_TABLE_ENTRIES weights a band, and only once the builder is compiled
-    (``_pole_builder_ready``).
+    bake), up to MAX_POLE_TABLE_ENTRIES weights a band; kept in the table store like the
+    others, and built only once the builder is compiled (``_pole_builder_ready``).
 
     Parameters
     ----------
@@ -1830,8 +1833,6 @@ def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift
     if not (keeps_area_tables(size) and np.any(bases[0][:, 1] != 0.0)):
         return _NO_POLE_WEIGHTS
     key = ("pole",) + tuple(box_key) + (float(u_shift), float(refine), int(reduction))
-    if key not in _TABLES and not _pole_builder_ready(key):
-        return _NO_POLE_WEIGHTS
 
     def build():
         slots = np.full((faces, rows, size), POLE_NONE, np.uint32)
@@ -1840,7 +1841,8 @@ def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift
                                                  float(refine), float(reduction), int(row0), slots)
         return slots, offsets, pixels, weights
 
-    return _cached(key, build, True)
+    tables = _cached(key, build, True, buildable=lambda: _pole_builder_ready(key))
+    return _NO_POLE_WEIGHTS if tables is None else tables
 
 
 #: How many times this process asked for each pole table it could not build yet.

@@ -1372,8 +1372,10 @@ def _table_room(pixels, weights, needed):
     grown = max(2 * pixels.shape[0], needed)
     more_pixels = np.empty(grown, np.int32)
     more_weights = np.empty(grown, np.float64)
-    more_pixels[:pixels.shape[0]] = pixels
-    more_weights[:weights.shape[0]] = weights
+    # element by element: a slice assignment compiles numba's shape-error formatting (2 s)
+    for k in range(pixels.shape[0]):
+        more_pixels[k] = pixels[k]
+        more_weights[k] = weights[k]
     return more_pixels, more_weights
 
 

@@ -1540,8 +1540,6 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
-    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
-                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
@@ -1549,6 +1547,8 @@ AREA_AHEAD = (
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
+    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
+                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
                      f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
                      f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "

@@ -1878,9 +1878,8 @@ _POLE_ASKED: dict = {}
 def _pole_builder_ready(key) -> bool:
     """Whether ``_pole_weights`` can build a pole table now: compiled or in numba's cache, or
     asked for the same table a second time (a process baking one face size again, which the
-    tables then pay back); else the bake lists those texels itself, to the same bytes, and a
-    first run does not compile the builder (about 2 s; the process compiling ahead and
-    ``texbake warmup`` do)."""
+    tables then pay back); else the bake sums those texels itself, to the same bytes, and a
+    first run does not compile the builder (about 2 s; ``texbake warmup`` does)."""
     if _pole_weights.signatures:
         return True
     name, signature = AREA_AHEAD[-1]

@@ -119,3 +119,25 @@ def test_pole_tables_load_from_the_table_store_without_their_builder(tmp_path, m
         resample.set_table_store(None)
         resample._TABLES.clear()
     np.testing.assert_array_equal(built, again)
+
+
+@pytest.mark.parametrize("kind", [resample.POLE_CONCENTRATED, resample.POLE_SMOOTH, resample.POLE_REFINED])
+def test_the_kernel_reads_each_kind_from_the_tables(monkeypatch, kind):
+    """A table with one weight of each of a kind's lists off by 1% moves those texels: the bakes
+    above agree because the tables are read, not because they are passed over."""
+    pano = _sunny_sky(3)
+    resample._TABLES.clear()
+    resample._POLE_ASKED.clear()
+    _bake(pano, 128)
+    built = _bake(pano, 128)
+    slots, offsets, pixels, weights = _pole_entries()[0]
+    broken = weights.copy()
+    lists = np.flatnonzero(np.diff(offsets))
+    lists = lists[lists % resample.POLE_KINDS == kind]
+    broken[offsets[lists]] *= 1.01  # the first entry of each is a pixel's weight
+    assert (pixels[offsets[lists]] >= 0).all()
+    with monkeypatch.context() as patch:
+        patch.setattr(resample, "pole_tables", lambda *args: (slots, offsets, pixels, broken))
+        moved = _bake(pano, 128)
+    resample._TABLES.clear()
+    assert (moved != built).any()

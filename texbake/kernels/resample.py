@@ -1044,40 +1044,47 @@ def _refine_split(refine, reduction, rows):
 
 
 @numba.njit(cache=True, inline="always")
-def _pole_split_weights(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, rows, reduction,
-                        concentrated, u_shift, acc, scratch, entries):
-    """The weight list (``_add_entry``) of a texel split in the first pass for reaching within
-    POLE_ROWS of a pole, as ``_area_tile`` sums it; False where it would be longer than
-    ``entries`` holds."""
-    entries[0] = 0.0
+def _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, rows, reduction,
+                     concentrated, u_shift, acc, scratch, entries):
+    """The first pass's mean of a texel reaching within POLE_ROWS of a pole (``_pole_split``)
+    into ``acc``, or with a non-empty ``entries`` its weight list (``_add_entry``); False where
+    the list would be longer than ``entries`` holds."""
+    listing = entries.shape[0] > 0
+    if listing:
+        entries[0] = 0.0
     k, minimum = _pole_split(rows, reduction, concentrated)
     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
                  scratch, entries)
-    return entries[0] > 0.0
+    return not listing or entries[0] > 0.0
 
 
 @numba.njit(cache=True, inline="always")
-def _refined_weights(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, x_c, y_c,
-                     record, refine, reduction, rows, acc, scratch, entries):
-    """The weight list (``_add_entry``) of a refined texel whose footprint has no window
-    (``record`` FOOTPRINT_GENERAL or FOOTPRINT_POLE), as ``_refine_tile`` sums it: its
-    parallelogram, or its sub-texels' parallelograms, or sub-texel boxes; False where it would
-    be longer than ``entries`` holds."""
-    entries[0] = 0.0
+def _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, x_c, y_c,
+                  record, refine, reduction, rows, acc, scratch, entries):
+    """The refined mean of a texel whose footprint has no window (``record`` FOOTPRINT_GENERAL
+    or FOOTPRINT_POLE) into ``acc``: its parallelogram, or its sub-texels' parallelograms, or
+    sub-texel boxes.  With a non-empty ``entries``, its weight list (``_add_entry``) too; False
+    where that would be longer than ``entries`` holds."""
+    listing = entries.shape[0] > 0
+    if listing:
+        entries[0] = 0.0
     if record != FOOTPRINT_POLE and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half,
                                                     u_sign, x_c, y_c, acc, entries):
-        # one parallelogram's mean: times a weight of 1 over a weight sum of 1, exactly itself
-        _add_entry(entries, LIST_OMEGA, 1.0)
-        _add_entry(entries, LIST_END, 1.0)
-        return entries[0] > 0.0
-    entries[0] = 0.0
+        if listing:
+            # one parallelogram's mean: times a weight of 1 over a weight sum of 1, exactly itself
+            _add_entry(entries, LIST_OMEGA, 1.0)
+            _add_entry(entries, LIST_END, 1.0)
+        return not listing or entries[0] > 0.0
+    if listing:
+        entries[0] = 0.0
     if _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
                              acc, scratch, entries):
-        return entries[0] > 0.0
-    entries[0] = 0.0
+        return not listing or entries[0] > 0.0
+    if listing:
+        entries[0] = 0.0
     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                  _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, entries)
-    return entries[0] > 0.0
+    return not listing or entries[0] > 0.0
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
@@ -1205,9 +1212,9 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
                 if not _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
                                   j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc, scratch):
-                    k, minimum = _pole_split(_texel_rows(a0, b0, half, height), reduction, concentrated)
-                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                                 minimum, acc, scratch, no_entries)
+                    _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                     _texel_rows(a0, b0, half, height), reduction, concentrated, u_shift, acc, scratch,
+                                     no_entries)
             elif split:
                 k = min(int(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
                 _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
@@ -1317,11 +1324,10 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                     out[face, j, i, c] = _windowed_mean(pano_flat, top, width * channels, channels, c, weights,
                                                         weight_sum)
                 continue
-            if not (flat and ((record != FOOTPRINT_POLE
-                               and _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign,
-                                                   x_centre, 0.5 * (y0 + y1), acc, no_entries))
-                              or _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
-                                                       half, u_sign, u_shift, acc, scratch, no_entries))):
+            if flat:
+                _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
+                              x_centre, 0.5 * (y0 + y1), record, refine, reduction, rows, acc, scratch, no_entries)
+            else:
                 _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                              _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, no_entries)
             for c in range(channels):
@@ -1382,8 +1388,9 @@ def _table_room(pixels, weights, needed):
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset, half, boxes, u_shift, u_sign,
                   refine, reduction, row0, slots):
-    """The weight lists of the band's pole-face texels that the kernel would list (``pole_tables``):
-    fills ``slots`` and returns the slots' offsets, pixels and weights."""
+    """The weight lists of the band's pole-face texels whose sums the kernel would otherwise redo
+    at every bake (``pole_tables``): fills ``slots`` and returns the slots' offsets, pixels and
+    weights."""
     height, width, channels = pano.shape
     faces, rows, size = slots.shape
     reach = _pole_reach(height)
@@ -1433,15 +1440,15 @@ def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset
                     slot = first + kind
                     offsets[slot + 1] = offsets[slot]
                     if kind == POLE_REFINED:
-                        if not (listed and _refined_weights(pano, row_weight, preset, major, axis_u, axis_v, face,
-                                                            a0, b0, half, u_sign, u_shift, x_centre, 0.5 * (y0 + y1),
-                                                            record, refine, reduction, texel_rows, acc, scratch,
-                                                            entries)):
+                        if not (listed and _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face,
+                                                         a0, b0, half, u_sign, u_shift, x_centre, 0.5 * (y0 + y1),
+                                                         record, refine, reduction, texel_rows, acc, scratch,
+                                                         entries)):
                             continue
-                    elif not (pole_split and _pole_split_weights(pano, row_weight, preset, major, axis_u, axis_v,
-                                                                 face, a0, b0, half, texel_rows, reduction,
-                                                                 kind == POLE_CONCENTRATED, u_shift, acc, scratch,
-                                                                 entries)):
+                    elif not (pole_split and _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v,
+                                                              face, a0, b0, half, texel_rows, reduction,
+                                                              kind == POLE_CONCENTRATED, u_shift, acc, scratch,
+                                                              entries)):
                         continue
                     count = int(entries[0])
                     end = offsets[slot]
@@ -1882,12 +1889,10 @@ def _pole_builder_ready(key) -> bool:
     first run does not compile the builder (about 2 s; ``texbake warmup`` does)."""
     if _pole_weights.signatures:
         return True
-    name, signature = AREA_AHEAD[-1]
-    assert name == "_pole_weights"
     try:
         from numba.core import sigutils
 
-        argument_types, _ = sigutils.normalize_signature(signature)
+        argument_types, _ = sigutils.normalize_signature(dict(AREA_AHEAD)["_pole_weights"])
         cached = _pole_weights._cache.load_overload(tuple(argument_types), _pole_weights.targetctx) is not None
     except Exception:  # noqa: BLE001 - numba's internals moved: judge by the asks alone
         cached = False

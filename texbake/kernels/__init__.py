@@ -6,11 +6,17 @@ worker at one shared place by setting the variable themselves.
 """
 
 import os
+import sys
 
 os.environ.setdefault(
     "NUMBA_CACHE_DIR",
     os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "texbake", "numba"),
 )
+_numba_config = sys.modules.get("numba.core.config")
+if _numba_config is not None and not _numba_config.CACHE_DIR:
+    # numba, imported first, read its settings before the default above: the kernels' caches
+    # would go into __pycache__ next to the sources (the source tree, or site-packages)
+    _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile

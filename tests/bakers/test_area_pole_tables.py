@@ -40,7 +40,19 @@ def test_pole_tables_change_no_byte(monkeypatch, row, size):
     """The texels the tables hold, read from them or listed anew by the kernel: the same bytes,
     on one thread and on two, as the first bake of a size (which does without them unless their
     builder is compiled) and a bake that tabulates nothing."""
-    pano = _sunny_sky(row)
+    _assert_pole_tables_change_no_byte(monkeypatch, _sunny_sky(row), size)
+
+
+@pytest.mark.parametrize("channels", [1, 4])
+def test_pole_tables_change_no_byte_beside_rgb(monkeypatch, channels):
+    """RGB is read from the tables in registers; other channel counts by the general loop: the
+    same bytes as the sums, for each."""
+    rgb = _sunny_sky(3)
+    pano = rgb[..., :1] if channels == 1 else np.concatenate([rgb, rgb[..., 1:2] * 0.5], axis=2)
+    _assert_pole_tables_change_no_byte(monkeypatch, np.ascontiguousarray(pano), 128)
+
+
+def _assert_pole_tables_change_no_byte(monkeypatch, pano, size):
     resample._TABLES.clear()
     resample._POLE_ASKED.clear()
     first = _bake(pano, size, 1)

@@ -1100,6 +1100,48 @@ def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channe
     end = pole_offsets[slot + 1]
     if begin == end:
         return False
+    if channels == 3:
+        # RGB in registers: through acc and scratch, each term's add waits for the last one's
+        # store (half of this reader's time); the same operations in the same order, so the
+        # same bytes as the loop below and the sums that listed the texel
+        red = green = blue = 0.0
+        part_red = part_green = part_blue = 0.0
+        total = 1.0
+        divided = False
+        for k in range(begin, end):
+            pixel = pole_pixels[k]
+            weight = pole_weights[k]
+            if pixel >= 0:
+                base = np.int64(pixel) * 3
+                part_red += weight * flat[base]
+                part_green += weight * flat[base + 1]
+                part_blue += weight * flat[base + 2]
+            elif pixel == LIST_BOX_TOTAL:
+                total = weight
+                divided = False
+            elif pixel == LIST_FOOTPRINT_TOTAL:
+                part_red /= weight
+                part_green /= weight
+                part_blue /= weight
+                divided = True
+            elif pixel == LIST_OMEGA:
+                if divided:
+                    red += weight * part_red
+                    green += weight * part_green
+                    blue += weight * part_blue
+                else:
+                    red += weight * part_red / total
+                    green += weight * part_green / total
+                    blue += weight * part_blue / total
+                part_red = part_green = part_blue = 0.0
+            else:
+                red /= weight
+                green /= weight
+                blue /= weight
+        acc[0] = red
+        acc[1] = green
+        acc[2] = blue
+        return True
     for c in range(channels):
         acc[c] = 0.0
         scratch[c] = 0.0

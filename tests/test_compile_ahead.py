@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -50,7 +51,7 @@ def _helpers() -> list:
                 command = (entry / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            if b"texbake.warmup" in command and b"--ahead" in command:
+            if b"--ahead" in command and any(b"texbake.warmup" in part for part in command):
                 found.append(int(entry.name))
     return found
 
@@ -293,3 +294,65 @@ def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):
         warmup._remove_open_temporaries()
         assert not writing.exists()
     assert closed.exists() and unrelated.exists()
+
+
+@pytest.mark.parametrize("module, request_bytes", [
+    ("texbake.warmup", json.dumps({"parent": 1, "folder": "unused", "assets": []}).encode()),
+    # a 4x4 strip's header without its texels
+    ("texbake.formats.blocks.bc7_worker", struct.pack("<II?", 4, 4, False) + b"fast    "),
+])
+def test_child_processes_run_this_texbake_whatever_the_working_directory_holds(tmp_path, module, request_bytes):
+    """The process compiling ahead and the BC7 workers, started from a folder holding another
+    ``texbake`` (a checkout, say): ``python -m`` would import that one first."""
+    from texbake import _module_command
+
+    (tmp_path / "texbake").mkdir()
+    (tmp_path / "texbake" / "__init__.py").write_text(
+        "open(__file__ + '.imported', 'w').close()\nraise SystemExit(7)\n")
+    marker = tmp_path / "texbake" / "__init__.py.imported"
+    arguments = ["--ahead"] if module == "texbake.warmup" else []
+    # the trap is real: -m from that folder runs the other package
+    shadowed = subprocess.run([sys.executable, "-m", module, *arguments], cwd=tmp_path, input=request_bytes,
+                              capture_output=True, timeout=120)
+    assert shadowed.returncode == 7 and marker.exists()
+    marker.unlink()
+    child = subprocess.run([*_module_command(module), *arguments], cwd=tmp_path, input=request_bytes,
+                           capture_output=True, timeout=120)
+    assert not marker.exists()
+    # the warm-up's parent is gone (pid 1 is not its parent): it exits at once; the worker
+    # rejects the strip without texels
+    assert child.returncode == (0 if module == "texbake.warmup" else 2), child.stderr
+
+
+@pytest.mark.parametrize("in_order", [False, True])
+def test_the_process_compiling_ahead_takes_cubes_first_then_the_rest_in_turn(tmp_path, monkeypatch, in_order):
+    """In the bake's order when the bake is busy with the area filter first (this process
+    stays ahead of it), else last first (the two meet in the middle)."""
+    from texbake import pipeline, warmup
+    from texbake.kernels import resample
+
+    baked = []
+    monkeypatch.setattr(resample, "resample_faces", resample.resample_faces)  # restored afterwards
+    monkeypatch.setattr(os, "nice", lambda increment: 0)
+    monkeypatch.setattr(pipeline, "run_asset", lambda asset_type, spec, output: baked.append(asset_type))
+    assets = [{"type": kind, "fields": fields, "suffix": ".ktx2"} for kind, fields in (
+        ("noise3d", {"size": 8}), ("cube", {"input": "sky.exr"}), ("normalmap", {"input": "height.png"}),
+        ("brdf_lut", {}))]
+    warmup.compile_ahead(assets, tmp_path, in_order=in_order)
+    assert baked == ["cube", "noise3d", "normalmap", "brdf_lut"] if in_order else \
+        ["cube", "brdf_lut", "normalmap", "noise3d"]
+    # the tiny inputs, for the assets that read one
+    assert {path.name for path in tmp_path.iterdir()} == {"sky.exr", "height.png"}
+
+
+def test_compiling_ahead_for_a_cube_leaves_the_noise_kernels_alone(tmp_path):
+    """Its tiny inputs are made without the noise kernels (the demo's rock is Perlin noise)."""
+    code = ("import json, sys\nfrom texbake.warmup import compile_ahead\n"
+            "compile_ahead(json.loads(sys.argv[1]), sys.argv[2])\n"
+            "print('texbake.kernels.noise' in sys.modules)")
+    assets = [{"type": "cube", "fields": {"input": "sky.exr", "filter": "bilinear"}, "suffix": ".ktx2"}]
+    result = subprocess.run([sys.executable, "-c", code, json.dumps(assets), str(tmp_path)], capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split()[-1] == "False"
+    assert {path.name for path in tmp_path.iterdir()} >= {"sky.exr", "ahead-0.ktx2"}  # its tiny bake ran

@@ -31,5 +31,17 @@ def __getattr__(name):
     raise AttributeError(f"module 'texbake' has no attribute {name!r}")
 
 
+def _module_command(module: str) -> list:
+    """The command line of a child process running ``python -m module`` from this texbake's
+    package, whatever the working directory holds (``-m`` looks there first, and would run
+    another checkout's code).  Append the module's own arguments."""
+    import os
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return [sys.executable, "-c", f"import runpy, sys; sys.path[0] = {root!r}; "
+            f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)"]
+
+
 def __dir__():
     return sorted(set(globals()) | set(__all__))

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _module_command
+
 #: ``off`` keeps first runs from compiling ahead in a second process.
 AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
 #: How long the bake waits for the process compiling ahead to stop by itself when it ends.
@@ -237,8 +239,9 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
             folder = tempfile.mkdtemp(prefix="texbake-ahead-")
             # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped
             request = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets),
-                                  "area_helpers": plan.area_helpers}, default=str).encode()
-            helper = subprocess.Popen([sys.executable, "-m", "texbake.warmup", "--ahead"], stdin=subprocess.PIPE,
+                                  "area_helpers": plan.area_helpers,
+                                  "in_order": plan.area and "resample" in plan.cold}, default=str).encode()
+            helper = subprocess.Popen([*_module_command("texbake.warmup"), "--ahead"], stdin=subprocess.PIPE,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       env=dict(os.environ, NUMBA_NUM_THREADS="1"))
             helper.stdin.write(request)
@@ -307,22 +310,39 @@ def _faces_unfiltered(pano, size, *args, out=None, **kwargs):
     return faces
 
 
-def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
+def _write_plain_inputs(folder: Path, asset_types) -> None:
+    """The tiny bakes' inputs, for those of ``asset_types`` that read one, made with numpy
+    alone: the demo's rock is Perlin noise, and making it compiled the noise kernel (about a
+    second) before anything else here, whether the scene had noise or not.  Their content
+    selects no kernel (the cube filter is left out, its faces are constant)."""
+    import OpenEXR
+
+    from .formats.image import write_image
+
+    if "cube" in asset_types:
+        sky = np.empty((32, 64, 3), np.float32)
+        sky[...] = np.linspace(0.1, 2.0, 32, dtype=np.float32)[:, None, None]
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": sky}).write(str(folder / "sky.exr"))
+    if "normalmap" in asset_types:
+        y, x = np.mgrid[0:32, 0:32] * (2.0 * np.pi / 32)
+        height = 0.5 + 0.25 * (np.sin(x) + np.cos(2.0 * y))
+        write_image(folder / "height.png", np.rint(height * 65535).astype(np.uint16)[..., None])
+
+
+def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bool = False) -> None:
     """Bake tiny versions of ``assets`` (``_plan_entries``) in ``folder`` with the cube
     filter left out: what ``compiling_ahead``'s process runs.  An asset whose tiny version
     fails is skipped: the bake compiles its kernels itself.
 
     With ``area_helpers`` the area filter's per-texel helpers come first
     (``resample.compile_area_ahead``).  Then cubes, in the bake's order: the bake meets their
-    later stages right after compiling the filter.  The other assets follow last first, so
-    that the bake, reaching them in its order, and this process, in the opposite one, compile
-    different kernels."""
-    import OpenEXR
-
+    later stages right after compiling the filter.  The other assets follow in the bake's order
+    with ``in_order`` (the bake compiles the area filter first, for 10 s or so: this process
+    stays ahead of it), else last first, so that the bake, reaching them in its order, and this
+    process, in the opposite one, compile different kernels."""
     from .bakers import spec_class
     from .bakers.common import spec_from_mapping
-    from .demo import rock, sky
-    from .formats.image import write_image
     from .kernels import resample
     from .pipeline import run_asset
 
@@ -330,17 +350,15 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
         os.nice(5)
     resample.resample_faces = _faces_unfiltered
     folder = Path(folder)
-    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                 {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
-    write_image(folder / "height.png", np.rint(rock(32) * 65535).astype(np.uint16)[..., None])
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
         with contextlib.suppress(Exception):
             # (not the pole tables' builder: the process would still be compiling it as the bake
             # runs its kernels, on the core they would use)
             resample.compile_area_ahead(builder=False)
-    ordered = [entry for entry in assets if entry["type"] == "cube"] + \
-        [entry for entry in reversed(assets) if entry["type"] != "cube"]
+    others = [entry for entry in assets if entry["type"] != "cube"]
+    ordered = [entry for entry in assets if entry["type"] == "cube"] + (others if in_order else others[::-1])
+    _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
     for index, entry in enumerate(ordered):
         try:
@@ -358,4 +376,4 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
     _plan = json.loads(sys.stdin.read())
     _die_with_parent(_plan["parent"], _plan["folder"])
-    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False))
+    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False), _plan.get("in_order", False))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ... import _module_command
 from ...errors import BakeError, ConfigError
 from ..pixels import decode, get_format
 from . import pad_to_blocks, worker_count
@@ -109,7 +110,6 @@ def _bc7_parallel(rgba: np.ndarray, quality: str, weighted: bool, threads: int) 
     import multiprocessing
     import struct
     import subprocess
-    import sys
 
     block_rows = rgba.shape[0] // 4
     workers = min(worker_count(threads), block_rows)
@@ -119,7 +119,7 @@ def _bc7_parallel(rgba: np.ndarray, quality: str, weighted: bool, threads: int) 
     processes = []
     for top, bottom in zip(bounds[:-1], bounds[1:]):
         strip = np.ascontiguousarray(rgba[top:bottom])
-        process = subprocess.Popen([sys.executable, "-m", "texbake.formats.blocks.bc7_worker"],
+        process = subprocess.Popen(_module_command("texbake.formats.blocks.bc7_worker"),
                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         header = struct.pack("<II?", strip.shape[1], strip.shape[0], weighted) + quality.encode().ljust(8)
         processes.append((process, header + strip.tobytes(), strip.shape[0] * strip.shape[1]))

@@ -1087,13 +1087,19 @@ def _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
     return not listing or entries[0] > 0.0
 
 
+@numba.njit(cache=True, inline="always")
+def _tabulated(pole_slots, face, row, i):
+    """Whether the pole tables hold some kind of the texel (``_pole_mean``)."""
+    return pole_slots.shape[0] > 0 and pole_slots[face, row, i] != POLE_NONE
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc,
                scratch):
     """The texel's value of ``kind`` (POLE_CONCENTRATED, POLE_SMOOTH or POLE_REFINED) from its
     weight list as tabulated (``pole_tables``) into ``acc``, operation for operation as the
     sums that listed it compute it, so the bytes are theirs; False where none is tabulated."""
-    if pole_slots.shape[0] == 0 or pole_slots[face, row, i] == POLE_NONE:
+    if not _tabulated(pole_slots, face, row, i):
         return False
     slot = np.int64(pole_slots[face, row, i]) + kind
     begin = pole_offsets[slot]
@@ -1339,8 +1345,11 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             if rows < REFINE_MIN_ROWS:
                 continue
             flat = not split and half <= FOOTPRINT_MAX_HALF
-            if flat and _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                   j - row0, i, np.int64(POLE_REFINED), acc, scratch):
+            # (the slot looked up here first: most refined texels have none, and a call passes
+            # every array as words on the stack)
+            if flat and _tabulated(pole_slots, face, j - row0, i) and _pole_mean(
+                    pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face, j - row0, i,
+                    np.int64(POLE_REFINED), acc, scratch):
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
                 continue

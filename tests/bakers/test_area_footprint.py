@@ -418,3 +418,28 @@ def test_sun_energy_kept_by_tall_texels(where, bound, size):
     faces = cube.bake(spec, pano).levels[0]
     energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
     assert abs(energy / truth - 1.0) <= bound
+
+
+@pytest.mark.parametrize("size", [128, 256])
+def test_rgb_windows_in_registers_give_the_channel_loops_bytes(size):
+    """Refined RGB texels take their windows' three means in one pass; the same sky with a
+    fourth channel of zeros (the same magnitudes, so the same texels refined) takes them a
+    channel at a time: the same bytes."""
+    from texbake.bench import real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    rgb = np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1)
+    rgb[100:103, 300:303] = 5e4
+    rgba = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], axis=2)
+    resample._TABLES.clear()
+
+    def bake(pano):
+        return cube.bake(cube.CubeSpec(input="x", size=size, mips=False).validate(), pano).levels[0]
+
+    three, four = bake(rgb), bake(rgba)
+    kept = [value for key, value in resample._TABLES.items() if key[0] == "footprints"]
+    resample._TABLES.clear()
+    assert any((records < resample.FOOTPRINT_GENERAL).any() for records, _ in kept)  # windows were read
+    np.testing.assert_array_equal(three, four[..., :3])

@@ -980,6 +980,26 @@ def _windowed_mean(flat, top, stride, channels, c, weights, weight_sum):
     return total / weight_sum
 
 
+@numba.njit(cache=True, inline="always")
+def _windowed_rgb(flat, top, stride, weights, out, face, j, i):
+    """``_windowed_mean`` of red, green and blue in one pass over the window, their sums and the
+    weights' in registers: the same operations in the same order (each sum its own), so the same
+    bytes, but four chains of adds side by side instead of one after another."""
+    weight_sum = 0.0
+    red = green = blue = 0.0
+    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
+        weight = weights[k]
+        weight_sum += weight
+        if weight != 0.0:
+            base = top + (k // FOOTPRINT_WINDOW) * stride + (k % FOOTPRINT_WINDOW) * 3
+            red += np.float64(weight) * flat[base]
+            green += np.float64(weight) * flat[base + 1]
+            blue += np.float64(weight) * flat[base + 2]
+    out[face, j, i, 0] = red / weight_sum
+    out[face, j, i, 1] = green / weight_sum
+    out[face, j, i, 2] = blue / weight_sum
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, acc,
                           scratch, entries):
@@ -1367,6 +1387,9 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                         footprints[face, j - row0, i] = record
             if record < FOOTPRINT_GENERAL:
                 top = np.int64(record) * channels
+                if channels == 3:
+                    _windowed_rgb(pano_flat, top, width * 3, weights, out, face, j, i)
+                    continue
                 # over the weights as stored, so a flat window stays flat to the bit
                 weight_sum = 0.0
                 for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):

@@ -658,12 +658,15 @@ def _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, 
         acc[c] /= weight_sum
 
 
+# The planned boxes' indices are unsigned (np.uint64 throughout: numba makes an int64 and a
+# uint64 a float64): a signed index costs a test for a negative one at every read, a third of
+# these reads' instructions.
 @numba.njit(cache=True, inline="always")
 def _planned_box(flat, top, bottom, channels, c, column_0, column_1, column_2, lower):
-    upper_sum = (column_0 * flat[top + c] + column_1 * flat[top + channels + c]
-                 + column_2 * flat[top + 2 * channels + c])
-    lower_sum = (column_0 * flat[bottom + c] + column_1 * flat[bottom + channels + c]
-                 + column_2 * flat[bottom + 2 * channels + c])
+    second = channels + c
+    third = channels + second
+    upper_sum = column_0 * flat[top + c] + column_1 * flat[top + second] + column_2 * flat[top + third]
+    lower_sum = column_0 * flat[bottom + c] + column_1 * flat[bottom + second] + column_2 * flat[bottom + third]
     return upper_sum + lower * (lower_sum - upper_sum)
 
 
@@ -705,15 +708,17 @@ def _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixe
 @numba.njit(cache=True, inline="always")
 def _planned_row(flat, base, channels, column_1, column_2, column_3):
     first = flat[base]
-    return (first + column_1 * (flat[base + channels] - first) + column_2 * (flat[base + 2 * channels] - first)
-            + column_3 * (flat[base + 3 * channels] - first))
+    second = base + channels
+    third = second + channels
+    return (first + column_1 * (flat[second] - first) + column_2 * (flat[third] - first)
+            + column_3 * (flat[third + channels] - first))
 
 
 @numba.njit(cache=True, inline="always")
 def _planned_wide_box(flat, top, stride, channels, c, column_1, column_2, column_3, row_1, row_2):
     upper = _planned_row(flat, top + c, channels, column_1, column_2, column_3)
     middle = _planned_row(flat, top + stride + c, channels, column_1, column_2, column_3)
-    lower = _planned_row(flat, top + 2 * stride + c, channels, column_1, column_2, column_3)
+    lower = _planned_row(flat, top + stride + stride + c, channels, column_1, column_2, column_3)
     return upper + row_1 * (middle - upper) + row_2 * (lower - upper)
 
 
@@ -1218,7 +1223,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
         for i in range(i_start, i_stop):
             pixel = pixels[face, j - row0, i]
             if pixel != GENERAL_PIXEL and pixel >= WIDE_PLAN:
-                top = np.int64(pixel ^ WIDE_PLAN) * channels
+                top = np.uint64(pixel ^ WIDE_PLAN) * np.uint64(channels)
                 column_1 = weights[face, j - row0, i, 0]
                 column_2 = weights[face, j - row0, i, 1]
                 column_3 = weights[face, j - row0, i, 2]
@@ -1227,22 +1232,22 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 magnitude = np.float32(0.0)
                 if channels == 3:
                     for c in range(3):
-                        value = _planned_wide_box(pano_flat, top, width * 3, 3, c, column_1, column_2, column_3,
-                                                  row_1, row_2)
+                        value = _planned_wide_box(pano_flat, top, np.uint64(width * 3), np.uint64(3), np.uint64(c),
+                                                  column_1, column_2, column_3, row_1, row_2)
                         out[face, j, i, c] = value
                         magnitude += abs(value)
                 else:
                     for c in range(channels):
-                        value = _planned_wide_box(pano_flat, top, width * channels, channels, c, column_1,
-                                                  column_2, column_3, row_1, row_2)
+                        value = _planned_wide_box(pano_flat, top, np.uint64(width * channels), np.uint64(channels),
+                                                  np.uint64(c), column_1, column_2, column_3, row_1, row_2)
                         out[face, j, i, c] = value
                         magnitude += abs(value)
                 if magnitude <= FLOAT32_MAX:
                     continue
             elif pixel != GENERAL_PIXEL:
                 # the common case, planned: a box within 3 x 2 pixels, weights precomputed
-                top = np.int64(pixel) * channels
-                bottom = top + width * channels
+                top = np.uint64(pixel) * np.uint64(channels)
+                bottom = top + np.uint64(width * channels)
                 column_0 = weights[face, j - row0, i, 0]
                 column_1 = weights[face, j - row0, i, 1]
                 column_2 = np.float32(1.0) - column_0 - column_1
@@ -1251,13 +1256,14 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 if channels == 3:
                     # a literal trip count lets LLVM unroll the common RGB case
                     for c in range(3):
-                        value = _planned_box(pano_flat, top, bottom, 3, c, column_0, column_1, column_2, lower)
+                        value = _planned_box(pano_flat, top, bottom, np.uint64(3), np.uint64(c), column_0, column_1,
+                                             column_2, lower)
                         out[face, j, i, c] = value
                         magnitude += abs(value)
                 else:
                     for c in range(channels):
-                        value = _planned_box(pano_flat, top, bottom, channels, c, column_0, column_1, column_2,
-                                             lower)
+                        value = _planned_box(pano_flat, top, bottom, np.uint64(channels), np.uint64(c), column_0,
+                                             column_1, column_2, lower)
                         out[face, j, i, c] = value
                         magnitude += abs(value)
                 if magnitude <= FLOAT32_MAX:

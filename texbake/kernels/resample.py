@@ -302,32 +302,37 @@ def _lerp_taps(top_left, top_right, bottom_left, bottom_right, fx, fy):
 def _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, channels, mode, overflowed):
     # flat indices: with out[face, j, i, c] and records[face, j, i] the gather took 1.5-2x
     # as long; and no float64 path here, which alone slowed the float32 loop by a third
-    stride = channels * width
+    # unsigned indices (np.uint64 throughout: numba makes an int64 and a uint64 a float64): a
+    # signed one costs a test for a negative index at every read and write
+    channels = np.uint64(channels)
+    stride = channels * np.uint64(width)
     tiles = (size + TILE - 1) // TILE
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
-            row_start = (face * size + j) * size
+            row_start = np.uint64((face * size + j) * size)
             for i in range(i_start, min(size, i_start + TILE)):
-                texel = row_start + i
+                texel = row_start + np.uint64(i)
                 record = record_flat[texel]
                 if record == GENERAL_RECORD:
                     continue  # _gather_general's
-                top = np.int64(record & PIXEL_MASK) * channels
+                top = (record & PIXEL_MASK) * channels
                 target = texel * channels
                 if mode == 0:
                     for c in range(channels):
-                        out_flat[target + c] = flat[top + c]
+                        out_flat[target + np.uint64(c)] = flat[top + np.uint64(c)]
                     continue
                 fx = np.float32((record >> np.uint64(32)) & WEIGHT_MASK) * weight_scale
                 fy = np.float32(record >> np.uint64(48)) * weight_scale
                 bottom = top + stride
                 magnitude = np.float32(0.0)
                 for c in range(channels):
-                    value = _lerp_taps(flat[top + c], flat[top + channels + c], flat[bottom + c],
-                                       flat[bottom + channels + c], fx, fy)
-                    out_flat[target + c] = value
+                    first = np.uint64(c)
+                    second = channels + first
+                    value = _lerp_taps(flat[top + first], flat[top + second], flat[bottom + first],
+                                       flat[bottom + second], fx, fy)
+                    out_flat[target + first] = value
                     magnitude += abs(value)
                 if not magnitude <= FLOAT32_MAX:
                     overflowed[task] = True

@@ -56,25 +56,9 @@ def test_cmft_copy_is_the_same_environment(bench):
 
 
 @pytest.mark.slow
-def test_bench_quick_writes_parseable_outputs(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "texbake.cli", "bench", "--quick", "-o", str(tmp_path)],
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    data = json.loads((tmp_path / "accuracy-vs-time.json").read_text())
-    methods = {row["method"] for row in data["cube"]["accuracy"]}
-    assert {"texbake nearest", "texbake bilinear", "texbake area"} <= methods
-    assert all(row["rel_rms"] >= 0 and row["seconds"] > 0 for row in data["cube"]["accuracy"])
-    assert {row["format"] for row in data["cube"]["formats"]} == {"rgba32f", "rgba16f", "b10g11r11", "rgb9e5"}
-    assert {row["kernel"] for row in data["normalmap"]["accuracy"]} == {"central", "sobel", "scharr", "prewitt"}
-    assert {row["noise"] for row in data["noise"]["octaves"]} == {"perlin", "simplex"}
-    assert "pyfastnoisesimd" in data["noise"]["peers"]  # reported, even when missing
-    text = (tmp_path / "accuracy-vs-time.md").read_text()
-    assert text.startswith("# What accuracy costs in time") and "| texbake area |" in text
-    assert (tmp_path / "accuracy-vs-time.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-@pytest.mark.slow
-def test_bench_writes_into_the_working_folder_never_into_the_checkout(tmp_path):
+def test_bench_quick_writes_parseable_outputs_into_the_working_folder_never_into_the_checkout(tmp_path):
+    """One quick run (45 s here) for both: without ``-o`` it writes ``./texbake-bench``, and
+    what it writes parses."""
     import hashlib
 
     repo = Path(__file__).resolve().parents[1]
@@ -83,9 +67,20 @@ def test_bench_writes_into_the_working_folder_never_into_the_checkout(tmp_path):
     result = subprocess.run([sys.executable, "-m", "texbake.cli", "bench", "--quick"], capture_output=True, text=True,
                             timeout=300, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert (tmp_path / "texbake-bench" / "accuracy-vs-time.md").is_file()
     assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in watched} == before
-    assert "quick smoke run" in (tmp_path / "texbake-bench" / "accuracy-vs-time.md").read_text()
+    out = tmp_path / "texbake-bench"
+    data = json.loads((out / "accuracy-vs-time.json").read_text())
+    methods = {row["method"] for row in data["cube"]["accuracy"]}
+    assert {"texbake nearest", "texbake bilinear", "texbake area"} <= methods
+    assert all(row["rel_rms"] >= 0 and row["seconds"] > 0 for row in data["cube"]["accuracy"])
+    assert {row["format"] for row in data["cube"]["formats"]} == {"rgba32f", "rgba16f", "b10g11r11", "rgb9e5"}
+    assert {row["kernel"] for row in data["normalmap"]["accuracy"]} == {"central", "sobel", "scharr", "prewitt"}
+    assert {row["noise"] for row in data["noise"]["octaves"]} == {"perlin", "simplex"}
+    assert "pyfastnoisesimd" in data["noise"]["peers"]  # reported, even when missing
+    text = (out / "accuracy-vs-time.md").read_text()
+    assert text.startswith("# What accuracy costs in time") and "| texbake area |" in text
+    assert "quick smoke run" in text
+    assert (out / "accuracy-vs-time.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_update_docs_needs_a_source_checkout(bench, monkeypatch):
@@ -126,6 +121,22 @@ def test_sections_update_the_previous_report_and_record_when(bench, tmp_path, mo
     assert bench._section_dates({"section_runs": {"a": "x", "b": "x"}}) == ""
     same = dict(results, section_hosts={name: "test" for name in fake})
     assert " on " not in bench._section_dates(same)
+
+
+def test_the_cli_writes_the_report_where_output_dir_says(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from texbake import bench
+    from texbake.cli import main
+
+    fake = {name: (lambda quick, name=name: {"measured": name}) for name in bench.SECTIONS}
+    monkeypatch.setattr(bench, "SECTIONS", fake)
+    monkeypatch.setattr(bench, "_machine", lambda: {"cpu": "test"})
+    folders = []
+    monkeypatch.setattr(bench, "write_report", lambda results, folder: folders.append(Path(folder)))
+    result = CliRunner().invoke(main, ["bench", "--quick", "-o", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert folders == [tmp_path / "out"]
 
 
 def test_the_cli_offers_every_section(bench):

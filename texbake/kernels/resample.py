@@ -1622,7 +1622,7 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
-#: The area filter's per-texel helpers, in the order a cold bake meets them last (the pole
+#: The area filter's per-texel helpers, in the order a cold bake meets them (the pole
 #: tables' builder, which a first bake does without, at the end), with the signatures the
 #: kernels call them with (a test holds these to what a bake compiles): the
 #: process compiling ahead (``texbake.warmup``) compiles them while the bake compiles the
@@ -1632,15 +1632,16 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
+    # the first pass's three (the bake types these within _area_tile), then the refinement's
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
+    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
+                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
-    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
-                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
                      f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
                      f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "

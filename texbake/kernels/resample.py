@@ -1124,8 +1124,7 @@ def _tabulated(pole_slots, face, row, i):
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc,
-               scratch):
+def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc):
     """The texel's value of ``kind`` (POLE_CONCENTRATED, POLE_SMOOTH or POLE_REFINED) from its
     weight list as tabulated (``pole_tables``) into ``acc``, operation for operation as the
     sums that listed it compute it, so the bytes are theirs; False where none is tabulated."""
@@ -1137,9 +1136,8 @@ def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channe
     if begin == end:
         return False
     if channels == 3:
-        # RGB in registers: through acc and scratch, each term's add waits for the last one's
-        # store (half of this reader's time); the same operations in the same order, so the
-        # same bytes as the loop below and the sums that listed the texel
+        # the three channels in one pass (three chains of adds side by side), as
+        # _listed_channel takes each: the same operations in the same order, the same bytes
         red = green = blue = 0.0
         part_red = part_green = part_blue = 0.0
         total = 1.0
@@ -1179,36 +1177,37 @@ def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channe
         acc[2] = blue
         return True
     for c in range(channels):
-        acc[c] = 0.0
-        scratch[c] = 0.0
+        acc[c] = _listed_channel(pole_pixels, pole_weights, flat, channels, c, begin, end)
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _listed_channel(pole_pixels, pole_weights, flat, channels, c, begin, end):
+    """Channel ``c``'s mean over list entries ``begin`` to ``end`` (``_pole_mean``), one channel
+    a pass with its sums in registers: through arrays indexed by channel, each term's add
+    waited for the last one's store (half of the reader's time)."""
+    value = 0.0
+    part = 0.0
     total = 1.0
     divided = False
     for k in range(begin, end):
         pixel = pole_pixels[k]
         weight = pole_weights[k]
         if pixel >= 0:
-            base = np.int64(pixel) * channels
-            for c in range(channels):
-                scratch[c] += weight * flat[base + c]
+            part += weight * flat[np.int64(pixel) * channels + c]
         elif pixel == LIST_BOX_TOTAL:
             total = weight
             divided = False
         elif pixel == LIST_FOOTPRINT_TOTAL:
             # a parallelogram's mean is taken before its weight (``_split_footprint_mean``)
-            for c in range(channels):
-                scratch[c] /= weight
+            part /= weight
             divided = True
         elif pixel == LIST_OMEGA:
-            for c in range(channels):
-                if divided:
-                    acc[c] += weight * scratch[c]
-                else:
-                    acc[c] += weight * scratch[c] / total
-                scratch[c] = 0.0
+            value += weight * part if divided else weight * part / total
+            part = 0.0
         else:
-            for c in range(channels):
-                acc[c] /= weight
-    return True
+            value /= weight
+    return value
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
@@ -1290,7 +1289,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             elif pole_split:
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
                 if not _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc, scratch):
+                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc):
                     _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                                      _texel_rows(a0, b0, half, height), reduction, concentrated, u_shift, acc, scratch,
                                      no_entries)
@@ -1380,7 +1379,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             # every array as words on the stack)
             if flat and _tabulated(pole_slots, face, j - row0, i) and _pole_mean(
                     pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face, j - row0, i,
-                    np.int64(POLE_REFINED), acc, scratch):
+                    np.int64(POLE_REFINED), acc):
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
                 continue
@@ -1638,7 +1637,7 @@ AREA_AHEAD = (
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
-                   f"int64, int64, {_VECTOR}, {_VECTOR})"),
+                   f"int64, int64, {_VECTOR})"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),

@@ -443,3 +443,24 @@ def test_rgb_windows_in_registers_give_the_channel_loops_bytes(size):
     resample._TABLES.clear()
     assert any((records < resample.FOOTPRINT_GENERAL).any() for records, _ in kept)  # windows were read
     np.testing.assert_array_equal(three, four[..., :3])
+
+
+def test_tall_rgb_footprints_in_registers_give_the_channel_loops_bytes():
+    """Texels about eight rows tall (a 4096-wide sky to 128 faces) are integrated over their
+    parallelograms; RGB keeps its sums in registers, and the same sky with a fourth channel of
+    zeros takes the general loop through memory: the same bytes."""
+    from texbake.bench import _upsampled, real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    rgb = _upsampled(list(skies.values())[0], 4096)
+    rgba = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], axis=2)
+    resample._TABLES.clear()
+
+    def bake(pano):
+        return cube.bake(cube.CubeSpec(input="x", size=128, mips=False).validate(), pano).levels[0]
+
+    three, four = bake(rgb), bake(rgba)
+    resample._TABLES.clear()
+    np.testing.assert_array_equal(three, four[..., :3])

@@ -865,6 +865,12 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
     listing = entries.shape[0] > 0
     window = row_0 >= 0 and not listing
     out[:] = 0.0
+    # RGB sums in registers: through ``out`` each add waits for the last one's store (the
+    # same adds in the same order, so the same bytes)
+    rgb = channels == 3 and not listing and not window
+    red = 0.0
+    green = 0.0
+    blue = 0.0
     # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
     slope = ax / ay
     shear = bx - by * slope
@@ -892,17 +898,29 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
             inverse_left = _edge_inverse(left0, left1)
             inverse_right = _edge_inverse(right0, right1)
             piece_w = (yb - ya) * row_weight[row]
-            # columns wholly between the two edges are covered all the way down the piece
+            # columns wholly between the two edges are covered all the way down the piece:
+            # from the first at or right of both left ends to the last left of both right starts
             left_end = max(left0, left1)
             right_start = min(right0, right1)
+            covered_0 = int(math.ceil(left_end))
+            covered_1 = int(math.floor(right_start))
             for col in range(int(math.floor(min(left0, left1))), int(math.floor(max(right0, right1))) + 1):
-                share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, inverse_right, col)
-                if col < left_end:
-                    share -= _mean_share(left0, left1, inverse_left, col)
-                if share <= 0.0:
-                    continue
-                weight = piece_w * share
-                if listing:
+                if covered_0 <= col < covered_1:
+                    weight = piece_w
+                else:
+                    share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, inverse_right, col)
+                    if col < left_end:
+                        share -= _mean_share(left0, left1, inverse_left, col)
+                    if share <= 0.0:
+                        continue
+                    weight = piece_w * share
+                if rgb:
+                    wrapped = np.uint64(_wrap_column(col, width))
+                    # rows and columns are within the panorama here: unsigned, no wrap-around checks
+                    red += weight * pano[np.uint64(row), wrapped, np.uint64(0)]
+                    green += weight * pano[np.uint64(row), wrapped, np.uint64(1)]
+                    blue += weight * pano[np.uint64(row), wrapped, np.uint64(2)]
+                elif listing:
                     _add_entry(entries, np.float64(row * width + _wrap_column(col, width)), weight)
                 elif window:
                     window_row = row - row_0
@@ -912,13 +930,13 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
                     out[window_row * FOOTPRINT_WINDOW + window_column] += weight
                 else:
                     wrapped = _wrap_column(col, width)
-                    if channels == 3:
-                        for c in range(3):
-                            out[c] += weight * pano[row, wrapped, c]
-                    else:
-                        for c in range(channels):
-                            out[c] += weight * pano[row, wrapped, c]
+                    for c in range(channels):
+                        out[c] += weight * pano[row, wrapped, c]
                 total += weight
+    if rgb:
+        out[0] = red
+        out[1] = green
+        out[2] = blue
     return total
 
 

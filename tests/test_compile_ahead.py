@@ -35,8 +35,9 @@ def _scene(folder: Path) -> Path:
     from texbake.formats.image import write_image
 
     folder.mkdir(parents=True, exist_ok=True)
+    # half floats, as most HDR skies are: reading them runs a kernel of its own
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                 {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
+                 {"RGB": sky(32, 64).astype(np.float16)}).write(str(folder / "sky.exr"))
     write_image(folder / "height.png", np.rint(rock(16) * 65535).astype(np.uint16)[..., None])
     (folder / "scene.yaml").write_text(SCENE)
     return folder / "scene.yaml"
@@ -106,7 +107,7 @@ def _compiled_after_ahead(tmp_path, scene_text=SCENE, area_helpers=False) -> lis
 
 def test_the_process_compiling_ahead_leaves_the_bake_only_the_cube_filter(tmp_path):
     compiled = _compiled_after_ahead(tmp_path)
-    # the GGX chain, SH9, half floats, the BRDF table and the normal map were all loaded
+    # the GGX chain, SH9, half floats both ways, the BRDF table and the normal map were all loaded
     assert all(name.split(".")[-2] in ("resample", "sphere", "conventions") for name in compiled), compiled
     assert any(".resample." in name for name in compiled)
 
@@ -278,6 +279,32 @@ def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch
     with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
         assert started is False
     assert set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*")) == before
+
+
+def test_the_bake_leaves_the_half_kernels_to_the_second_process_while_it_runs(monkeypatch):
+    """Only while a second process is compiling (it compiles them last, for the runs after):
+    without one, the bake compiles them as it meets them."""
+    from texbake import warmup
+    from texbake.bakers import spec_class
+    from texbake.bakers.common import spec_from_mapping
+    from texbake.kernels import halves
+
+    class Helper:
+        stdin = type("Pipe", (), {"write": lambda self, data: None, "close": lambda self: None})()
+
+        def terminate(self):
+            pass
+
+        def wait(self, timeout=None):
+            return 0
+
+    spec = spec_from_mapping(spec_class("brdf_lut"), {"size": 8, "samples": 16})
+    monkeypatch.setattr(warmup.subprocess, "Popen", lambda *args, **kwargs: Helper())
+    for start in (True, False):
+        monkeypatch.setattr(warmup, "ahead_plan", lambda assets: warmup.AheadPlan(start, False, (), False))
+        with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
+            assert started is start and halves._ELSEWHERE[0] is start
+        assert halves._ELSEWHERE[0] is False
 
 
 def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):

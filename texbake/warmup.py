@@ -13,7 +13,8 @@ compilation is the area filter's, which comes first.  ``compiling_ahead`` starts
 process meanwhile that compiles the area filter's per-texel helpers, which the bake meets
 last, then bakes tiny versions of the same assets with the cube filter left out, so the
 mips, the GGX chain, SH9, the half-float writer and the other assets' kernels are in
-numba's cache by the time the bake reaches them.  It writes nothing but numba's cache
+numba's cache by the time the bake reaches them; the half-float conversions, which the bake
+leaves to numpy meanwhile (``halves.compiled_elsewhere``), come last.  It writes nothing but numba's cache
 (whose files numba replaces atomically), and it is stopped when the bake ends.
 """
 
@@ -87,7 +88,7 @@ def warm_up(progress=None) -> dict:
     from .bakers.common import spec_from_mapping
     from .demo import rock, sky
     from .formats.image import write_image
-    from .kernels import resample
+    from .kernels import halves, resample
     from .pipeline import run_asset
 
     seconds = {}
@@ -100,9 +101,11 @@ def warm_up(progress=None) -> dict:
             start = time.perf_counter()
             run_asset(asset_type, spec_from_mapping(spec_class(asset_type), fields), output)
             seconds[asset_type] = seconds.get(asset_type, 0.0) + time.perf_counter() - start
-        # the area filter's pole tables' builder, which a single bake never asks for
+        # the area filter's pole tables' builder, which a single bake never asks for, and the
+        # half floats' widening, which these bakes' float inputs do not need
         start = time.perf_counter()
         resample.compile_area_ahead()
+        halves.compile_ahead()
         seconds["cube"] = seconds.get("cube", 0.0) + time.perf_counter() - start
         for asset_type, spent in seconds.items():
             if progress:
@@ -251,10 +254,15 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 helper.kill()
                 helper.wait()
             helper = None
+    if helper is not None:
+        from .kernels import halves
+
+        halves.compiled_elsewhere(True)
     try:
         yield helper is not None
     finally:
         if helper is not None:
+            halves.compiled_elsewhere(False)
             # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
             # it answers between two Python steps by removing the cache file numba may be
             # writing (numba replaces cache files atomically, but a killed writer leaves its
@@ -371,6 +379,12 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bo
             run_asset(entry["type"], spec, folder / f"ahead-{index}{entry['suffix']}")
         except Exception:  # noqa: BLE001 - the bake meets (and reports) any real problem itself
             continue
+    # last: the bake converts half floats with numpy meanwhile (``halves.compiled_elsewhere``),
+    # so these are for the runs after it
+    with contextlib.suppress(Exception):
+        from .kernels import halves
+
+        halves.compile_ahead()
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:

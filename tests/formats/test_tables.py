@@ -131,14 +131,19 @@ def test_default_store_settings(tmp_path, monkeypatch):
     assert default_store([source]).folder == tmp_path / "numba" / "texbake-tables"
 
 
-def test_kernel_tables_come_back_identical(tmp_path):
-    """Box tables and plans saved by one bake and loaded by the next are the built ones."""
+def test_kernel_tables_come_back_identical(tmp_path, monkeypatch):
+    """Box tables and plans saved by one bake and loaded by the next are the built ones.
+
+    The pole tables' builder counts as ready from the first bake: a first run leaves it
+    uncompiled and builds those tables on the second ask, so on a cold numba cache the second
+    bake would build them (this test alone, before any other had compiled the builder)."""
     from texbake import conventions
     from texbake.kernels import sphere
 
     pano = np.random.default_rng(5).random((64, 128, 3)).astype(np.float32)
     args = (pano, 16, sphere.PRESET_IDS["openexr"], np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
             conventions.FACE_V, 2.0 / 16, 1.0 / 16 - 1.0, 1.0 / 16)
+    monkeypatch.setattr(resample, "_pole_builder_ready", lambda key: True)
     try:
         resample.set_table_store(TableStore(tmp_path, "salt"))
         for filter_name in ("bilinear", "area"):

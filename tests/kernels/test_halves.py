@@ -59,3 +59,43 @@ def test_every_half_widens_exactly():
     np.testing.assert_array_equal(widened[~nan], expected[~nan])
     payload = (bits[nan].astype(np.uint32) & 0x83FF)
     np.testing.assert_array_equal(widened[nan], ((payload & 0x8000) << 16) | 0x7F800000 | ((payload & 0x3FF) << 13))
+
+
+NUMPY_WHILE_COMPILED_ELSEWHERE = """
+import sys
+import numpy as np
+from texbake.formats.pixels import fit_channels
+from texbake.kernels import halves
+
+halves.compiled_elsewhere(True)
+bits = np.concatenate([np.arange(0x33000000 - 99, 0x48000000, 997), np.arange(0x7F7FFF00, 0x7F800100)])
+values = np.concatenate([bits, bits | 0x80000000]).astype(np.uint32).view(np.float32)
+with np.errstate(over="ignore", invalid="ignore"):
+    for have, channels in ((1, 1), (1, 4), (2, 3), (3, 4), (4, 4)):
+        block = np.resize(values, (values.size // have, have))
+        expected = fit_channels(block.astype(np.float16), channels, "test", np.float16)
+        assert np.array_equal(halves.to_float16(block, channels).view(np.uint16), expected.view(np.uint16)), have
+every_half = np.arange(65536, dtype=np.uint32).astype(np.uint16).view(np.float16)
+assert np.array_equal(halves.from_float16(every_half).view(np.uint32), every_half.astype(np.float32).view(np.uint32))
+print("SIGNATURES", len(halves._to_half_bits.signatures), len(halves._to_float_bits.signatures))
+"""
+
+
+def test_while_another_process_compiles_them_numpy_converts_to_the_same_bits(tmp_path):
+    """A first run's bake leaves the half kernels to the process compiling ahead: until they are
+    in numba's cache it converts with numpy, bit for bit the kernels' result, compiling nothing;
+    once ``compile_ahead`` has cached them (what that process does last), it loads them."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run(code):
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+        return result.stdout
+
+    assert "SIGNATURES 0 0" in run(NUMPY_WHILE_COMPILED_ELSEWHERE)
+    run("from texbake.kernels import halves; halves.compile_ahead()")
+    assert "SIGNATURES 1 1" in run(NUMPY_WHILE_COMPILED_ELSEWHERE)

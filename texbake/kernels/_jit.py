@@ -18,7 +18,7 @@ import sys
 import numba
 import numba.np.linalg as _linalg
 
-__all__ = ["numba", "BORROWS_ARRAYS"]
+__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached"]
 
 #: njit options of a helper that only reads and writes the arrays it is given (numba's private
 #: ``_nrt`` flag, in one place should numba rename it).
@@ -36,3 +36,28 @@ if "numba.np.arraymath" not in sys.modules:
         import numba.np.arraymath  # noqa: F401
     finally:
         _linalg.ensure_blas = _probe
+
+
+def compiled_or_cached(dispatcher, argument_types) -> bool:
+    """Whether calling ``dispatcher`` with ``argument_types`` runs machine code already made:
+    compiled in this process or in numba's cache (looked up without compiling).
+
+    Parameters
+    ----------
+    dispatcher : numba.core.registry.CPUDispatcher
+        An ``njit(cache=True)`` function.
+    argument_types : tuple of numba.types.Type
+        The types of a call's arguments (``numba.typeof`` of each).
+
+    Returns
+    -------
+    bool
+        False as well when numba's cache cannot be asked (its private API moved).
+    """
+    argument_types = tuple(argument_types)
+    if argument_types in dispatcher.overloads:
+        return True
+    try:
+        return dispatcher._cache.load_overload(argument_types, dispatcher.targetctx) is not None
+    except Exception:  # noqa: BLE001 - numba's internals moved: as if nothing were cached
+        return False

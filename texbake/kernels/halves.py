@@ -5,13 +5,36 @@ sixth of a 1024 cube's whole process); this is the same rounding (to nearest, ti
 with numpy's NaN and subnormal handling, so the bits are identical) in straight integer code,
 about 3x faster.  The way back (reading half EXRs) is exact either way; numpy's takes 3x as
 long as this one.
+
+While a second process compiles these kernels for later runs (a first run's, see
+``texbake.warmup.compiling_ahead``), numpy converts instead until they are in numba's cache:
+the same bits, for a few milliseconds more than compiling them here would cost seconds.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import compiled_or_cached, numba
+
+#: Whether another process is compiling this module's kernels (``compiled_elsewhere``).
+_ELSEWHERE = [False]
+
+
+def compiled_elsewhere(elsewhere: bool) -> None:
+    """Say whether another process is compiling this module's kernels into numba's cache;
+    while it is, conversions whose kernel is neither compiled here nor cached take numpy's way.
+
+    Parameters
+    ----------
+    elsewhere : bool
+        True from the other process's start until it stops.
+    """
+    _ELSEWHERE[0] = bool(elsewhere)
+
+
+def _kernel_ready(kernel, *args) -> bool:
+    return not _ELSEWHERE[0] or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
 
 
 @numba.njit(cache=True, inline="always")
@@ -113,7 +136,16 @@ def to_float16(values: np.ndarray, channels: int | None = None) -> np.ndarray:
     channels = have if channels is None else int(channels)
     flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1, have)
     out = np.empty((flat.shape[0], channels), np.uint16)
-    _to_half_bits(flat.view(np.uint32), channels == 4, out)
+    bits, alpha = flat.view(np.uint32), channels == 4
+    if _kernel_ready(_to_half_bits, bits, alpha, out):
+        _to_half_bits(bits, alpha, out)
+    else:
+        halves = out.view(np.float16)
+        with np.errstate(over="ignore"):  # beyond half's range is infinity, as the kernel makes it
+            halves[:, :have] = flat
+        halves[:, have:] = 0.0
+        if alpha and have < 4:
+            halves[:, 3] = 1.0
     return out.view(np.float16).reshape(values.shape[:-1] + (channels,))
 
 
@@ -172,5 +204,16 @@ def from_float16(values: np.ndarray) -> np.ndarray:
     """
     flat = np.ascontiguousarray(values, dtype=np.float16).reshape(-1)
     out = np.empty(flat.shape[0], np.uint32)
-    _to_float_bits(flat.view(np.uint16), out)
+    halves = flat.view(np.uint16)
+    if _kernel_ready(_to_float_bits, halves, out):
+        _to_float_bits(halves, out)
+    else:
+        out.view(np.float32)[:] = flat
     return out.view(np.float32).reshape(np.shape(values))
+
+
+def compile_ahead() -> None:
+    """Compile both conversions (or load them from numba's cache) for the argument types the
+    image readers and writers call them with."""
+    _to_half_bits(np.zeros((1, 3), np.uint32), True, np.zeros((1, 4), np.uint16))
+    _to_float_bits(np.zeros(1, np.uint16), np.zeros(1, np.uint32))

@@ -81,7 +81,7 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, numba
+from ._jit import BORROWS_ARRAYS, compiled_or_cached, numba
 from ._tasks import run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
@@ -1990,15 +1990,13 @@ def _pole_builder_ready(key) -> bool:
     asked for the same table a second time (a process baking one face size again, which the
     tables then pay back); else the bake sums those texels itself, to the same bytes, and a
     first run does not compile the builder (about 2 s; ``texbake warmup`` does)."""
-    if _pole_weights.signatures:
-        return True
     try:
         from numba.core import sigutils
 
         argument_types, _ = sigutils.normalize_signature(dict(AREA_AHEAD)["_pole_weights"])
-        cached = _pole_weights._cache.load_overload(tuple(argument_types), _pole_weights.targetctx) is not None
     except Exception:  # noqa: BLE001 - numba's internals moved: judge by the asks alone
-        cached = False
+        argument_types = None
+    cached = argument_types is not None and compiled_or_cached(_pole_weights, argument_types)
     _POLE_ASKED[key] = _POLE_ASKED.get(key, 0) + 1
     return cached or _POLE_ASKED[key] >= 2
 

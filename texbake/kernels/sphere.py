@@ -14,9 +14,9 @@ from .. import conventions
 
 PRESET_IDS = {name: index for index, name in enumerate(conventions.LATLONG_PRESETS)}
 
-_openexr = numba.njit(cache=True)(conventions.openexr_dir_to_uv)
-_gltf = numba.njit(cache=True)(conventions.gltf_dir_to_uv)
-_cmft = numba.njit(cache=True)(conventions.cmft_dir_to_uv)
+_openexr = numba.njit(cache=True, inline="always")(conventions.openexr_dir_to_uv)
+_gltf = numba.njit(cache=True, inline="always")(conventions.gltf_dir_to_uv)
+_cmft = numba.njit(cache=True, inline="always")(conventions.cmft_dir_to_uv)
 
 
 @numba.njit(cache=True)

@@ -281,13 +281,13 @@ def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch
     assert set(Path(warmup.tempfile.gettempdir()).glob("texbake-ahead-*")) == before
 
 
-def test_the_bake_leaves_the_half_kernels_to_the_second_process_while_it_runs(monkeypatch):
+def test_the_bake_leaves_the_kernels_with_a_numpy_way_to_the_second_process_while_it_runs(monkeypatch):
     """Only while a second process is compiling (it compiles them last, for the runs after):
     without one, the bake compiles them as it meets them."""
     from texbake import warmup
     from texbake.bakers import spec_class
     from texbake.bakers.common import spec_from_mapping
-    from texbake.kernels import halves
+    from texbake.kernels import _jit
 
     class Helper:
         stdin = type("Pipe", (), {"write": lambda self, data: None, "close": lambda self: None})()
@@ -303,8 +303,8 @@ def test_the_bake_leaves_the_half_kernels_to_the_second_process_while_it_runs(mo
     for start in (True, False):
         monkeypatch.setattr(warmup, "ahead_plan", lambda assets: warmup.AheadPlan(start, False, (), False))
         with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
-            assert started is start and halves._ELSEWHERE[0] is start
-        assert halves._ELSEWHERE[0] is False
+            assert started is start and _jit._ELSEWHERE[0] is start
+        assert _jit._ELSEWHERE[0] is False
 
 
 def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):

@@ -14,7 +14,7 @@ process meanwhile that compiles the area filter's per-texel helpers, which the b
 last, then bakes tiny versions of the same assets with the cube filter left out, so the
 mips, the GGX chain, SH9, the half-float writer and the other assets' kernels are in
 numba's cache by the time the bake reaches them; the half-float conversions, which the bake
-leaves to numpy meanwhile (``halves.compiled_elsewhere``), come last.  It writes nothing but numba's cache
+leaves to numpy meanwhile (``kernels._jit.compiled_elsewhere``), come last.  It writes nothing but numba's cache
 (whose files numba replaces atomically), and it is stopped when the bake ends.
 """
 
@@ -255,14 +255,14 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 helper.wait()
             helper = None
     if helper is not None:
-        from .kernels import halves
+        from .kernels._jit import compiled_elsewhere
 
-        halves.compiled_elsewhere(True)
+        compiled_elsewhere(True)
     try:
         yield helper is not None
     finally:
         if helper is not None:
-            halves.compiled_elsewhere(False)
+            compiled_elsewhere(False)
             # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
             # it answers between two Python steps by removing the cache file numba may be
             # writing (numba replaces cache files atomically, but a killed writer leaves its
@@ -379,7 +379,7 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bo
             run_asset(entry["type"], spec, folder / f"ahead-{index}{entry['suffix']}")
         except Exception:  # noqa: BLE001 - the bake meets (and reports) any real problem itself
             continue
-    # last: the bake converts half floats with numpy meanwhile (``halves.compiled_elsewhere``),
+    # last: the bake converts half floats with numpy meanwhile (``_jit.compiled_elsewhere``),
     # so these are for the runs after it
     with contextlib.suppress(Exception):
         from .kernels import halves

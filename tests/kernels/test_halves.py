@@ -65,9 +65,9 @@ NUMPY_WHILE_COMPILED_ELSEWHERE = """
 import sys
 import numpy as np
 from texbake.formats.pixels import fit_channels
-from texbake.kernels import halves
+from texbake.kernels import _jit, halves
 
-halves.compiled_elsewhere(True)
+_jit.compiled_elsewhere(True)
 bits = np.concatenate([np.arange(0x33000000 - 99, 0x48000000, 997), np.arange(0x7F7FFF00, 0x7F800100)])
 values = np.concatenate([bits, bits | 0x80000000]).astype(np.uint32).view(np.float32)
 with np.errstate(over="ignore", invalid="ignore"):

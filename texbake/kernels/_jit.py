@@ -18,7 +18,7 @@ import sys
 import numba
 import numba.np.linalg as _linalg
 
-__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached"]
+__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here"]
 
 #: njit options of a helper that only reads and writes the arrays it is given (numba's private
 #: ``_nrt`` flag, in one place should numba rename it).
@@ -61,3 +61,27 @@ def compiled_or_cached(dispatcher, argument_types) -> bool:
         return dispatcher._cache.load_overload(argument_types, dispatcher.targetctx) is not None
     except Exception:  # noqa: BLE001 - numba's internals moved: as if nothing were cached
         return False
+
+
+#: Whether another process is compiling the kernels this one will meet (``compiled_elsewhere``).
+_ELSEWHERE = [False]
+
+
+def compiled_elsewhere(elsewhere: bool) -> None:
+    """Say whether another process is compiling this one's kernels into numba's cache (a first
+    run's second process, ``texbake.warmup.compiling_ahead``); while it is, the kernels that
+    have a numpy way to the same bits (the half-float conversions, small cube mips) take it
+    where they are neither compiled here nor cached, instead of compiling a second time.
+
+    Parameters
+    ----------
+    elsewhere : bool
+        True from the other process's start until it stops.
+    """
+    _ELSEWHERE[0] = bool(elsewhere)
+
+
+def ready_here(kernel, *args) -> bool:
+    """Whether ``kernel(*args)`` should run: compiled here or in the cache, or no other process
+    is compiling it (``compiled_elsewhere``)."""
+    return not _ELSEWHERE[0] or compiled_or_cached(kernel, [numba.typeof(a) for a in args])

@@ -7,7 +7,7 @@ about 3x faster.  The way back (reading half EXRs) is exact either way; numpy's 
 long as this one.
 
 While a second process compiles these kernels for later runs (a first run's, see
-``texbake.warmup.compiling_ahead``), numpy converts instead until they are in numba's cache:
+``texbake.warmup.compiling_ahead`` and ``_jit.compiled_elsewhere``), numpy converts instead until they are in numba's cache:
 the same bits, for a few milliseconds more than compiling them here would cost seconds.
 """
 
@@ -15,26 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import compiled_or_cached, numba
-
-#: Whether another process is compiling this module's kernels (``compiled_elsewhere``).
-_ELSEWHERE = [False]
-
-
-def compiled_elsewhere(elsewhere: bool) -> None:
-    """Say whether another process is compiling this module's kernels into numba's cache;
-    while it is, conversions whose kernel is neither compiled here nor cached take numpy's way.
-
-    Parameters
-    ----------
-    elsewhere : bool
-        True from the other process's start until it stops.
-    """
-    _ELSEWHERE[0] = bool(elsewhere)
-
-
-def _kernel_ready(kernel, *args) -> bool:
-    return not _ELSEWHERE[0] or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
+from ._jit import numba, ready_here
 
 
 @numba.njit(cache=True, inline="always")
@@ -137,7 +118,7 @@ def to_float16(values: np.ndarray, channels: int | None = None) -> np.ndarray:
     flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1, have)
     out = np.empty((flat.shape[0], channels), np.uint16)
     bits, alpha = flat.view(np.uint32), channels == 4
-    if _kernel_ready(_to_half_bits, bits, alpha, out):
+    if ready_here(_to_half_bits, bits, alpha, out):
         _to_half_bits(bits, alpha, out)
     else:
         halves = out.view(np.float16)
@@ -205,7 +186,7 @@ def from_float16(values: np.ndarray) -> np.ndarray:
     flat = np.ascontiguousarray(values, dtype=np.float16).reshape(-1)
     out = np.empty(flat.shape[0], np.uint32)
     halves = flat.view(np.uint16)
-    if _kernel_ready(_to_float_bits, halves, out):
+    if ready_here(_to_float_bits, halves, out):
         _to_float_bits(halves, out)
     else:
         out.view(np.float32)[:] = flat

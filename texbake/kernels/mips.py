@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import numba, ready_here
 from ._tasks import run_tasks
 from ..texture import mip_extent
 from .sphere import texel_solid_angles
@@ -129,8 +129,14 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         stored_1 = np.empty((6, size // 2, size // 2, channels), np.float32)
         mean_2 = np.empty((6, size // 4, size // 4, channels), np.float64)
         stored_2 = np.empty(mean_2.shape, np.float32)
-        run_tasks(_quarter_cube, 6 * (size // 4), current, texel_solid_angles(size), texel_solid_angles(size // 2),
-                  stored_1, mean_2, stored_2)
+        arguments = (current, texel_solid_angles(size), texel_solid_angles(size // 2), stored_1, mean_2, stored_2)
+        if _compiled_way(_quarter_cube, current, arguments):
+            run_tasks(_quarter_cube, 6 * (size // 4), *arguments)
+        else:
+            mean_1 = _halved(current, arguments[1])
+            stored_1[...] = mean_1
+            mean_2[...] = _halved(mean_1, arguments[2])
+            stored_2[...] = mean_2
         levels += [stored_1, stored_2]
         current = mean_2
     for level in range(len(levels), count):
@@ -140,7 +146,11 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         if child_size == 2 * parent:
             mean = np.empty((6, parent, parent, current.shape[3]), np.float64)
             stored = np.empty(mean.shape, np.float32)
-            run_tasks(_halve_cube, 6 * parent, current, omega, mean, stored)
+            if _compiled_way(_halve_cube, current, (current, omega, mean, stored)):
+                run_tasks(_halve_cube, 6 * parent, current, omega, mean, stored)
+            else:
+                mean[...] = _halved(current, omega)
+                stored[...] = mean
             current = mean
         else:
             omega = omega[None, :, :, None]
@@ -150,6 +160,30 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
             stored = current.astype(np.float32)
         levels.append(stored)
     return levels
+
+
+#: Up to how many child values a cube level is halved with numpy while another process is
+#: compiling the kernels (``_jit.compiled_elsewhere``): a default cube's levels, in
+#: milliseconds, where compiling the two kernels took a first run 1-2 s; bigger levels compile,
+#: numpy's temporaries being several times their size.
+NUMPY_HALVING_VALUES = 1 << 22
+
+
+def _compiled_way(kernel, child, arguments) -> bool:
+    """Whether to halve ``child`` with ``kernel`` (``run_tasks(kernel, count, *arguments)``)
+    rather than with ``_halved``."""
+    return child.size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments)
+
+
+def _halved(child: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``_halve_cube``'s float64 means with numpy: the same operations in the same order, so
+    the same bits."""
+    w00, w01 = omega[0::2, 0::2, None], omega[0::2, 1::2, None]
+    w10, w11 = omega[1::2, 0::2, None], omega[1::2, 1::2, None]
+    values = child.astype(np.float64)
+    top = w00 * values[:, 0::2, 0::2] + w01 * values[:, 0::2, 1::2]
+    bottom = w10 * values[:, 1::2, 0::2] + w11 * values[:, 1::2, 1::2]
+    return (top + bottom) / (w00 + w01 + w10 + w11)
 
 
 @numba.njit(cache=True, inline="always")

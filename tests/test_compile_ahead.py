@@ -192,6 +192,26 @@ def test_compiling_ahead_changes_no_byte_and_leaves_nothing_behind(tmp_path):
     assert outputs["on"] == outputs["off"] and len(outputs["on"]) >= 4
 
 
+def test_a_lone_area_cube_sharing_the_helpers_changes_no_byte(tmp_path):
+    """The case where the bake waits for the second process's area helpers (a lone area
+    cube, first run): the bytes of a bake with everything cached, and nothing left behind."""
+    scene = _scene(tmp_path / "scene")
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    outputs = {}
+    for run, cache in (("cold", str(tmp_path / "cache")), ("cached", os.environ.get("NUMBA_CACHE_DIR", ""))):
+        env = dict(os.environ, TEXBAKE_COMPILE_AHEAD="on", TMPDIR=str(temporary), NUMBA_CACHE_DIR=cache)
+        if not cache:
+            env.pop("NUMBA_CACHE_DIR")
+        out = tmp_path / f"{run}.ktx2"
+        result = subprocess.run([sys.executable, "-m", "texbake.cli", "cube", str(scene.parent / "sky.exr"), "-o",
+                                 str(out), "--size", "16"], capture_output=True, text=True, env=env, timeout=600)
+        assert result.returncode == 0, result.stderr
+        outputs[run] = out.read_bytes()
+        assert not list(temporary.iterdir()) and not _helpers()
+    assert outputs["cold"] == outputs["cached"]
+
+
 def test_the_process_compiling_ahead_dies_with_a_killed_bake_and_cleans_up(tmp_path):
     scene = _scene(tmp_path / "scene")
     temporary = tmp_path / "tmp"
@@ -305,6 +325,114 @@ def test_the_bake_leaves_the_kernels_with_a_numpy_way_to_the_second_process_whil
         with warmup.compiling_ahead([("brdf_lut", spec, "lut.ktx2")]) as started:
             assert started is start and _jit._ELSEWHERE[0] is start
         assert _jit._ELSEWHERE[0] is False
+
+
+class _Cache:
+    """Stands in for numba's cache of one dispatcher: what it holds, by signature."""
+
+    def __init__(self):
+        self.held = {}
+
+    def load_overload(self, sig, target_context):
+        return self.held.get(tuple(sig))
+
+
+def _stand_in_helper(monkeypatch):
+    """resample.AREA_AHEAD as one stand-in kernel with a cache of its own."""
+    import types
+
+    from texbake.kernels import resample
+
+    def kernel(x):
+        return x
+
+    kernel.__module__ = "texbake.kernels.resample"
+    dispatcher = types.SimpleNamespace(py_func=kernel, _cache=_Cache())
+    monkeypatch.setattr(resample, "AREA_AHEAD", (("_stand_in", "(int64,)"),))
+    monkeypatch.setattr(resample, "_stand_in", dispatcher, raising=False)
+    return dispatcher
+
+
+def test_the_bake_waits_for_an_area_helper_the_second_process_is_compiling(tmp_path, monkeypatch):
+    """Not compiled twice: the bake's cache lookup waits while the other process names that
+    specialisation, then loads what it saved; for anything else it answers at once."""
+    import threading
+
+    from numba import types as nb
+
+    from texbake import warmup
+
+    dispatcher = _stand_in_helper(monkeypatch)
+    status = tmp_path / warmup.COMPILING_FILE
+    name = warmup._specialisation(dispatcher, (nb.int64,))
+    status.write_text(f"texbake.kernels.resample._refine_tile(...)\n{name}")
+    helper = type("Helper", (), {"poll": lambda self: None})()
+
+    def finish():
+        time.sleep(0.3)
+        dispatcher._cache.held[(nb.int64,)] = "compiled there"
+        status.write_text("")
+
+    with warmup._sharing_area_helpers(helper, status):
+        assert dispatcher._cache.load_overload((nb.float64,), None) is None  # another signature: no wait
+        started = time.monotonic()
+        threading.Thread(target=finish).start()
+        assert dispatcher._cache.load_overload((nb.int64,), None) == "compiled there"
+        assert time.monotonic() - started >= 0.3
+    assert "load_overload" not in vars(dispatcher._cache)  # put back as it was
+
+
+def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path, monkeypatch):
+    from numba import types as nb
+
+    from texbake import warmup
+
+    dispatcher = _stand_in_helper(monkeypatch)
+    status = tmp_path / warmup.COMPILING_FILE
+    status.write_text(warmup._specialisation(dispatcher, (nb.int64,)))
+    ended = type("Helper", (), {"poll": lambda self: -15})()
+    started = time.monotonic()
+    with warmup._sharing_area_helpers(ended, status):
+        assert dispatcher._cache.load_overload((nb.int64,), None) is None
+    assert time.monotonic() - started < warmup.SAVE_WAIT_SECONDS
+
+
+def test_the_second_process_names_what_it_is_compiling_while_it_compiles(tmp_path):
+    """Callers first, then the callee; nothing once both are done."""
+    import numba
+    from numba.core import event
+
+    from texbake import warmup
+
+    status = tmp_path / warmup.COMPILING_FILE
+    seen = []
+
+    class Reader(event.Listener):
+        def on_start(self, ev):
+            seen.append(status.read_text().split("\n"))
+
+        def on_end(self, ev):
+            pass
+
+    @numba.njit
+    def inner(x):
+        return x + 1
+
+    @numba.njit
+    def outer(x):
+        return inner(x) * 2
+
+    announcer, reader = warmup._announce_compiles(status), Reader()
+    event.register("numba:compile", reader)
+    try:
+        assert outer(1) == 4
+    finally:
+        event.unregister("numba:compile", reader)
+        event.unregister("numba:compile", announcer)
+    assert [[line.split("(")[0].rsplit(".", 1)[-1] for line in names] for names in seen] == [
+        ["outer"], ["outer", "inner"]]
+    assert all(line.endswith("(int64,)") for names in seen for line in names)
+    assert status.read_text() == ""
 
 
 def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):

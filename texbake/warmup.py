@@ -38,6 +38,12 @@ from . import _module_command
 AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
 #: How long the bake waits for the process compiling ahead to stop by itself when it ends.
 STOP_GRACE_SECONDS = 0.05
+#: The file in its folder where the process compiling ahead names the kernels it is compiling.
+COMPILING_FILE = "compiling"
+#: The longest the bake waits for the process compiling ahead to finish a kernel it needs.
+SHARED_WAIT_SECONDS = 30.0
+#: How long after that the bake looks for the kernel's file in numba's cache.
+SAVE_WAIT_SECONDS = 1.0
 
 
 def _cases(folder: Path) -> list:
@@ -254,12 +260,16 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 helper.kill()
                 helper.wait()
             helper = None
+    sharing = contextlib.ExitStack()
     if helper is not None:
         from .kernels._jit import compiled_elsewhere
 
         compiled_elsewhere(True)
+        if plan.area_helpers:
+            sharing.enter_context(_sharing_area_helpers(helper, Path(folder) / COMPILING_FILE))
     try:
-        yield helper is not None
+        with sharing:
+            yield helper is not None
     finally:
         if helper is not None:
             compiled_elsewhere(False)
@@ -275,6 +285,93 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 helper.wait()
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
+
+
+def _specialisation(dispatcher, argument_types) -> str:
+    """A kernel's specialisation as the two processes name it to each other."""
+    function = dispatcher.py_func
+    return f"{function.__module__}.{function.__qualname__}{tuple(argument_types)}"
+
+
+def _announce_compiles(path: Path):
+    """Keep ``path`` naming the specialisations this process is compiling, one a line (callers
+    first), for ``_sharing_area_helpers`` in the bake; returns the numba event listener."""
+    from numba.core import event
+
+    compiling = []
+
+    def write():
+        with contextlib.suppress(OSError):
+            temporary = path.with_name(path.name + ".new")
+            temporary.write_text("\n".join(compiling))
+            os.replace(temporary, path)
+
+    class Announcer(event.Listener):
+        def on_start(self, ev):
+            compiling.append(_specialisation(ev.data["dispatcher"], ev.data["args"]))
+            write()
+
+        def on_end(self, ev):
+            compiling.pop()
+            write()
+
+    announcer = Announcer()
+    event.register("numba:compile", announcer)
+    return announcer
+
+
+@contextlib.contextmanager
+def _sharing_area_helpers(helper, status: Path):
+    """While the body bakes, an area-filter helper (``resample.AREA_AHEAD``) that is not in
+    numba's cache when the bake needs it, but that the process compiling ahead (``helper``)
+    is compiling right then, is waited for and loaded, not compiled a second time: the bake
+    met the refinement's (1.5-2.5 s of compiling) a fraction of a second before the other
+    process had it cached, and compiled it again.  Waiting costs the bake no more than
+    compiling it would, and leaves that process's next kernels to it.  The wait ends when that
+    process moves on or ends, or after SHARED_WAIT_SECONDS.
+
+    The hook is numba's cache lookup, which a dispatcher makes before compiling (a private
+    API: without it the bake compiles them itself, as before)."""
+    from numba.core.sigutils import normalize_signature
+
+    from .kernels import resample
+
+    def compiling_there(name):
+        try:
+            return name in status.read_text().split("\n")
+        except OSError:
+            return False
+
+    patched = []
+    for kernel, _ in resample.AREA_AHEAD:
+        dispatcher = getattr(resample, kernel)
+        cache = getattr(dispatcher, "_cache", None)
+        original = getattr(cache, "load_overload", None)
+        if original is None or "load_overload" in vars(cache):
+            continue
+
+        def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
+            loaded = original(sig, target_context)
+            name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
+            if name is not None and compiling_there(name):
+                deadline = time.monotonic() + SHARED_WAIT_SECONDS
+                while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                # numba writes the cache file just after its compile event ends
+                deadline = min(deadline, time.monotonic() + SAVE_WAIT_SECONDS)
+                loaded = original(sig, target_context)
+                while loaded is None and helper.poll() is None and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                    loaded = original(sig, target_context)
+            return loaded
+
+        cache.load_overload = load_overload
+        patched.append(cache)
+    try:
+        yield
+    finally:
+        for cache in patched:
+            del cache.load_overload
 
 
 def _remove_open_temporaries() -> None:
@@ -358,6 +455,7 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bo
         os.nice(5)
     resample.resample_faces = _faces_unfiltered
     folder = Path(folder)
+    _announce_compiles(folder / COMPILING_FILE)
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
         with contextlib.suppress(Exception):

@@ -1649,13 +1649,14 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
-    # the first pass's three (the bake types these within _area_tile), then the refinement's
+    # two of the first pass's (the bake types them first within _area_tile), then the
+    # refinement's, then the pole tables' reader: the bake, typing _area_tile, reaches that one
+    # while this process is on the refinement, and compiles it (0.3 s); then the refinement is
+    # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_area_helpers)
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
-    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
-                   f"int64, int64, {_VECTOR})"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
@@ -1664,6 +1665,8 @@ AREA_AHEAD = (
                      f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "
                      f"float64, float64, float64, float64, float64, int64, int64, int64, int64, int64, int64, "
                      f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
+    ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
+                   f"int64, int64, {_VECTOR})"),
     # last: a first run does without it (``_pole_builder_ready``)
     ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
                       f"float64, float64, float64, float64, int64, uint32[:, :, ::1])"),

@@ -264,18 +264,26 @@ def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
     assert kernels.first_use_notice(modules, True) is None
 
 
-def test_the_second_process_takes_the_area_helpers_when_that_shortens_the_wait():
+def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_the_filter(monkeypatch):
+    """The bake waits for what that process is compiling rather than compile it again, so
+    taking them ahead never lengthens the bake's wait: for a lone cube and for a scene."""
+    import re
+
     from texbake import kernels
 
     cube = ["mips", "resample", "sphere", "halves"]
     bake, ahead, moved = kernels.compile_lanes(cube, area=True)
     assert moved and max(bake, ahead) < max(kernels.compile_lanes(cube, area=False)[:2])
     assert bake + ahead == sum(kernels.COMPILE_SECONDS[m] for m in cube)
-    # the demo scene's other kernels keep the second process busier than the filter the bake
     demo = cube + ["ggx", "brdf", "noise", "gradient"]
-    assert not kernels.compile_lanes(demo, area=True)[2]
+    assert kernels.compile_lanes(demo, area=True)[2]
     assert not kernels.compile_lanes(["resample", "mips"], area=False)[2]
     assert not kernels.compile_lanes(["mips", "halves"], area=True)[2]  # the filter is cached
+    # the notice: the bake shares the rest once done with the filter
+    monkeypatch.setattr(kernels, "cold_modules", lambda names: list(names))
+    bake, ahead, _ = kernels.compile_lanes(demo, area=True)
+    seconds = int(re.search(r"about (\d+) s", kernels.first_use_notice(demo, True, area=True)).group(1))
+    assert seconds == round((bake + ahead) / 2 + kernels.SHARED_CORE_SLOWDOWN * bake) < bake + ahead
 
 
 def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch):
@@ -337,23 +345,19 @@ class _Cache:
         return self.held.get(tuple(sig))
 
 
-def _stand_in_helper(monkeypatch):
-    """resample.AREA_AHEAD as one stand-in kernel with a cache of its own."""
+def _stand_in_module():
+    """A kernel module holding one stand-in dispatcher with a cache of its own."""
     import types
-
-    from texbake.kernels import resample
 
     def kernel(x):
         return x
 
-    kernel.__module__ = "texbake.kernels.resample"
-    dispatcher = types.SimpleNamespace(py_func=kernel, _cache=_Cache())
-    monkeypatch.setattr(resample, "AREA_AHEAD", (("_stand_in", "(int64,)"),))
-    monkeypatch.setattr(resample, "_stand_in", dispatcher, raising=False)
-    return dispatcher
+    kernel.__module__ = "texbake.kernels.stand_in"
+    dispatcher = types.SimpleNamespace(py_func=kernel, _cache=_Cache(), overloads={}, targetctx=None)
+    return dispatcher, types.SimpleNamespace(kernel=dispatcher)
 
 
-def test_the_bake_waits_for_an_area_helper_the_second_process_is_compiling(tmp_path, monkeypatch):
+def test_the_bake_waits_for_a_kernel_the_second_process_is_compiling(tmp_path):
     """Not compiled twice: the bake's cache lookup waits while the other process names that
     specialisation, then loads what it saved; for anything else it answers at once."""
     import threading
@@ -361,8 +365,9 @@ def test_the_bake_waits_for_an_area_helper_the_second_process_is_compiling(tmp_p
     from numba import types as nb
 
     from texbake import warmup
+    from texbake.kernels._jit import compiled_or_cached
 
-    dispatcher = _stand_in_helper(monkeypatch)
+    dispatcher, module = _stand_in_module()
     status = tmp_path / warmup.COMPILING_FILE
     name = warmup._specialisation(dispatcher, (nb.int64,))
     status.write_text(f"texbake.kernels.resample._refine_tile(...)\n{name}")
@@ -373,8 +378,11 @@ def test_the_bake_waits_for_an_area_helper_the_second_process_is_compiling(tmp_p
         dispatcher._cache.held[(nb.int64,)] = "compiled there"
         status.write_text("")
 
-    with warmup._sharing_area_helpers(helper, status):
+    with warmup._sharing_compiles(helper, status, [module]):
         assert dispatcher._cache.load_overload((nb.float64,), None) is None  # another signature: no wait
+        # the kernels with a numpy way ask unhooked, and take it rather than wait
+        started = time.monotonic()
+        assert not compiled_or_cached(dispatcher, (nb.int64,)) and time.monotonic() - started < 0.2
         started = time.monotonic()
         threading.Thread(target=finish).start()
         assert dispatcher._cache.load_overload((nb.int64,), None) == "compiled there"
@@ -382,17 +390,17 @@ def test_the_bake_waits_for_an_area_helper_the_second_process_is_compiling(tmp_p
     assert "load_overload" not in vars(dispatcher._cache)  # put back as it was
 
 
-def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path, monkeypatch):
+def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path):
     from numba import types as nb
 
     from texbake import warmup
 
-    dispatcher = _stand_in_helper(monkeypatch)
+    dispatcher, module = _stand_in_module()
     status = tmp_path / warmup.COMPILING_FILE
     status.write_text(warmup._specialisation(dispatcher, (nb.int64,)))
     ended = type("Helper", (), {"poll": lambda self: -15})()
     started = time.monotonic()
-    with warmup._sharing_area_helpers(ended, status):
+    with warmup._sharing_compiles(ended, status, [module]):
         assert dispatcher._cache.load_overload((nb.int64,), None) is None
     assert time.monotonic() - started < warmup.SAVE_WAIT_SECONDS
 
@@ -479,10 +487,10 @@ def test_child_processes_run_this_texbake_whatever_the_working_directory_holds(t
     assert child.returncode == (0 if module == "texbake.warmup" else 2), child.stderr
 
 
-@pytest.mark.parametrize("in_order", [False, True])
-def test_the_process_compiling_ahead_takes_cubes_first_then_the_rest_in_turn(tmp_path, monkeypatch, in_order):
-    """In the bake's order when the bake is busy with the area filter first (this process
-    stays ahead of it), else last first (the two meet in the middle)."""
+def test_the_process_compiling_ahead_takes_cubes_first_then_the_rest_last_first(tmp_path, monkeypatch):
+    """The bake waits for a cube's later stages if this process is on them (it is a little
+    behind, having taken the area helpers first); the rest last first, so the two meet in the
+    middle."""
     from texbake import pipeline, warmup
     from texbake.kernels import resample
 
@@ -493,9 +501,8 @@ def test_the_process_compiling_ahead_takes_cubes_first_then_the_rest_in_turn(tmp
     assets = [{"type": kind, "fields": fields, "suffix": ".ktx2"} for kind, fields in (
         ("noise3d", {"size": 8}), ("cube", {"input": "sky.exr"}), ("normalmap", {"input": "height.png"}),
         ("brdf_lut", {}))]
-    warmup.compile_ahead(assets, tmp_path, in_order=in_order)
-    assert baked == ["cube", "noise3d", "normalmap", "brdf_lut"] if in_order else \
-        ["cube", "brdf_lut", "normalmap", "noise3d"]
+    warmup.compile_ahead(assets, tmp_path)
+    assert baked == ["cube", "brdf_lut", "normalmap", "noise3d"]
     # the tiny inputs, for the assets that read one
     assert {path.name for path in tmp_path.iterdir()} == {"sky.exr", "height.png"}
 

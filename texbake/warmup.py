@@ -248,8 +248,7 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
             folder = tempfile.mkdtemp(prefix="texbake-ahead-")
             # a field JSON cannot hold goes as text: at worst that tiny bake fails and is skipped
             request = json.dumps({"parent": os.getpid(), "folder": folder, "assets": _plan_entries(assets),
-                                  "area_helpers": plan.area_helpers,
-                                  "in_order": plan.area and "resample" in plan.cold}, default=str).encode()
+                                  "area_helpers": plan.area_helpers}, default=str).encode()
             helper = subprocess.Popen([*_module_command("texbake.warmup"), "--ahead"], stdin=subprocess.PIPE,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       env=dict(os.environ, NUMBA_NUM_THREADS="1"))
@@ -265,8 +264,11 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
         from .kernels._jit import compiled_elsewhere
 
         compiled_elsewhere(True)
-        if plan.area_helpers:
-            sharing.enter_context(_sharing_area_helpers(helper, Path(folder) / COMPILING_FILE))
+        import importlib
+
+        with contextlib.suppress(ImportError):
+            modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in plan.cold]
+            sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules))
     try:
         with sharing:
             yield helper is not None
@@ -295,7 +297,7 @@ def _specialisation(dispatcher, argument_types) -> str:
 
 def _announce_compiles(path: Path):
     """Keep ``path`` naming the specialisations this process is compiling, one a line (callers
-    first), for ``_sharing_area_helpers`` in the bake; returns the numba event listener."""
+    first), for ``_sharing_compiles`` in the bake; returns the numba event listener."""
     from numba.core import event
 
     compiling = []
@@ -321,20 +323,20 @@ def _announce_compiles(path: Path):
 
 
 @contextlib.contextmanager
-def _sharing_area_helpers(helper, status: Path):
-    """While the body bakes, an area-filter helper (``resample.AREA_AHEAD``) that is not in
-    numba's cache when the bake needs it, but that the process compiling ahead (``helper``)
-    is compiling right then, is waited for and loaded, not compiled a second time: the bake
-    met the refinement's (1.5-2.5 s of compiling) a fraction of a second before the other
-    process had it cached, and compiled it again.  Waiting costs the bake no more than
-    compiling it would, and leaves that process's next kernels to it.  The wait ends when that
-    process moves on or ends, or after SHARED_WAIT_SECONDS.
+def _sharing_compiles(helper, status: Path, modules):
+    """While the body bakes, a kernel of ``modules`` that is not in numba's cache when the bake
+    needs it, but that the process compiling ahead (``helper``) is compiling right then, is
+    waited for and loaded, not compiled a second time: the bake met the area filter's
+    refinement (1.5-2.5 s of compiling) a fraction of a second before the other process had it
+    cached, and compiled it again, and in a scene the two met the GGX chain's kernels at the
+    same time.  Waiting costs the bake no more than compiling would, and leaves that process
+    free for its next kernels.  The wait ends when that process moves on or ends, or after
+    SHARED_WAIT_SECONDS.
 
     The hook is numba's cache lookup, which a dispatcher makes before compiling (a private
-    API: without it the bake compiles them itself, as before)."""
+    API: without it the bake compiles them itself, as before).  ``kernels._jit.compiled_or_cached``
+    asks the cache unhooked: the kernels with a numpy way take it rather than wait."""
     from numba.core.sigutils import normalize_signature
-
-    from .kernels import resample
 
     def compiling_there(name):
         try:
@@ -343,30 +345,30 @@ def _sharing_area_helpers(helper, status: Path):
             return False
 
     patched = []
-    for kernel, _ in resample.AREA_AHEAD:
-        dispatcher = getattr(resample, kernel)
-        cache = getattr(dispatcher, "_cache", None)
-        original = getattr(cache, "load_overload", None)
-        if original is None or "load_overload" in vars(cache):
-            continue
+    for module in modules:
+        for dispatcher in list(vars(module).values()):
+            cache = getattr(dispatcher, "_cache", None)
+            original = getattr(cache, "load_overload", None)
+            if original is None or not hasattr(dispatcher, "py_func") or "load_overload" in vars(cache):
+                continue
 
-        def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
-            loaded = original(sig, target_context)
-            name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
-            if name is not None and compiling_there(name):
-                deadline = time.monotonic() + SHARED_WAIT_SECONDS
-                while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
-                    time.sleep(0.02)
-                # numba writes the cache file just after its compile event ends
-                deadline = min(deadline, time.monotonic() + SAVE_WAIT_SECONDS)
+            def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
                 loaded = original(sig, target_context)
-                while loaded is None and helper.poll() is None and time.monotonic() < deadline:
-                    time.sleep(0.02)
+                name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
+                if name is not None and compiling_there(name):
+                    deadline = time.monotonic() + SHARED_WAIT_SECONDS
+                    while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
+                        time.sleep(0.02)
+                    # numba writes the cache file just after its compile event ends
+                    deadline = min(deadline, time.monotonic() + SAVE_WAIT_SECONDS)
                     loaded = original(sig, target_context)
-            return loaded
+                    while loaded is None and helper.poll() is None and time.monotonic() < deadline:
+                        time.sleep(0.02)
+                        loaded = original(sig, target_context)
+                return loaded
 
-        cache.load_overload = load_overload
-        patched.append(cache)
+            cache.load_overload = load_overload
+            patched.append(cache)
     try:
         yield
     finally:
@@ -435,27 +437,37 @@ def _write_plain_inputs(folder: Path, asset_types) -> None:
         write_image(folder / "height.png", np.rint(height * 65535).astype(np.uint16)[..., None])
 
 
-def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bool = False) -> None:
+def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     """Bake tiny versions of ``assets`` (``_plan_entries``) in ``folder`` with the cube
     filter left out: what ``compiling_ahead``'s process runs.  An asset whose tiny version
     fails is skipped: the bake compiles its kernels itself.
 
     With ``area_helpers`` the area filter's per-texel helpers come first
     (``resample.compile_area_ahead``).  Then cubes, in the bake's order: the bake meets their
-    later stages right after compiling the filter.  The other assets follow in the bake's order
-    with ``in_order`` (the bake compiles the area filter first, for 10 s or so: this process
-    stays ahead of it), else last first, so that the bake, reaching them in its order, and this
-    process, in the opposite one, compile different kernels."""
-    from .bakers import spec_class
-    from .bakers.common import spec_from_mapping
+    later stages right after compiling the filter (and waits for what this process is compiling
+    then, ``_sharing_compiles``).  The other assets follow last first, so that the bake, reaching
+    them in its order, and this process, in the opposite one, compile different kernels."""
+    from numba.core import event
+
     from .kernels import resample
-    from .pipeline import run_asset
 
     with contextlib.suppress(OSError, AttributeError):
         os.nice(5)
     resample.resample_faces = _faces_unfiltered
     folder = Path(folder)
-    _announce_compiles(folder / COMPILING_FILE)
+    announcer = _announce_compiles(folder / COMPILING_FILE)
+    try:
+        _compile_in_turn(assets, folder, area_helpers)
+    finally:
+        event.unregister("numba:compile", announcer)
+
+
+def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
+    from .bakers import spec_class
+    from .bakers.common import spec_from_mapping
+    from .kernels import resample
+    from .pipeline import run_asset
+
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
         with contextlib.suppress(Exception):
@@ -463,7 +475,7 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bo
             # runs its kernels, on the core they would use)
             resample.compile_area_ahead(builder=False)
     others = [entry for entry in assets if entry["type"] != "cube"]
-    ordered = [entry for entry in assets if entry["type"] == "cube"] + (others if in_order else others[::-1])
+    ordered = [entry for entry in assets if entry["type"] == "cube"] + others[::-1]
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
     for index, entry in enumerate(ordered):
@@ -488,4 +500,4 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False, in_order: bo
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
     _plan = json.loads(sys.stdin.read())
     _die_with_parent(_plan["parent"], _plan["folder"])
-    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False), _plan.get("in_order", False))
+    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False))

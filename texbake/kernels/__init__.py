@@ -107,14 +107,14 @@ def compile_lanes(cold, area: bool = False) -> tuple:
     tuple
         ``(bake, ahead, area_ahead)``: seconds the bake's process compiles (the cube filter),
         seconds the second process compiles (the rest), and whether the second process
-        compiles the area filter's per-texel helpers too, which it does when that shortens
-        the longer of the two (a lone cube: yes; the demo scene, whose other kernels keep the
-        second process busy longer than the filter keeps the bake: no).
+        compiles the area filter's per-texel helpers too: whenever the bake compiles the area
+        filter, since the bake waits for what the other process is compiling rather than
+        compile it again (``warmup._sharing_compiles``; the demo scene's first bake 12.9 ->
+        11.6-11.8 s with them taken ahead, paired runs of both on the AMD host).
     """
     bake = COMPILE_SECONDS["resample"] if "resample" in cold else 0
     ahead = sum(COMPILE_SECONDS.get(name, 2) for name in cold) - bake
-    area_ahead = bool(area and bake) and max(bake - AREA_HELPER_SECONDS, ahead + AREA_HELPER_SECONDS) < max(bake,
-                                                                                                          ahead)
+    area_ahead = bool(area and bake)
     if area_ahead:
         bake, ahead = bake - AREA_HELPER_SECONDS, ahead + AREA_HELPER_SECONDS
     return bake, ahead, area_ahead
@@ -125,7 +125,8 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
 
     With ``ahead`` (``texbake.warmup.compiling_ahead`` will run), the cube filter compiles in
     one process and the rest in the other (``compile_lanes``; ``area``: a cube with the area
-    filter is among the assets), so the wait is about the longer of the two.  ``cold``:
+    filter is among the assets), so the wait is about the longer of the two, or half the sum
+    where the bake, done first, shares the rest.  ``cold``:
     ``cold_modules(names)``, when the caller has it already."""
     if cold is None:
         cold = cold_modules(names)
@@ -133,6 +134,10 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
         return None
     seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)
     if ahead:
-        lanes = compile_lanes(cold, area)[:2]
-        seconds = round(max(lanes) + SHARED_CORE_SLOWDOWN * min(lanes))
+        bake, other, area_ahead = compile_lanes(cold, area)
+        # with the area helpers taken ahead the bake, done with the filter first, then shares
+        # the rest: it waits for what the other process is on and takes the other assets in
+        # the opposite order
+        longer = max(bake, (bake + other) / 2) if area_ahead else max(bake, other)
+        seconds = round(longer + SHARED_CORE_SLOWDOWN * min(bake, other))
     return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

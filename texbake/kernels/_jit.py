@@ -58,7 +58,9 @@ def compiled_or_cached(dispatcher, argument_types) -> bool:
     if argument_types in dispatcher.overloads:
         return True
     try:
-        return dispatcher._cache.load_overload(argument_types, dispatcher.targetctx) is not None
+        cache = dispatcher._cache
+        # the class's lookup: not one a first run hooked to wait for its other process
+        return type(cache).load_overload(cache, argument_types, dispatcher.targetctx) is not None
     except Exception:  # noqa: BLE001 - numba's internals moved: as if nothing were cached
         return False
 

@@ -1652,7 +1652,7 @@ AREA_AHEAD = (
     # two of the first pass's (the bake types them first within _area_tile), then the
     # refinement's, then the pole tables' reader: the bake, typing _area_tile, reaches that one
     # while this process is on the refinement, and compiles it (0.3 s); then the refinement is
-    # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_area_helpers)
+    # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_compiles)
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "

@@ -10,12 +10,16 @@ code path as the CLI, in a temporary folder that is removed afterwards.
 
 A first run without a warm-up compiles on one core while the other idles: most of a cube's
 compilation is the area filter's, which comes first.  ``compiling_ahead`` starts a second
-process meanwhile that compiles the area filter's per-texel helpers, which the bake meets
-last, then bakes tiny versions of the same assets with the cube filter left out, so the
-mips, the GGX chain, SH9, the half-float writer and the other assets' kernels are in
-numba's cache by the time the bake reaches them; the half-float conversions, which the bake
-leaves to numpy meanwhile (``kernels._jit.compiled_elsewhere``), come last.  It writes nothing but numba's cache
-(whose files numba replaces atomically), and it is stopped when the bake ends.
+process meanwhile.  When the bake compiles the area filter, that process first compiles the
+filter's per-texel helpers, which the bake meets after the filter's tables and first pass;
+then it bakes tiny versions of the same assets with the cube filter left out (the cubes'
+later stages first, the other assets last first), so that the mips, the GGX chain, SH9 and
+the other assets' kernels are in numba's cache by the time the bake reaches them.  A kernel it
+is compiling when the bake needs it, the bake waits for (``_sharing_compiles``); the kernels
+with a numpy way to the same bits (the half-float conversions, small cube mips) take it
+meanwhile (``kernels._jit.compiled_elsewhere``), and the second process compiles them last.
+It writes nothing but numba's cache (whose files numba replaces atomically) and, in its own
+folder, a note of what it is compiling; it is stopped when the bake ends.
 """
 
 from __future__ import annotations
@@ -259,18 +263,17 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 helper.kill()
                 helper.wait()
             helper = None
-    sharing = contextlib.ExitStack()
     if helper is not None:
+        # (imports numba: only where a second process compiles)
         from .kernels._jit import compiled_elsewhere
-
-        compiled_elsewhere(True)
-        import importlib
-
-        with contextlib.suppress(ImportError):
-            modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in plan.cold]
-            sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules))
     try:
-        with sharing:
+        with contextlib.ExitStack() as sharing:
+            if helper is not None:
+                import importlib
+
+                compiled_elsewhere(True)
+                modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in plan.cold]
+                sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules))
             yield helper is not None
     finally:
         if helper is not None:

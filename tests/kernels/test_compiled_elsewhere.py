@@ -46,8 +46,8 @@ def test_big_levels_compile_whatever_another_process_does(monkeypatch):
     monkeypatch.setattr(mips, "ready_here", lambda *args: False)
     small = np.zeros((6, 8, 8, 4), np.float32)
     big = np.zeros((6, 2, 2, mips.NUMPY_HALVING_VALUES // 24 + 1), np.float32)
-    assert not mips._compiled_way(mips._halve_cube, small, ())
-    assert mips._compiled_way(mips._halve_cube, big, ())
+    assert not mips._compiled_way(mips._halve_cube, (small,))
+    assert mips._compiled_way(mips._halve_cube, (big,))
 
 
 def test_numpy_halving_is_the_kernels_float64_means_to_the_bit():

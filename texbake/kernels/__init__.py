@@ -109,8 +109,8 @@ def compile_lanes(cold, area: bool = False) -> tuple:
         seconds the second process compiles (the rest), and whether the second process
         compiles the area filter's per-texel helpers too: whenever the bake compiles the area
         filter, since the bake waits for what the other process is compiling rather than
-        compile it again (``warmup._sharing_compiles``; the demo scene's first bake 12.9 ->
-        11.6-11.8 s with them taken ahead, paired runs of both on the AMD host).
+        compile it again (``warmup._sharing_compiles``; the demo scene's first bake 12.9-13.5 ->
+        12.1-12.6 s with them taken ahead, four paired rounds on the AMD host).
     """
     bake = COMPILE_SECONDS["resample"] if "resample" in cold else 0
     ahead = sum(COMPILE_SECONDS.get(name, 2) for name in cold) - bake

@@ -7,8 +7,9 @@ about 3x faster.  The way back (reading half EXRs) is exact either way; numpy's 
 long as this one.
 
 While a second process compiles these kernels for later runs (a first run's, see
-``texbake.warmup.compiling_ahead`` and ``_jit.compiled_elsewhere``), numpy converts instead until they are in numba's cache:
-the same bits, for a few milliseconds more than compiling them here would cost seconds.
+``texbake.warmup.compiling_ahead`` and ``_jit.compiled_elsewhere``), numpy converts instead
+until they are in numba's cache: the same bits, in milliseconds where compiling them here
+took 1-2 s.
 """
 
 from __future__ import annotations

@@ -129,13 +129,14 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         stored_1 = np.empty((6, size // 2, size // 2, channels), np.float32)
         mean_2 = np.empty((6, size // 4, size // 4, channels), np.float64)
         stored_2 = np.empty(mean_2.shape, np.float32)
-        arguments = (current, texel_solid_angles(size), texel_solid_angles(size // 2), stored_1, mean_2, stored_2)
-        if _compiled_way(_quarter_cube, current, arguments):
+        omega_0, omega_1 = texel_solid_angles(size), texel_solid_angles(size // 2)
+        arguments = (current, omega_0, omega_1, stored_1, mean_2, stored_2)
+        if _compiled_way(_quarter_cube, arguments):
             run_tasks(_quarter_cube, 6 * (size // 4), *arguments)
         else:
-            mean_1 = _halved(current, arguments[1])
+            mean_1 = _halved(current, omega_0)
             stored_1[...] = mean_1
-            mean_2[...] = _halved(mean_1, arguments[2])
+            mean_2[...] = _halved(mean_1, omega_1)
             stored_2[...] = mean_2
         levels += [stored_1, stored_2]
         current = mean_2
@@ -146,7 +147,7 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
         if child_size == 2 * parent:
             mean = np.empty((6, parent, parent, current.shape[3]), np.float64)
             stored = np.empty(mean.shape, np.float32)
-            if _compiled_way(_halve_cube, current, (current, omega, mean, stored)):
+            if _compiled_way(_halve_cube, (current, omega, mean, stored)):
                 run_tasks(_halve_cube, 6 * parent, current, omega, mean, stored)
             else:
                 mean[...] = _halved(current, omega)
@@ -169,10 +170,10 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
 NUMPY_HALVING_VALUES = 1 << 22
 
 
-def _compiled_way(kernel, child, arguments) -> bool:
-    """Whether to halve ``child`` with ``kernel`` (``run_tasks(kernel, count, *arguments)``)
+def _compiled_way(kernel, arguments) -> bool:
+    """Whether to halve ``arguments[0]`` with ``kernel`` (``run_tasks(kernel, count, *arguments)``)
     rather than with ``_halved``."""
-    return child.size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments)
+    return arguments[0].size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments)
 
 
 def _halved(child: np.ndarray, omega: np.ndarray) -> np.ndarray:

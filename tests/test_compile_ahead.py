@@ -279,11 +279,16 @@ def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_th
     assert kernels.compile_lanes(demo, area=True)[2]
     assert not kernels.compile_lanes(["resample", "mips"], area=False)[2]
     assert not kernels.compile_lanes(["mips", "halves"], area=True)[2]  # the filter is cached
-    # the notice: the bake shares the rest once done with the filter
+    # the notice: the bake shares the rest once done with the filter, all but what it takes
+    # numpy's way to meanwhile (the half floats, small mips)
     monkeypatch.setattr(kernels, "cold_modules", lambda names: list(names))
     bake, ahead, _ = kernels.compile_lanes(demo, area=True)
+    numpy_way = sum(kernels.COMPILE_SECONDS[m] for m in kernels.NUMPY_WAY_MODULES)
     seconds = int(re.search(r"about (\d+) s", kernels.first_use_notice(demo, True, area=True)).group(1))
-    assert seconds == round((bake + ahead) / 2 + kernels.SHARED_CORE_SLOWDOWN * bake) < bake + ahead
+    assert seconds == round((bake + ahead - numpy_way) / 2 + kernels.SHARED_CORE_SLOWDOWN * bake) < bake + ahead
+    bake, ahead, _ = kernels.compile_lanes(cube, area=True)
+    lone = int(re.search(r"about (\d+) s", kernels.first_use_notice(cube, True, area=True)).group(1))
+    assert lone == round(max(bake, (bake + ahead - numpy_way) / 2) + kernels.SHARED_CORE_SLOWDOWN * bake)
 
 
 def test_no_folder_or_process_to_spare_means_the_bake_compiles_alone(monkeypatch):

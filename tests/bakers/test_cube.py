@@ -453,6 +453,19 @@ def test_resample_fills_the_buffer_it_is_given_and_refuses_a_strided_one(rng, fi
         resample.resample_faces(*args, out=strided)
 
 
+def test_area_filter_on_a_read_only_panorama_gives_the_same_bytes(rng):
+    """A read-only panorama is another numba type of ``_area``'s arguments: its tile kernels'
+    entry points are those of that type, not the writable one's (which would be refused)."""
+    pano = rng.lognormal(0.0, 2.0, (64, 128, 3)).astype(np.float32)
+    size = 16
+    args = (size, sphere.PRESET_IDS["openexr"], np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    writable = resample.resample_faces(pano, *args)
+    frozen = pano.copy()
+    frozen.flags.writeable = False
+    np.testing.assert_array_equal(resample.resample_faces(frozen, *args), writable)
+
+
 def _area_without_plan(monkeypatch, *args, **kwargs):
     """The area filter with every texel's box summed (the plan's fast paths emptied)."""
     original = resample.area_plan

@@ -36,3 +36,34 @@ def test_numba_imported_first_still_caches_in_texbakes_folder_not_beside_the_sou
     result = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr
     assert Path(result.stdout.strip()).is_relative_to(tmp_path / "texbake" / "numba")
+
+
+def _scale_into(values, out, scale):
+    for index in range(values.shape[0]):
+        out[index] = values[index] * scale
+
+
+def test_call_compiled_runs_the_entry_point_and_refuses_other_argument_types():
+    """A kernel called through its machine code's address does what a direct call does; the
+    key of other argument types makes the caller skip the call and say so."""
+    import numba
+    import numpy as np
+
+    from texbake.kernels._jit import BORROWS_ARRAYS, call_compiled, entry_point
+
+    scale_into = numba.njit(**BORROWS_ARRAYS)(_scale_into)
+
+    @numba.njit
+    def through(entry, values, out, scale):
+        return call_compiled(entry[0], entry[1], (values, out, scale))
+
+    values = np.arange(1.0, 6.0)
+    entry = entry_point(scale_into, (numba.typeof(values), numba.typeof(values), numba.float64))
+    out = np.zeros(5)
+    assert through(entry, values, out, 2.5)
+    assert out.tolist() == [2.5, 5.0, 7.5, 10.0, 12.5]
+
+    # float32 arrays: another specialisation of the caller, whose key is not the entry's
+    values32, out32 = values.astype(np.float32), np.zeros(5, np.float32)
+    assert not through(entry, values32, out32, 2.5)
+    assert not out32.any()

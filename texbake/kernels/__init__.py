@@ -20,8 +20,9 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
 
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
-#: events of one bake's variants, numba's own overloads included, on the Intel host).
-COMPILE_SECONDS = {"resample": 10, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
+#: events of one bake's variants, numba's own overloads included, on the Intel host;
+#: "resample" re-measured on the AMD one, both processes' events of a default cube).
+COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
 #: What a second process compiling at the same time costs the first (2 vCPUs share a core's
 #: caches and memory), as a share of the shorter lane: roughly fitted to a default cube's and
@@ -31,6 +32,10 @@ SHARED_CORE_SLOWDOWN = 0.3
 #: (``resample.AREA_AHEAD``, their compile events on the Intel host), which the second
 #: process can take over.
 AREA_HELPER_SECONDS = 4.5
+#: Modules whose kernels a first run's bake replaces by numpy's way to the same bits while
+#: the second process compiles them (``_jit.compiled_elsewhere``): the half floats, and the
+#: mips of cubes up to ``mips.NUMPY_HALVING_VALUES``.
+NUMPY_WAY_MODULES = ("halves", "mips")
 #: The kernel modules each asset type compiles.
 ASSET_KERNELS = {"cube": ("resample", "mips", "sphere"), "noise3d": ("noise", "mips"),
                  "normalmap": ("gradient", "mips"), "brdf_lut": ("brdf",)}
@@ -137,7 +142,9 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
         bake, other, area_ahead = compile_lanes(cold, area)
         # with the area helpers taken ahead the bake, done with the filter first, then shares
         # the rest: it waits for what the other process is on and takes the other assets in
-        # the opposite order
-        longer = max(bake, (bake + other) / 2) if area_ahead else max(bake, other)
+        # the opposite order; what has a numpy way to the same bits (``NUMPY_WAY_MODULES``)
+        # it does not wait for
+        shared = other - sum(COMPILE_SECONDS.get(name, 2) for name in cold if name in NUMPY_WAY_MODULES)
+        longer = max(bake, (bake + shared) / 2) if area_ahead else max(bake, other)
         seconds = round(longer + SHARED_CORE_SLOWDOWN * min(bake, other))
     return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

@@ -7,6 +7,10 @@ texbake's kernels call neither, so the probe is answered "no BLAS" before numba 
 those two would use numba's plain loop, while ``np.dot`` and ``np.linalg`` still look for
 the BLAS themselves if a kernel ever calls them.  Kernel modules import numba from here.
 
+``call_compiled`` lets a kernel call another through the address of its machine code, so
+numba does not link the callee into the caller and optimise and emit it a second time there:
+the area filter's task loop took 1.5-2.3 s of a first run for a loop of a few lines.
+
 ``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the
 kernel owns: without numba's reference counting a call passes its arrays without an atomic
 increment and decrement each (atomics the two threads contend for: 15-25% of the area
@@ -14,11 +18,15 @@ filter on real skies).  Such a helper cannot allocate; numba refuses to compile 
 """
 
 import sys
+import zlib
 
 import numba
 import numba.np.linalg as _linalg
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
-__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here"]
+__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "call_compiled",
+           "entry_point"]
 
 #: njit options of a helper that only reads and writes the arrays it is given (numba's private
 #: ``_nrt`` flag, in one place should numba rename it).
@@ -87,3 +95,57 @@ def ready_here(kernel, *args) -> bool:
     """Whether ``kernel(*args)`` should run: compiled here or in the cache, or no other process
     is compiling it (``compiled_elsewhere``)."""
     return not _ELSEWHERE[0] or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
+
+
+def _types_key(argument_types) -> int:
+    """A number for a tuple of numba types, the same in every process (their names)."""
+    return zlib.crc32(repr(tuple(str(t) for t in argument_types)).encode())
+
+
+@intrinsic
+def call_compiled(typingctx, address, key, arguments):
+    """``kernel(*arguments)`` for the kernel whose machine code ``entry_point`` found at
+    ``address`` for ``key``; False, without calling, when ``key`` is not that of these
+    arguments' types (a caller whose types drifted from the entry point's raises on it
+    rather than call code compiled for other types).
+
+    The kernel returns nothing, raises nothing and is compiled with ``BORROWS_ARRAYS``."""
+    if not (isinstance(address, types.Integer) and isinstance(key, types.Integer)
+            and isinstance(arguments, types.BaseTuple)):
+        return None
+    argument_types = tuple(arguments.types)
+    expected = _types_key(argument_types)
+
+    def codegen(context, builder, signature, args):
+        function_type = context.call_conv.get_function_type(types.none, argument_types)
+        matches = builder.icmp_unsigned("==", args[1], context.get_constant(key, expected))
+        with builder.if_then(matches):
+            function = builder.inttoptr(args[0], function_type.as_pointer())
+            values = cgutils.unpack_tuple(builder, args[2], len(argument_types))
+            context.call_conv.call_function(builder, function, types.none, argument_types, values)
+        return matches
+
+    return types.boolean(address, key, arguments), codegen
+
+
+def entry_point(dispatcher, argument_types) -> tuple[int, int]:
+    """The address of ``dispatcher``'s machine code for ``argument_types`` (compiled here or
+    loaded from numba's cache first) and their key, as ``call_compiled`` takes them.
+
+    Parameters
+    ----------
+    dispatcher : numba.core.registry.CPUDispatcher
+        A kernel that returns nothing, raises nothing and borrows its arrays (``BORROWS_ARRAYS``).
+    argument_types : tuple of numba.types.Type
+        Exactly the types of the caller's arguments to it.
+
+    Returns
+    -------
+    tuple of int
+        ``(address, key)``; the address stays valid while the process runs.
+    """
+    argument_types = tuple(argument_types)
+    dispatcher.compile(argument_types)
+    result = dispatcher.overloads[argument_types]
+    address = result.library.get_pointer_to_function(result.fndesc.llvm_func_name)
+    return address, _types_key(argument_types)

@@ -81,7 +81,7 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, compiled_or_cached, numba
+from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba
 from ._tasks import run_tasks
 from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
 
@@ -610,7 +610,9 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
                                 int(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
 
 
-@numba.njit(cache=True, **BORROWS_ARRAYS)
+# forced inline: in the refinement compiled on its own (``_area_entries``) LLVM kept it a call
+# per texel, and the refinement ran 25-30% slower at 256 faces on the real skies
+@numba.njit(cache=True, forceinline=True, **BORROWS_ARRAYS)
 def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
     darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
@@ -1439,7 +1441,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
-          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, row0, out):
+          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, row0, out, tile_entry, refine_entry):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1456,9 +1458,14 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
         j_start = row0 + band_row
         exact[:, :] = False
-        _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
-                   scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
-                   u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out)
+        # both tile kernels through their machine code's address (``_area_entries``): called
+        # directly, numba links each into this loop and optimises and emits it a second time,
+        # 1.5-2.3 s of a first run (the same bytes and speed, paired in process)
+        if not call_compiled(tile_entry[0], tile_entry[1], (
+                pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
+                scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
+                u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out)):
+            raise TypeError("_area: _area_tile's entry point is for other argument types")
         j_stop = min(size, j_start + TILE)
         i_stop = min(size, i_start + TILE)
         if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],
@@ -1466,10 +1473,57 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
                                                   reach_table[face, tile, 3], bright):
             continue
         # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
-        _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v,
-                     scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
-                     pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
-                     j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)
+        if not call_compiled(refine_entry[0], refine_entry[1], (
+                pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v,
+                scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
+                pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
+                j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)):
+            raise TypeError("_area: _refine_tile's entry point is for other argument types")
+
+
+#: The tile kernels' entry points, by the kinds of ``_area``'s arrays.
+_AREA_ENTRIES = {}
+
+
+def _array_kind(array) -> tuple:
+    """What of an argument its numba type is made of (cheaper to ask than ``numba.typeof``)."""
+    if not isinstance(array, np.ndarray):
+        return type(array)
+    flags = array.flags
+    return array.dtype.num, array.ndim, flags.c_contiguous, flags.f_contiguous, flags.writeable, flags.aligned
+
+
+def _area_entries(arguments) -> tuple:
+    """``_area_tile``'s and ``_refine_tile``'s entry points (``call_compiled``) for ``_area``
+    called with ``arguments`` (all but its task range and those two), the kernels compiled
+    or loaded from numba's cache on first need, and ``_area`` itself in between: on a first
+    run the refinement is the one another process may still be compiling (``warmup``)."""
+    kind = tuple(_array_kind(argument) for argument in arguments)
+    entries = _AREA_ENTRIES.get(kind)
+    if entries is not None:
+        return entries
+    (pano, row_weight, block_max, block_min, block_flag, _, _, major, axis_u, axis_v, _, _, _, boxes, pixels, weights,
+     _, footprints, footprint_weights, *poles, _, _, _, _, _, _, out) = arguments
+    typeof = numba.typeof
+    real, whole = numba.float64, numba.int64
+    channels = pano.shape[2]
+    # the types of the values _area makes itself
+    pano_flat, acc = typeof(pano.reshape(-1)), typeof(np.empty(channels))
+    window, texel_weights = typeof(np.empty(1)), typeof(np.empty(1, np.float32))
+    exact = typeof(np.empty((TILE, TILE), np.bool_))
+    pano_t, row_t, max_t, min_t, flag_t = (typeof(a) for a in (pano, row_weight, block_max, block_min, block_flag))
+    bases_t = tuple(typeof(a) for a in (major, axis_u, axis_v))
+    poles_t = tuple(typeof(a) for a in poles)
+    tile = (pano_t, pano_flat, row_t, max_t, min_t, real, whole, whole, *bases_t, real, real, real, typeof(boxes),
+            typeof(pixels), typeof(weights), *poles_t, real, real, real, real, whole, whole, whole, whole, acc, acc,
+            exact, typeof(out))
+    refine = (pano_t, pano_flat, row_t, max_t, min_t, flag_t, whole, *bases_t, real, real, real, typeof(boxes),
+              typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
+              whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
+    tile_entry = entry_point(_area_tile, tile)
+    _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry)))
+    entries = _AREA_ENTRIES[kind] = (tile_entry, entry_point(_refine_tile, refine))
+    return entries
 
 
 @numba.njit(cache=True, inline="always")
@@ -2179,9 +2233,11 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
             # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
             # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
-            run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), pano32, row_weight,
-                      block_max, block_min, block_flag, int(size), int(preset_id), *bases, float(scale),
-                      float(offset), float(half), boxes, pixels, weights, reach, footprints, footprint_weights, *poles,
-                      shift, u_sign, float(refine), float(factor), bright, int(row0), out[faces[0]:faces[1]])
-            del boxes, pixels, weights, reach, footprints, footprint_weights, poles
+            arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
+                         float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
+                         footprint_weights, *poles, float(shift), float(u_sign), float(refine), float(factor), bright,
+                         int(row0), out[faces[0]:faces[1]])
+            run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), *arguments,
+                      *_area_entries(arguments))
+            del boxes, pixels, weights, reach, footprints, footprint_weights, poles, arguments
     return out

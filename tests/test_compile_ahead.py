@@ -410,6 +410,65 @@ def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path):
     assert time.monotonic() - started < warmup.SAVE_WAIT_SECONDS
 
 
+def test_while_it_waits_the_bake_runs_the_other_assets_tiny_bakes_one_at_a_time(tmp_path, monkeypatch):
+    """The wait runs inside a numba compile: each tiny bake runs on the waiting thread alone
+    (the pool's threads would wait for the compiler's lock), none inside another, and none
+    adds an output to the transaction of the asset the bake is writing."""
+    import threading
+
+    import numba
+    from numba import types as nb
+    from numba.core.compiler_lock import global_compiler_lock
+
+    from texbake import pipeline, warmup
+    from texbake.formats import atomic
+    from texbake.scene import load_scene, plan_scene
+
+    scene = _scene(tmp_path / "scene")
+    planned = [(p.entry.type, p.spec, p.entry.file) for p in plan_scene(load_scene(scene)) if p.action == "bake"]
+    while_waiting = warmup._WhileWaiting(warmup._plan_entries(planned), tmp_path / "ahead" / "bake")
+    (tmp_path / "ahead").mkdir()
+    assert sorted(entry["type"] for entry in while_waiting.pending) == ["brdf_lut", "normalmap"]
+
+    seen = []
+    original_run_asset = pipeline.run_asset
+
+    def run_asset(asset_type, spec, output):
+        seen.append((asset_type, numba.get_num_threads(), atomic._transaction.get(), while_waiting.run_one()))
+        return original_run_asset(asset_type, spec, output)
+
+    monkeypatch.setattr(pipeline, "run_asset", run_asset)
+    dispatcher, module = _stand_in_module()
+    status = tmp_path / "ahead" / warmup.COMPILING_FILE
+    status.write_text(warmup._specialisation(dispatcher, (nb.int64,)))
+    helper = type("Helper", (), {"poll": lambda self: None})()
+    loaded = []
+
+    def finish():
+        deadline = time.monotonic() + 120
+        while while_waiting.pending and time.monotonic() < deadline:
+            time.sleep(0.01)
+        dispatcher._cache.held[(nb.int64,)] = "compiled there"
+        status.write_text("")
+
+    def bake():
+        numba.set_num_threads(2)
+        with global_compiler_lock, atomic.output_transaction() as outer:
+            with warmup._sharing_compiles(helper, status, [module], while_waiting):
+                loaded.append(dispatcher._cache.load_overload((nb.int64,), None))
+            loaded.append((outer.pending_digests(), numba.get_num_threads()))
+
+    threading.Thread(target=finish, daemon=True).start()
+    baking = threading.Thread(target=bake, daemon=True)
+    baking.start()
+    baking.join(120)
+    assert not baking.is_alive(), "the bake and its tiny bakes are waiting for each other"
+    assert loaded == ["compiled there", ({}, 2)]
+    assert sorted(entry[0] for entry in seen) == ["brdf_lut", "normalmap"]
+    assert all(threads == 1 and transaction is None and not nested for _, threads, transaction, nested in seen)
+    assert len(list((tmp_path / "ahead" / "bake").glob("bake-*.ktx2"))) == 2
+
+
 def test_the_second_process_names_what_it_is_compiling_while_it_compiles(tmp_path):
     """Callers first, then the callee; nothing once both are done."""
     import numba

@@ -15,9 +15,10 @@ filter's per-texel helpers, which the bake meets after the filter's tables and f
 then it bakes tiny versions of the same assets with the cube filter left out (the cubes'
 later stages first, the other assets last first), so that the mips, the GGX chain, SH9 and
 the other assets' kernels are in numba's cache by the time the bake reaches them.  A kernel it
-is compiling when the bake needs it, the bake waits for (``_sharing_compiles``); the kernels
-with a numpy way to the same bits (the half-float conversions, small cube mips) take it
-meanwhile (``kernels._jit.compiled_elsewhere``), and the second process compiles them last.
+is compiling when the bake needs it, the bake waits for (``_sharing_compiles``), and meanwhile
+bakes the tiny versions of the assets other than cubes itself, in its order (``_WhileWaiting``);
+the kernels with a numpy way to the same bits (the half-float conversions, small cube mips) take
+it meanwhile (``kernels._jit.compiled_elsewhere``), and the second process compiles them last.
 It writes nothing but numba's cache (whose files numba replaces atomically) and, in its own
 folder, a note of what it is compiling; it is stopped when the bake ends.
 """
@@ -273,7 +274,8 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
 
                 compiled_elsewhere(True)
                 modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in plan.cold]
-                sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules))
+                sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules,
+                                                        _WhileWaiting(_plan_entries(assets), Path(folder) / "bake")))
             yield helper is not None
     finally:
         if helper is not None:
@@ -325,8 +327,52 @@ def _announce_compiles(path: Path):
     return announcer
 
 
+class _WhileWaiting:
+    """The tiny bakes (``_bake_tiny``) of the scene's assets other than cubes, which the bake
+    runs itself, in its own order, while it waits for the process compiling ahead
+    (``_sharing_compiles``): in a scene it waited for the GGX chain for about 3 s, then
+    compiled these assets' kernels after it, while that process takes them last first."""
+
+    def __init__(self, entries: list, folder: Path):
+        self.pending = [entry for entry in entries if entry["type"] != "cube"]
+        self.folder = folder
+        self.done: set = set()
+        self.running = False
+        self.baked = 0
+
+    def run_one(self) -> bool:
+        """Bake the next one, unless none is left or one is running (a kernel it waits for);
+        False when nothing was run."""
+        if self.running or not self.pending:
+            return False
+        import contextvars
+
+        from .kernels._jit import numba
+
+        self.running = True
+        entry = self.pending.pop(0)
+        threads = numba.get_num_threads()
+        # one thread: this runs inside a numba compile, whose lock the pool's threads would wait for
+        numba.set_num_threads(1)
+        try:
+            if not self.baked:
+                self.folder.mkdir(exist_ok=True)
+                # in a context of its own: its inputs and outputs must not join the output
+                # transaction of the asset the bake is writing (``formats.atomic``)
+                contextvars.Context().run(_write_plain_inputs, self.folder, {e["type"] for e in self.pending + [entry]})
+            self.baked += 1
+            contextvars.Context().run(_bake_tiny, entry, self.folder / f"bake-{self.baked}{entry['suffix']}",
+                                      self.folder, self.done)
+        except Exception:  # noqa: BLE001 - no folder or inputs: the bake compiles them in turn, as before
+            pass
+        finally:
+            numba.set_num_threads(threads)
+            self.running = False
+        return True
+
+
 @contextlib.contextmanager
-def _sharing_compiles(helper, status: Path, modules):
+def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaiting | None = None):
     """While the body bakes, a kernel of ``modules`` that is not in numba's cache when the bake
     needs it, but that the process compiling ahead (``helper``) is compiling right then, is
     waited for and loaded, not compiled a second time: the bake met the area filter's
@@ -334,7 +380,7 @@ def _sharing_compiles(helper, status: Path, modules):
     cached, and compiled it again, and in a scene the two met the GGX chain's kernels at the
     same time.  Waiting costs the bake no more than compiling would, and leaves that process
     free for its next kernels.  The wait ends when that process moves on or ends, or after
-    SHARED_WAIT_SECONDS.
+    SHARED_WAIT_SECONDS; meanwhile the bake runs ``while_waiting``'s tiny bakes, one at a time.
 
     The hook is numba's cache lookup, which a dispatcher makes before compiling (a private
     API: without it the bake compiles them itself, as before).  ``kernels._jit.compiled_or_cached``
@@ -361,7 +407,8 @@ def _sharing_compiles(helper, status: Path, modules):
                 if name is not None and compiling_there(name):
                     deadline = time.monotonic() + SHARED_WAIT_SECONDS
                     while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
-                        time.sleep(0.02)
+                        if while_waiting is None or not while_waiting.run_one():
+                            time.sleep(0.02)
                     # numba writes the cache file just after its compile event ends
                     deadline = min(deadline, time.monotonic() + SAVE_WAIT_SECONDS)
                     loaded = original(sig, target_context)
@@ -463,13 +510,32 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
         _compile_in_turn(assets, folder, area_helpers)
     finally:
         event.unregister("numba:compile", announcer)
+        # nothing is compiling here any more (and its folder keeps only the tiny inputs)
+        with contextlib.suppress(OSError):
+            (folder / COMPILING_FILE).unlink()
+
+
+def _bake_tiny(entry: dict, output: Path, folder: Path, done: set) -> None:
+    """Bake the tiny version of one of ``_plan_entries``' assets into ``output``, reading the
+    inputs ``_write_plain_inputs`` made in ``folder``: not one whose tiny fields are in
+    ``done`` already, and not one that fails (the bake meets, and reports, any real problem)."""
+    from .bakers import spec_class
+    from .bakers.common import spec_from_mapping
+    from .pipeline import run_asset
+
+    try:
+        fields = _tiny_fields(entry["type"], entry["fields"], folder)
+        key = json.dumps([entry["type"], fields, entry["suffix"]], sort_keys=True, default=str)
+        if key in done:
+            return
+        done.add(key)
+        run_asset(entry["type"], spec_from_mapping(spec_class(entry["type"]), fields), output)
+    except Exception:  # noqa: BLE001 - see above
+        return
 
 
 def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
-    from .bakers import spec_class
-    from .bakers.common import spec_from_mapping
     from .kernels import resample
-    from .pipeline import run_asset
 
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
@@ -482,16 +548,7 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
     for index, entry in enumerate(ordered):
-        try:
-            fields = _tiny_fields(entry["type"], entry["fields"], folder)
-            key = json.dumps([entry["type"], fields, entry["suffix"]], sort_keys=True, default=str)
-            if key in done:
-                continue
-            done.add(key)
-            spec = spec_from_mapping(spec_class(entry["type"]), fields)
-            run_asset(entry["type"], spec, folder / f"ahead-{index}{entry['suffix']}")
-        except Exception:  # noqa: BLE001 - the bake meets (and reports) any real problem itself
-            continue
+        _bake_tiny(entry, folder / f"ahead-{index}{entry['suffix']}", folder, done)
     # last: the bake converts half floats with numpy meanwhile (``_jit.compiled_elsewhere``),
     # so these are for the runs after it
     with contextlib.suppress(Exception):

@@ -305,10 +305,12 @@ def test_a_second_bake_waits_for_the_lock_or_fails_with_no_wait(tmp_path):
 
 # -- 6, 7. killed parents, dead workers --------------------------------------------------------------
 
+# each of a and b takes a worker several seconds (about 10 s on the 2-core machine): at 256^3 and
+# six octaves, once simplex had become faster, the bake ended before the tests could interrupt it
 SLOW = """output: out
 assets:
-  a: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f}
-  b: {type: noise3d, size: 256, noise: simplex, octaves: 6, format: r32f, seed: 1}
+  a: {type: noise3d, size: 384, noise: simplex, octaves: 8, format: r32f}
+  b: {type: noise3d, size: 384, noise: simplex, octaves: 8, format: r32f, seed: 1}
   c: {type: noise3d, size: 8, seed: 2}
 effects:
   - {type: solid, volume: a}

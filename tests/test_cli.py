@@ -360,6 +360,16 @@ def test_warmup_leaves_nothing_to_compile_for_a_first_bake(tmp_path):
     check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            env=dict(os.environ, **env))
     assert check.stdout.strip() == "[]", check.stdout + check.stderr
+    # and the kernels that say an asset's settings are compiled (kernels.asset_entry_kernels)
+    code = ("from texbake.bakers.cube import CubeSpec\nfrom texbake.bakers.noise3d import Noise3DSpec\n"
+            "from texbake.kernels import assets_cold_modules\n"
+            "specs = [('cube', CubeSpec(input='x', filter=f, specular=s, estimator=e, sh=h)) for f in ('area', "
+            "'bilinear') for s in ('none', 'ggx') for e in ('adaptive', 'sampled') for h in ('', 'x.json')]\n"
+            "specs += [('noise3d', Noise3DSpec(noise=n)) for n in ('perlin', 'simplex')]\n"
+            "print([assets_cold_modules([spec])[1] for spec in specs])")
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=dict(os.environ, **env))
+    assert check.returncode == 0 and check.stdout.strip() == str([[]] * 18), check.stdout + check.stderr
     # the area filter's pole tables' builder too: a first bake then builds them at once
     code = ("from texbake import demo\nfrom texbake.bakers import cube\nfrom texbake.kernels import resample\n"
             "cube.bake(cube.CubeSpec(input='x', size=8).validate(), demo.sky(32, 64))\n"

@@ -246,21 +246,24 @@ def _state(pid: int) -> bytes:
 
 
 def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
-    """With a second process compiling, the wait is about the longer of its lane and the cube
-    filter's, plus what sharing the machine costs: less than the sum, more than either lane."""
+    """With a second process compiling, the wait is about the longer of its lane (but what the
+    bake takes numpy's way to) and the cube filter's, plus what sharing the machine costs:
+    less than the sum; a cube without the area filter compiles little of resample."""
     import re
 
     from texbake import kernels
 
-    monkeypatch.setattr(kernels, "cold_modules", lambda names: list(names))
+    monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: list(names))
     modules = ["resample", "mips", "sphere", "ggx", "halves"]
 
     def seconds(ahead):
         return int(re.search(r"about (\d+) s", kernels.first_use_notice(modules, ahead)).group(1))
 
-    lanes = (kernels.COMPILE_SECONDS["resample"], sum(kernels.COMPILE_SECONDS[m] for m in modules[1:]))
-    assert max(lanes) < seconds(True) < seconds(False) == sum(lanes)
-    monkeypatch.setattr(kernels, "cold_modules", lambda names: [])
+    lanes = (kernels.TAP_FILTER_SECONDS, sum(kernels.COMPILE_SECONDS[m] for m in modules[1:]))
+    numpy_way = sum(kernels.COMPILE_SECONDS[m] for m in kernels.NUMPY_WAY_MODULES)
+    assert seconds(True) == round(max(lanes[0], lanes[1] - numpy_way) + kernels.SHARED_CORE_SLOWDOWN * min(lanes))
+    assert seconds(True) < seconds(False) == sum(lanes)
+    monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: [])
     assert kernels.first_use_notice(modules, True) is None
 
 
@@ -273,7 +276,8 @@ def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_th
 
     cube = ["mips", "resample", "sphere", "halves"]
     bake, ahead, moved = kernels.compile_lanes(cube, area=True)
-    assert moved and max(bake, ahead) < max(kernels.compile_lanes(cube, area=False)[:2])
+    assert moved and max(bake, ahead) < max(kernels.COMPILE_SECONDS["resample"],
+                                            sum(kernels.COMPILE_SECONDS[m] for m in cube if m != "resample"))
     assert bake + ahead == sum(kernels.COMPILE_SECONDS[m] for m in cube)
     demo = cube + ["ggx", "brdf", "noise", "gradient"]
     assert kernels.compile_lanes(demo, area=True)[2]
@@ -281,7 +285,7 @@ def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_th
     assert not kernels.compile_lanes(["mips", "halves"], area=True)[2]  # the filter is cached
     # the notice: the bake shares the rest once done with the filter, all but what it takes
     # numpy's way to meanwhile (the half floats, small mips)
-    monkeypatch.setattr(kernels, "cold_modules", lambda names: list(names))
+    monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: list(names))
     bake, ahead, _ = kernels.compile_lanes(demo, area=True)
     numpy_way = sum(kernels.COMPILE_SECONDS[m] for m in kernels.NUMPY_WAY_MODULES)
     seconds = int(re.search(r"about (\d+) s", kernels.first_use_notice(demo, True, area=True)).group(1))
@@ -582,3 +586,40 @@ def test_compiling_ahead_for_a_cube_leaves_the_noise_kernels_alone(tmp_path):
     assert result.returncode == 0, result.stderr
     assert result.stdout.split()[-1] == "False"
     assert {path.name for path in tmp_path.iterdir()} >= {"sky.exr", "ahead-0.ktx2"}  # its tiny bake ran
+
+
+def test_a_cube_cached_with_one_filter_leaves_the_other_cold(tmp_path):
+    """A module counts as cached for an asset only when the kernels its settings select are:
+    after a bilinear cube the area filter's first compile is announced and compiled ahead."""
+    scene = _scene(tmp_path / "scene")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
+    baked = subprocess.run([sys.executable, "-m", "texbake.cli", "cube", str(scene.parent / "sky.exr"), "-o",
+                            str(tmp_path / "sky.ktx2"), "--filter", "bilinear", "--size", "8", "--no-mips"],
+                           capture_output=True, text=True, env=env)
+    assert baked.returncode == 0, baked.stderr
+    code = ("from texbake.bakers.cube import CubeSpec\nfrom texbake.kernels import assets_cold_modules, cold_modules\n"
+            "print(cold_modules(['resample']), [assets_cold_modules([('cube', CubeSpec(input='x', filter=f))])[1]"
+            " for f in ('bilinear', 'area')])")
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert check.stdout.split("\n")[0] == "[] [['mips'], ['mips', 'resample']]", check.stdout + check.stderr
+
+
+def test_the_kernels_that_say_an_asset_is_cached_are_kernels_of_their_module():
+    """A name that no longer exists would leave its module cold for ever (a second process
+    and a notice at every run)."""
+    import importlib
+
+    from texbake.bakers.cube import CubeSpec
+    from texbake.bakers.noise3d import Noise3DSpec
+    from texbake.kernels import asset_entry_kernels
+
+    specs = [("cube", CubeSpec(input="x", filter=f, specular=s, estimator=e, sh=h, irradiance=r))
+             for f in ("area", "bilinear", "nearest") for s in ("none", "ggx") for e in ("adaptive", "sampled")
+             for h in ("", "x.json") for r in ("", "x.ktx2")]
+    specs += [("noise3d", Noise3DSpec(noise=n)) for n in ("perlin", "simplex")]
+    named = {(module, name) for asset_type, spec in specs
+             for module, names in asset_entry_kernels(asset_type, spec).items() for name in names}
+    assert {module for module, _ in named} == {"resample", "ggx", "noise"}
+    for module, name in named:
+        kernel = getattr(importlib.import_module(f"texbake.kernels.{module}"), name)
+        assert hasattr(kernel, "py_func") and kernel.py_func.__name__ == name

@@ -67,15 +67,20 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-def announce_compile(modules, plan=None) -> None:
-    """On a terminal, say before a first-run compile that it is coming and about how long
-    (``plan``: ``warmup.ahead_plan``'s, whose second process compiles part of it meanwhile)."""
+def announce_compile(assets, plan=None) -> None:
+    """On a terminal, say before a first-run compile of ``assets`` (``(asset type, Spec)``
+    pairs) that it is coming and about how long (``plan``: ``warmup.ahead_plan``'s, whose
+    second process compiles part of it meanwhile)."""
     if not sys.stderr.isatty():
         return
-    from .kernels import first_use_notice
+    from .kernels import assets_cold_modules, first_use_notice
+    from .warmup import filters_by_area
 
-    notice = (first_use_notice(modules, plan.start, plan.area, plan.cold) if plan is not None
-              else first_use_notice(modules))
+    if plan is not None:
+        notice = first_use_notice(plan.cold, plan.start, plan.area, plan.cold)
+    else:
+        cold = assets_cold_modules(assets)[1]
+        notice = first_use_notice(cold, area=any(filters_by_area(*asset[:2]) for asset in assets), cold=cold)
     if notice:
         click.echo(notice, err=True)
 
@@ -83,11 +88,10 @@ def announce_compile(modules, plan=None) -> None:
 def first_run(assets):
     """Announce a first-run compile of ``assets`` (``(asset type, Spec, output)``, in the order
     they are baked) and return the context that compiles their later kernels meanwhile."""
-    from .kernels import asset_kernels
     from .warmup import ahead_plan, compiling_ahead
 
     plan = ahead_plan(assets)
-    announce_compile(sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)}), plan)
+    announce_compile(assets, plan)
     return compiling_ahead(assets, plan)
 
 
@@ -244,10 +248,7 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
             ahead = first_run([(planned.entry.type, planned.spec, planned.entry.file)
                                for planned in plan_scene(loaded, all_assets) if planned.action == "bake"])
         else:
-            from .kernels import asset_kernels
-
-            announce_compile(sorted({m for entry in loaded.assets.values()
-                                     for m in asset_kernels(entry.type, entry.spec)}))
+            announce_compile([(entry.type, entry.spec) for entry in loaded.assets.values()])
 
     def notify(line):
         click.echo(line, err=True)

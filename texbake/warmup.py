@@ -189,10 +189,9 @@ def ahead_plan(assets) -> AheadPlan:
     -------
     AheadPlan
     """
-    from .kernels import asset_kernels, cold_modules, compile_lanes
+    from .kernels import assets_cold_modules, compile_lanes
 
-    needed = sorted({m for asset_type, spec, _ in assets for m in asset_kernels(asset_type, spec)})
-    cold = tuple(cold_modules(needed))
+    cold = tuple(assets_cold_modules(assets)[1])
     area = any(filters_by_area(asset_type, spec) for asset_type, spec, _ in assets)
     if os.environ.get(AHEAD_VARIABLE, "").lower() in ("off", "0", "no", "false") or _available_cores() < 2:
         return AheadPlan(False, False, cold, area)

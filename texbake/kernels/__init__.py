@@ -24,6 +24,8 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
 #: "resample" re-measured on the AMD one, both processes' events of a default cube).
 COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
+#: "resample" for cubes without the area filter: its tap tables and gather (0.8 s, AMD host).
+TAP_FILTER_SECONDS = 1
 #: What a second process compiling at the same time costs the first (2 vCPUs share a core's
 #: caches and memory), as a share of the shorter lane: roughly fitted to a default cube's and
 #: the demo scene's first runs with and without it.
@@ -53,20 +55,84 @@ def asset_kernels(asset_type: str, spec=None) -> tuple:
     return modules
 
 
+def asset_entry_kernels(asset_type: str, spec=None) -> dict:
+    """The kernels, by module, whose cached code says that the part of a module an asset runs
+    is compiled, where its settings select kernels of their own.
+
+    Any one kernel of the module cached says nothing of these: after a bilinear cube, whose tap
+    kernels were then cached, an area cube compiled the filter unannounced and alone (9.4 s
+    against 4.4 s from an empty cache, riverwalk sky).
+
+    Parameters
+    ----------
+    asset_type : str
+        The asset's type.
+    spec : Spec, optional
+        Its settings.
+
+    Returns
+    -------
+    dict of str to tuple of str
+        Function names (``resample``: ``("_area", ...)``); modules not named here count as
+        cached when any of their kernels is (``cold_modules``).
+    """
+    if spec is None:
+        return {}
+    entries = {}
+    if asset_type == "cube":
+        area = getattr(spec, "filter", "area") == "area"
+        entries["resample"] = ("_area", "_area_tile", "_refine_tile") if area else ("_tap_records", "_gather")
+        ggx = getattr(spec, "specular", "none") == "ggx"
+        sampled = ggx and getattr(spec, "estimator", "adaptive") == "sampled"
+        if ggx or getattr(spec, "sh", None) or getattr(spec, "irradiance", None):
+            entries["ggx"] = (("_prefilter_sampled",) if sampled else ()) + (
+                ("_prefilter_adaptive",) if ggx and not sampled else ()) + (
+                ("_build_base",) if not sampled or spec.sh or spec.irradiance else ())
+    elif asset_type == "noise3d":
+        entries["noise"] = ("_simplex_grid",) if getattr(spec, "noise", "perlin") == "simplex" else ("_perlin_grid",)
+    return entries
+
+
+def assets_cold_modules(assets) -> tuple:
+    """The kernel modules ``assets`` run and those of them not in numba's cache.
+
+    Parameters
+    ----------
+    assets : iterable of tuple
+        ``(asset type, Spec)`` pairs (more items are ignored).
+
+    Returns
+    -------
+    tuple
+        ``(needed, cold)``: sorted lists of module names (``asset_kernels``,
+        ``cold_modules`` with each asset's ``asset_entry_kernels``).
+    """
+    needed, entries = set(), {}
+    for asset_type, spec, *_ in assets:
+        needed.update(asset_kernels(asset_type, spec))
+        for module, names in asset_entry_kernels(asset_type, spec).items():
+            entries.setdefault(module, set()).update(names)
+    needed = sorted(needed)
+    return needed, cold_modules(needed, entries)
+
+
 def _probe():
     """Stands in for a kernel when asking numba's cache locators where a module's cache is."""
 
 
-def cold_modules(names) -> list:
+def cold_modules(names, entries=None) -> list:
     """The kernel modules among ``names`` whose compiled code is not in numba's cache.
 
     A module is warm when its cache folder holds an index written after the source
-    was last changed (numba recompiles when the source's stamp differs).
+    was last changed (numba recompiles when the source's stamp differs): one of each
+    function ``entries`` names for it, or else any one.
 
     Parameters
     ----------
     names : iterable of str
         Module names in this package (``resample``, ``ggx``, ...).
+    entries : dict of str to iterable of str, optional
+        Function names by module (``asset_entry_kernels``).
 
     Returns
     -------
@@ -92,7 +158,14 @@ def cold_modules(names) -> list:
         except Exception:  # numba's layout changed: say nothing rather than guess
             continue
         stamp = source.stat().st_mtime
-        if not any(index.stat().st_mtime >= stamp for index in cache.glob(f"{name}.*.nbi")):
+
+        def cached(pattern):
+            return any(index.stat().st_mtime >= stamp for index in cache.glob(pattern))
+
+        functions = (entries or {}).get(name)
+        # numba's index files are named <module>.<function>-<line>.<python>.nbi
+        if not (all(cached(f"{name}.{function}-*.nbi") for function in functions) if functions
+                else cached(f"{name}.*.nbi")):
             cold.append(name)
     return cold
 
@@ -117,12 +190,19 @@ def compile_lanes(cold, area: bool = False) -> tuple:
         compile it again (``warmup._sharing_compiles``; the demo scene's first bake 12.9-13.5 ->
         12.1-12.6 s with them taken ahead, four paired rounds on the AMD host).
     """
-    bake = COMPILE_SECONDS["resample"] if "resample" in cold else 0
-    ahead = sum(COMPILE_SECONDS.get(name, 2) for name in cold) - bake
+    bake = _module_seconds("resample", area) if "resample" in cold else 0
+    ahead = sum(_module_seconds(name, area) for name in cold) - bake
     area_ahead = bool(area and bake)
     if area_ahead:
         bake, ahead = bake - AREA_HELPER_SECONDS, ahead + AREA_HELPER_SECONDS
     return bake, ahead, area_ahead
+
+
+def _module_seconds(name: str, area: bool) -> float:
+    """``COMPILE_SECONDS`` of a cold module (``area``: a cube with the area filter is baked)."""
+    if name == "resample" and not area:
+        return TAP_FILTER_SECONDS
+    return COMPILE_SECONDS.get(name, 2)
 
 
 def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) -> str | None:
@@ -137,7 +217,7 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
         cold = cold_modules(names)
     if not cold:
         return None
-    seconds = sum(COMPILE_SECONDS.get(name, 2) for name in cold)
+    seconds = sum(_module_seconds(name, area) for name in cold)
     if ahead:
         bake, other, area_ahead = compile_lanes(cold, area)
         # with the area helpers taken ahead the bake, done with the filter first, then shares
@@ -145,6 +225,6 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
         # the opposite order; what has a numpy way to the same bits (``NUMPY_WAY_MODULES``)
         # it does not wait for
         shared = other - sum(COMPILE_SECONDS.get(name, 2) for name in cold if name in NUMPY_WAY_MODULES)
-        longer = max(bake, (bake + shared) / 2) if area_ahead else max(bake, other)
+        longer = max(bake, (bake + shared) / 2) if area_ahead else max(bake, shared)
         seconds = round(longer + SHARED_CORE_SLOWDOWN * min(bake, other))
     return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"

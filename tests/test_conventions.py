@@ -108,3 +108,21 @@ def test_validate_choice_lists_options():
     with pytest.raises(ValueError, match="filter: expected one of a, b, got 'c'"):
         cv.validate_choice("c", ("a", "b"), "filter")
     assert cv.validate_choice(" A ", ("a", "b"), "x") == "a"
+
+
+@pytest.mark.parametrize("preset", list(cv.LATLONG_PRESETS))
+def test_the_python_u_of_a_preset_is_the_compiled_ones_to_the_bit(preset, rng):
+    """``sphere.latlong_u`` (the cube filters' probes of a yaw's shift and u's sign, run
+    without compiling) against ``sphere.latlong_uv``: random directions, yawed probes, and the
+    seam and axis directions where u wraps."""
+    from texbake.kernels.sphere import PRESET_IDS, latlong_u, latlong_uv
+
+    preset_id = PRESET_IDS[preset]
+    directions = list(rng.normal(size=(3000, 3)))
+    for yaw in np.concatenate([rng.uniform(-7.0, 7.0, 2000), np.arange(-8, 9) * math.pi / 4]):
+        c, s = math.cos(yaw), math.sin(yaw)
+        directions.append(np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.array([0.3, 0.0, 0.8]))
+    directions += [np.array(d, float) for d in ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (-0.0, 0.0, -1.0), (1.0, 0.0, 0.0),
+                                                (-1.0, 0.0, 0.0), (0.01, 0.0, 1.0), (1e-300, 0.0, -1.0))]
+    mismatched = [tuple(d) for d in directions if latlong_u(preset_id, *d) != latlong_uv(preset_id, *d)[0]]
+    assert not mismatched, mismatched[:5]

@@ -326,13 +326,23 @@ def _announce_compiles(path: Path):
     return announcer
 
 
+def _cube_face_solid_angles() -> None:
+    from .kernels import sphere
+
+    sphere.texel_solid_angles(2)
+
+
 class _WhileWaiting:
-    """The tiny bakes (``_bake_tiny``) of the scene's assets other than cubes, which the bake
-    runs itself, in its own order, while it waits for the process compiling ahead
-    (``_sharing_compiles``): in a scene it waited for the GGX chain for about 3 s, then
-    compiled these assets' kernels after it, while that process takes them last first."""
+    """What the bake runs itself, one at a time, while it waits for the process compiling
+    ahead (``_sharing_compiles``): first the kernel of the texels' solid angles, which a cube's
+    mips and GGX chain need after the filter (the bake waited for the refinement, then compiled
+    it, while that process compiled it too); then the tiny bakes (``_bake_tiny``) of the scene's
+    assets other than cubes, in the bake's order: in a scene it waited for the GGX chain for
+    about 3 s, then compiled these assets' kernels after it, while that process takes them
+    last first."""
 
     def __init__(self, entries: list, folder: Path):
+        self.stages = [_cube_face_solid_angles] if any(entry["type"] == "cube" for entry in entries) else []
         self.pending = [entry for entry in entries if entry["type"] != "cube"]
         self.folder = folder
         self.done: set = set()
@@ -342,18 +352,21 @@ class _WhileWaiting:
     def run_one(self) -> bool:
         """Bake the next one, unless none is left or one is running (a kernel it waits for);
         False when nothing was run."""
-        if self.running or not self.pending:
+        if self.running or not (self.stages or self.pending):
             return False
         import contextvars
 
         from .kernels._jit import numba
 
         self.running = True
-        entry = self.pending.pop(0)
         threads = numba.get_num_threads()
         # one thread: this runs inside a numba compile, whose lock the pool's threads would wait for
         numba.set_num_threads(1)
         try:
+            if self.stages:
+                self.stages.pop(0)()
+                return True
+            entry = self.pending.pop(0)
             if not self.baked:
                 self.folder.mkdir(exist_ok=True)
                 # in a context of its own: its inputs and outputs must not join the output
@@ -548,12 +561,18 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
     done = set()
     for index, entry in enumerate(ordered):
         _bake_tiny(entry, folder / f"ahead-{index}{entry['suffix']}", folder, done)
-    # last: the bake converts half floats with numpy meanwhile (``_jit.compiled_elsewhere``),
-    # so these are for the runs after it
+    # last: the bake converts half floats, and sums the area filter's blocks, with numpy
+    # meanwhile (``_jit.compiled_elsewhere``), so these are for the runs after it, at the
+    # lowest priority: the bake is running its kernels by then, on both cores
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(19)
     with contextlib.suppress(Exception):
         from .kernels import halves
 
         halves.compile_ahead()
+    if area_helpers:
+        with contextlib.suppress(Exception):
+            resample.compile_block_statistics_ahead()
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:

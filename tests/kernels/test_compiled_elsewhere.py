@@ -62,3 +62,60 @@ def test_numpy_halving_is_the_kernels_float64_means_to_the_bit():
         mean = np.empty((6, size // 2, size // 2, 3))
         run_tasks(mips._halve_cube, 6 * (size // 2), child, omega, mean, np.empty(mean.shape, np.float32))
         np.testing.assert_array_equal(mips._halved(child, omega).view(np.uint64), mean.view(np.uint64))
+
+
+def _block_statistics(pano, numpy_way):
+    from texbake.kernels import resample
+    from texbake.kernels._tasks import run_tasks
+
+    shape = (-(-pano.shape[0] // resample.BLOCK), -(-pano.shape[1] // resample.BLOCK))
+    extremes = [np.empty(shape) for _ in range(3)]
+    if numpy_way:
+        resample._numpy_block_extremes(pano, *extremes)
+    else:
+        run_tasks(resample._block_extremes, shape[0], pano, *extremes)
+    # a threshold that flags some blocks and not others
+    bright = float(np.median(extremes[0]))
+    flags = np.empty(shape, np.bool_)
+    if numpy_way:
+        resample._numpy_block_flags(extremes[0], extremes[1], bright, flags)
+    else:
+        run_tasks(resample._block_flags, shape[0], extremes[0], extremes[1], bright, flags)
+    return extremes, flags
+
+
+def test_numpy_block_statistics_are_the_kernels_to_the_bit():
+    """The area filter's block maxima, minima and sums, and the flags of concentrated blocks:
+    real skies (a sun), and HDR noise of sizes that leave partial blocks, 1, 3 and 4 channels."""
+    from helpers import real_panoramas
+
+    rng = np.random.default_rng(11)
+    panoramas = list(real_panoramas().values())
+    real = len(panoramas)
+    panoramas += [rng.lognormal(0.0, 4.0, shape).astype(np.float32) * rng.choice([-1, 1], shape)
+                  for shape in ((37, 61, 3), (20, 13, 4), (9, 8, 1), (1, 1, 3), (8, 16, 3))]
+    for index, pano in enumerate(panoramas):
+        (kernel, kernel_flags), (numpy, numpy_flags) = _block_statistics(pano, False), _block_statistics(pano, True)
+        for ours, theirs in zip(numpy, kernel):
+            np.testing.assert_array_equal(ours.view(np.uint64), theirs.view(np.uint64))
+        np.testing.assert_array_equal(numpy_flags, kernel_flags)
+        if index < real:
+            assert 0 < kernel_flags.sum() < kernel_flags.size
+
+
+def test_an_area_cube_baked_the_numpy_way_has_the_same_bytes(monkeypatch):
+    """The whole filter, on a real sky with a sun, with both ways to the block statistics."""
+    from helpers import real_panoramas
+
+    from texbake.bakers import cube
+    from texbake.kernels import resample
+
+    pano = list(real_panoramas().values())[-1].copy()
+    pano[40:42, 300:302] = 3e4
+    spec = cube.CubeSpec(input="x", size=64, mips=False).validate()
+    compiled = cube.bake(spec, pano).levels[0]
+    taken = []
+    monkeypatch.setattr(resample, "ready_here", lambda kernel, *args: taken.append(kernel) and False)
+    numpy_way = cube.bake(spec, pano).levels[0]
+    assert taken == [resample._block_extremes, resample._block_flags]
+    np.testing.assert_array_equal(numpy_way.view(np.uint32), compiled.view(np.uint32))

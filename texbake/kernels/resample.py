@@ -81,9 +81,9 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba
+from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, ready_here
 from ._tasks import run_tasks
-from .sphere import latlong_row_bands, latlong_uv, rectangle_solid_angle
+from .sphere import latlong_row_bands, latlong_u, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
@@ -1693,6 +1693,65 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
+def _numpy_block_extremes(pano, block_max, block_min, block_sum) -> None:
+    """``_block_extremes`` with numpy, for a first run while another process compiles it
+    (``_jit.compiled_elsewhere``): the same values, each block's sum added in the same order,
+    so the same bits (the kernel's compile was 0.3 s of a first cube's 4).  One band of blocks
+    at a time: temporaries of a band's size."""
+    height, width, channels = pano.shape
+    block_rows, block_cols = block_max.shape
+    padded_width = block_cols * BLOCK
+    for br in range(block_rows):
+        band = pano[br * BLOCK:(br + 1) * BLOCK]
+        if channels == 3:
+            magnitude = (np.abs(band[..., 0].astype(np.float64)) + np.abs(band[..., 1].astype(np.float64))
+                         + np.abs(band[..., 2].astype(np.float64)))
+        else:
+            magnitude = np.zeros(band.shape[:2])
+            for c in range(channels):
+                magnitude += np.abs(band[..., c]).astype(np.float64)
+        rows = magnitude.shape[0]
+        # the padding neither wins a max or min nor changes a sum (0.0 added to a sum >= 0)
+        values = np.zeros((rows, padded_width))
+        values[:, :width] = magnitude
+        total = np.zeros(block_cols)
+        for row in range(rows):
+            for col in range(BLOCK):
+                total += values[row, col::BLOCK]
+        values[:, width:] = -np.inf
+        block_max[br] = values.reshape(rows, block_cols, BLOCK).max(axis=(0, 2))
+        values[:, width:] = np.inf
+        block_min[br] = values.reshape(rows, block_cols, BLOCK).min(axis=(0, 2))
+        block_sum[br] = total
+
+
+def _numpy_block_flags(block_max, block_min, bright, flags) -> None:
+    """``_block_flags`` with numpy (see ``_numpy_block_extremes``): maxima and minima, exact."""
+    rows = block_max.shape[0]
+    # columns wrap, rows do not
+    peak = np.full((rows + 2, block_max.shape[1] + 2), -np.inf)
+    low = np.full(peak.shape, np.inf)
+    peak[1:-1] = np.concatenate([block_max[:, -1:], block_max, block_max[:, :1]], axis=1)
+    low[1:-1] = np.concatenate([block_min[:, -1:], block_min, block_min[:, :1]], axis=1)
+    near_peak = np.full(block_max.shape, -np.inf)
+    near_low = np.full(block_max.shape, np.inf)
+    for dr in range(3):
+        for dc in range(3):
+            np.maximum(near_peak, peak[dr:dr + rows, dc:dc + block_max.shape[1]], out=near_peak)
+            np.minimum(near_low, low[dr:dr + rows, dc:dc + block_max.shape[1]], out=near_low)
+    flags[...] = (near_peak > bright) & (near_low < CONTRAST * near_peak)
+
+
+def compile_block_statistics_ahead() -> None:
+    """Compile ``_block_extremes`` and ``_block_flags`` (or load them from numba's cache) for
+    the argument types the area filter calls them with; what a first run's bake takes numpy's
+    way to instead, while the other process compiles these."""
+    pano = np.zeros((1, 1, 3), np.float32)
+    blocks = [np.zeros((1, 1)) for _ in range(3)]
+    _block_extremes(0, 1, pano, *blocks)
+    _block_flags(0, 1, blocks[0], blocks[1], 1.0, np.zeros((1, 1), np.bool_))
+
+
 #: The area filter's per-texel helpers, in the order a cold bake meets them (the pole
 #: tables' builder, which a first bake does without, at the end), with the signatures the
 #: kernels call them with (a test holds these to what a bake compiles): the
@@ -1703,15 +1762,17 @@ _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
-    # two of the first pass's (the bake types them first within _area_tile), then the
+    # three of the first pass's, in the order the bake types them within _area_tile (the
+    # concentration test's block scan before the split texels: the bake, with its block
+    # statistics taken numpy's way, reached the scan first and compiled it too), then the
     # refinement's, then the pole tables' reader: the bake, typing _area_tile, reaches that one
     # while this process is on the refinement, and compiles it (0.3 s); then the refinement is
     # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_compiles)
     ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                         f"float64, {_VECTOR}, {_VECTOR})"),
+    ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
-    ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
@@ -2086,8 +2147,8 @@ def _yaw_u_shift(rotation: np.ndarray, preset_id: int) -> float | None:
     if not (np.allclose(rotation[1], [0, 1, 0], atol=0) and np.allclose(rotation[:, 1], [0, 1, 0], atol=0)):
         return None
     probe = np.array([0.3, 0.0, 0.8])
-    u_rotated, _ = latlong_uv(preset_id, *(rotation @ probe))
-    u_plain, _ = latlong_uv(preset_id, *probe)
+    u_rotated = latlong_u(preset_id, *(rotation @ probe))
+    u_plain = latlong_u(preset_id, *probe)
     shift = float(u_rotated - u_plain)
     return shift - math.floor(shift)
 
@@ -2119,8 +2180,8 @@ def reduced_panorama(pano: np.ndarray, factor: int) -> np.ndarray:
 
 def _u_sign(preset_id: int) -> float:
     """The sign of du / dphi under a preset, phi = atan2(x, z) the azimuth about +Y."""
-    u_east, _ = latlong_uv(preset_id, 0.01, 0.0, 1.0)
-    u_centre, _ = latlong_uv(preset_id, 0.0, 0.0, 1.0)
+    u_east = latlong_u(preset_id, 0.01, 0.0, 1.0)
+    u_centre = latlong_u(preset_id, 0.0, 0.0, 1.0)
     step = u_east - u_centre
     return 1.0 if step - math.floor(step + 0.5) > 0.0 else -1.0
 
@@ -2195,11 +2256,17 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)
     block_sum = np.empty(block_shape, np.float64)
-    run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum)
+    if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum):
+        run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum)
+    else:
+        _numpy_block_extremes(pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
-    run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
+    if ready_here(_block_flags, 0, 1, block_max, block_min, bright, block_flag):
+        run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
+    else:
+        _numpy_block_flags(block_max, block_min, bright, block_flag)
     solid_angles = []
 
     def texel_solid_angles():

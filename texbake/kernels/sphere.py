@@ -1,10 +1,13 @@
 """Directions, solid angles and lat-long lookups on the sphere.
 
 The lat-long maps are the ones defined in :mod:`texbake.conventions`, compiled
-with numba here rather than restated, so kernels and tests share one definition.
+with numba here rather than restated, so kernels and tests share one definition
+(``latlong_u`` restates u for Python callers, held to the bit to ``latlong_uv`` by a test).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -30,6 +33,33 @@ def latlong_uv(preset, x, y, z):
         u, v = _cmft(x, y, z)
     u = u - np.floor(u)
     return u, v
+
+
+def latlong_u(preset: int, x: float, y: float, z: float) -> float:
+    """``latlong_uv``'s u, in Python: for the few directions the cube filters probe before they
+    run (a yaw's shift, u's sign), without compiling ``latlong_uv`` (0.12 s of a first run).
+
+    Parameters
+    ----------
+    preset : int
+        Lat-long preset id (``PRESET_IDS``).
+    x, y, z : float
+        A direction with ``x`` or ``z`` nonzero.
+
+    Returns
+    -------
+    float
+        The same bits as ``latlong_uv(preset, x, y, z)[0]``: ``math.atan2`` is the C library's,
+        as the compiled kernels' (numpy's own differed in the last bit for 5% of yaws).
+    """
+    x, z = float(x), float(z)
+    if preset == 0:
+        u = 0.5 - math.atan2(x, z) / (2.0 * math.pi)
+    elif preset == 1:
+        u = 0.5 + math.atan2(z, x) / (2.0 * math.pi)
+    else:
+        u = 0.5 + math.atan2(x, z) / (2.0 * math.pi)
+    return u - math.floor(u)
 
 
 @numba.njit(cache=True, inline="always")

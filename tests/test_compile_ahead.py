@@ -265,6 +265,10 @@ def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
     assert seconds(True) < seconds(False) == sum(lanes)
     monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: [])
     assert kernels.first_use_notice(modules, True) is None
+    # small inputs take numpy's way to these while they are not cached, so they may stay
+    # uncompiled: no notice for them alone, at every run
+    monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: list(kernels.NUMPY_WAY_MODULES))
+    assert kernels.first_use_notice(modules, True) is None and kernels.first_use_notice(modules) is None
 
 
 def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_the_filter(monkeypatch):
@@ -602,7 +606,8 @@ def test_a_cube_cached_with_one_filter_leaves_the_other_cold(tmp_path):
             "print(cold_modules(['resample']), [assets_cold_modules([('cube', CubeSpec(input='x', filter=f))])[1]"
             " for f in ('bilinear', 'area')])")
     check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    assert check.stdout.split("\n")[0] == "[] [['mips'], ['mips', 'resample']]", check.stdout + check.stderr
+    expected = "[] [['halves', 'mips'], ['halves', 'mips', 'resample']]"
+    assert check.stdout.split("\n")[0] == expected, check.stdout + check.stderr
 
 
 def test_the_kernels_that_say_an_asset_is_cached_are_kernels_of_their_module():

@@ -100,10 +100,11 @@ def warm_up(progress=None) -> dict:
     from .demo import rock, sky
     from .formats.image import write_image
     from .kernels import halves, resample
+    from .kernels._jit import kernels_for_every_size
     from .pipeline import run_asset
 
     seconds = {}
-    with tempfile.TemporaryDirectory(prefix="texbake-warmup-") as name:
+    with tempfile.TemporaryDirectory(prefix="texbake-warmup-") as name, kernels_for_every_size():
         folder = Path(name)
         OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
                      {"RGB": sky(32, 64)}).write(str(folder / "sky.exr"))
@@ -516,10 +517,13 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     with contextlib.suppress(OSError, AttributeError):
         os.nice(5)
     resample.resample_faces = _faces_unfiltered
+    from .kernels._jit import kernels_for_every_size
+
     folder = Path(folder)
     announcer = _announce_compiles(folder / COMPILING_FILE)
     try:
-        _compile_in_turn(assets, folder, area_helpers)
+        with kernels_for_every_size():
+            _compile_in_turn(assets, folder, area_helpers)
     finally:
         event.unregister("numba:compile", announcer)
         # nothing is compiling here any more (and its folder keeps only the tiny inputs)

@@ -16,6 +16,8 @@ import numpy as np
 from texbake.kernels import _jit, mips
 
 _jit.compiled_elsewhere(sys.argv[1] == "elsewhere")
+if sys.argv[1] == "kernels":
+    _jit.NUMPY_WAY_VALUES = -1
 rng = np.random.default_rng(7)
 digest = hashlib.sha256()
 for size, channels in ((128, 4), (12, 3), (2, 1)):
@@ -26,8 +28,8 @@ print("DIGEST", digest.hexdigest(), len(mips._halve_cube.signatures) + len(mips.
 
 
 def test_cube_mips_take_numpy_while_compiled_elsewhere_to_the_kernels_bits(tmp_path):
-    """A cold cache: with another process compiling, nothing compiles here and the levels are
-    the kernels' to the bit (a run without one compiles them)."""
+    """A cold cache: with another process compiling, or small levels (``_jit.NUMPY_WAY_VALUES``),
+    nothing compiles here and the levels are the kernels' to the bit."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
 
     def run(mode):
@@ -36,14 +38,14 @@ def test_cube_mips_take_numpy_while_compiled_elsewhere_to_the_kernels_bits(tmp_p
         assert result.returncode == 0, result.stderr[-2000:]
         return result.stdout.split("DIGEST", 1)[1].split()
 
-    numpy_way, kernels = run("elsewhere"), run("here")
-    assert numpy_way[1] == "0" and int(kernels[1]) >= 2
-    assert numpy_way[0] == kernels[0]
+    numpy_way, small, kernels = run("elsewhere"), run("here"), run("kernels")
+    assert numpy_way[1] == small[1] == "0" and int(kernels[1]) >= 2
+    assert numpy_way[0] == small[0] == kernels[0]
 
 
 def test_big_levels_compile_whatever_another_process_does(monkeypatch):
     """numpy's temporaries are several times a level: past NUMPY_HALVING_VALUES the kernel runs."""
-    monkeypatch.setattr(mips, "ready_here", lambda *args: False)
+    monkeypatch.setattr(mips, "ready_here", lambda *args, **kwargs: False)
     small = np.zeros((6, 8, 8, 4), np.float32)
     big = np.zeros((6, 2, 2, mips.NUMPY_HALVING_VALUES // 24 + 1), np.float32)
     assert not mips._compiled_way(mips._halve_cube, (small,))
@@ -115,7 +117,7 @@ def test_an_area_cube_baked_the_numpy_way_has_the_same_bytes(monkeypatch):
     spec = cube.CubeSpec(input="x", size=64, mips=False).validate()
     compiled = cube.bake(spec, pano).levels[0]
     taken = []
-    monkeypatch.setattr(resample, "ready_here", lambda kernel, *args: taken.append(kernel) and False)
+    monkeypatch.setattr(resample, "ready_here", lambda kernel, *args, **kwargs: taken.append(kernel) and False)
     numpy_way = cube.bake(spec, pano).levels[0]
     assert taken == [resample._block_extremes, resample._block_flags]
     np.testing.assert_array_equal(numpy_way.view(np.uint32), compiled.view(np.uint32))

@@ -215,7 +215,10 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
     ``cold_modules(names)``, when the caller has it already."""
     if cold is None:
         cold = cold_modules(names)
-    if not cold:
+    if not [name for name in cold if name not in NUMPY_WAY_MODULES]:
+        # those take numpy's way for inputs up to ``_jit.NUMPY_WAY_VALUES`` values while not
+        # cached, so they may stay uncompiled: a notice at every run would cry wolf (bigger
+        # inputs compile them, in 1-2 s)
         return None
     seconds = sum(_module_seconds(name, area) for name in cold)
     if ahead:

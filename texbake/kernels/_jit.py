@@ -17,6 +17,7 @@ increment and decrement each (atomics the two threads contend for: 15-25% of the
 filter on real skies).  Such a helper cannot allocate; numba refuses to compile one that does.
 """
 
+import contextlib
 import sys
 import zlib
 
@@ -91,10 +92,31 @@ def compiled_elsewhere(elsewhere: bool) -> None:
     _ELSEWHERE[0] = bool(elsewhere)
 
 
-def ready_here(kernel, *args) -> bool:
-    """Whether ``kernel(*args)`` should run: compiled here or in the cache, or no other process
-    is compiling it (``compiled_elsewhere``)."""
-    return not _ELSEWHERE[0] or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
+#: Up to how many values a kernel with a numpy way to the same bits takes it whenever the
+#: kernel is neither compiled here nor cached, another process compiling or not: milliseconds,
+#: where a second run compiled them (1.9 s for a default cube: its first run's second process,
+#: stopped when the bake ended, had not got to them).
+NUMPY_WAY_VALUES = 1 << 22
+
+
+@contextlib.contextmanager
+def kernels_for_every_size():
+    """Within the block, ``ready_here`` says to run the kernels for small inputs too: warming
+    up and a first run's second process compile them for the runs after."""
+    global NUMPY_WAY_VALUES
+    kept, NUMPY_WAY_VALUES = NUMPY_WAY_VALUES, -1
+    try:
+        yield
+    finally:
+        NUMPY_WAY_VALUES = kept
+
+
+def ready_here(kernel, *args, values: int | None = None) -> bool:
+    """Whether ``kernel(*args)`` should run rather than its numpy way: compiled here or in the
+    cache, or else neither another process compiling it (``compiled_elsewhere``) nor an input
+    of at most ``NUMPY_WAY_VALUES`` ``values``."""
+    numpy_way_pays = _ELSEWHERE[0] or (values is not None and values <= NUMPY_WAY_VALUES)
+    return not numpy_way_pays or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
 
 
 def _types_key(argument_types) -> int:

@@ -7,9 +7,9 @@ about 3x faster.  The way back (reading half EXRs) is exact either way; numpy's 
 long as this one.
 
 While a second process compiles these kernels for later runs (a first run's, see
-``texbake.warmup.compiling_ahead`` and ``_jit.compiled_elsewhere``), numpy converts instead
-until they are in numba's cache: the same bits, in milliseconds where compiling them here
-took 1-2 s.
+``texbake.warmup.compiling_ahead`` and ``_jit.compiled_elsewhere``), and for up to
+``_jit.NUMPY_WAY_VALUES`` values whatever the case, numpy converts instead until they are in
+numba's cache: the same bits, in milliseconds where compiling them here took 1-2 s.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def to_float16(values: np.ndarray, channels: int | None = None) -> np.ndarray:
     flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1, have)
     out = np.empty((flat.shape[0], channels), np.uint16)
     bits, alpha = flat.view(np.uint32), channels == 4
-    if ready_here(_to_half_bits, bits, alpha, out):
+    if ready_here(_to_half_bits, bits, alpha, out, values=bits.size):
         _to_half_bits(bits, alpha, out)
     else:
         halves = out.view(np.float16)
@@ -187,7 +187,7 @@ def from_float16(values: np.ndarray) -> np.ndarray:
     flat = np.ascontiguousarray(values, dtype=np.float16).reshape(-1)
     out = np.empty(flat.shape[0], np.uint32)
     halves = flat.view(np.uint16)
-    if ready_here(_to_float_bits, halves, out):
+    if ready_here(_to_float_bits, halves, out, values=halves.size):
         _to_float_bits(halves, out)
     else:
         out.view(np.float32)[:] = flat

@@ -163,17 +163,18 @@ def cube_mip_chain(level0: np.ndarray, count: int | None = None) -> list:
     return levels
 
 
-#: Up to how many child values a cube level is halved with numpy while another process is
-#: compiling the kernels (``_jit.compiled_elsewhere``): a default cube's levels, in
-#: milliseconds, where compiling the two kernels took a first run 1-2 s; bigger levels compile,
-#: numpy's temporaries being several times their size.
+#: Up to how many child values a cube level is halved with numpy while the kernels are not
+#: cached (``_jit.ready_here``): a default cube's levels, in milliseconds, where compiling the
+#: two kernels took a first run 1-2 s; bigger levels compile, numpy's temporaries being several
+#: times their size.
 NUMPY_HALVING_VALUES = 1 << 22
 
 
 def _compiled_way(kernel, arguments) -> bool:
     """Whether to halve ``arguments[0]`` with ``kernel`` (``run_tasks(kernel, count, *arguments)``)
     rather than with ``_halved``."""
-    return arguments[0].size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments)
+    size = arguments[0].size
+    return size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments, values=size)
 
 
 def _halved(child: np.ndarray, omega: np.ndarray) -> np.ndarray:

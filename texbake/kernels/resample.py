@@ -2256,14 +2256,14 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)
     block_sum = np.empty(block_shape, np.float64)
-    if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum):
+    if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum, values=pano32.size):
         run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum)
     else:
         _numpy_block_extremes(pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
-    if ready_here(_block_flags, 0, 1, block_max, block_min, bright, block_flag):
+    if ready_here(_block_flags, 0, 1, block_max, block_min, bright, block_flag, values=pano32.size):
         run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
     else:
         _numpy_block_flags(block_max, block_min, bright, block_flag)

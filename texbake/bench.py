@@ -1732,11 +1732,16 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
     results.update({"quick": quick, "machine": _machine(), "cube_supersample": 4 if quick else 8})
     from texbake.pipeline import install_table_store
 
+    from texbake.kernels._jit import kernels_for_every_size
+
     # in-process bakes keep their tables where the CLI and the Python API do
     install_table_store()
     for name in names:
         start = time.perf_counter()
-        results[name] = SECTIONS[name](quick)
+        # in process, the kernels as a process baking many runs them (``_jit.NUMPY_WAY_BUDGET``),
+        # from the first round on; the whole processes measured are CLI calls as users make them
+        with kernels_for_every_size():
+            results[name] = SECTIONS[name](quick)
         runs[name] = now
         hosts[name] = results["machine"]["cpu"]
         print(f"bench: {name} done in {time.perf_counter() - start:.1f} s", file=sys.stderr)

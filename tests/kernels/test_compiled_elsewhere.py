@@ -121,3 +121,24 @@ def test_an_area_cube_baked_the_numpy_way_has_the_same_bytes(monkeypatch):
     numpy_way = cube.bake(spec, pano).levels[0]
     assert taken == [resample._block_extremes, resample._block_flags]
     np.testing.assert_array_equal(numpy_way.view(np.uint32), compiled.view(np.uint32))
+
+
+def test_a_process_baking_many_compiles_past_the_numpy_way_budget(monkeypatch):
+    """Small inputs take numpy's way while the kernel is uncached, up to a budget of values a
+    process: one that bakes many then runs the kernel (and caches it for the runs after)."""
+    from texbake.kernels import _jit
+
+    monkeypatch.setattr(_jit, "_NUMPY_WAY_SPENT", {})
+    monkeypatch.setattr(_jit, "compiled_or_cached", lambda kernel, types: False)
+    monkeypatch.setattr(_jit, "NUMPY_WAY_BUDGET", 10)
+    kernel, argument = mips._halve_cube, np.zeros(3)
+    assert [_jit.ready_here(kernel, argument, values=4) for _ in range(3)] == [False, False, True]
+    assert _jit.ready_here(kernel, argument, values=_jit.NUMPY_WAY_VALUES + 1)  # big: compiled at once
+    with _jit.kernels_for_every_size():
+        assert _jit.ready_here(mips._quarter_cube, argument, values=1)
+    assert not _jit.ready_here(mips._quarter_cube, argument, values=1)
+    _jit.compiled_elsewhere(True)
+    try:  # while another process compiles it, numpy's way whatever was spent
+        assert not _jit.ready_here(kernel, argument, values=4)
+    finally:
+        _jit.compiled_elsewhere(False)

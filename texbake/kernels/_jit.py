@@ -111,12 +111,30 @@ def kernels_for_every_size():
         NUMPY_WAY_VALUES = kept
 
 
+#: How many values in all a process takes numpy's way to for one kernel, inputs of at most
+#: ``NUMPY_WAY_VALUES`` each, before it compiles the kernel: a process baking many (a loop, the
+#: bench) pays the compile once and runs the kernel after (the block statistics were 5 ms of a
+#: 1024 x 512 sky's 8 ms area bake numpy's way); a CLI call's one cube stays well below.
+NUMPY_WAY_BUDGET = 1 << 25
+_NUMPY_WAY_SPENT: dict = {}
+
+
 def ready_here(kernel, *args, values: int | None = None) -> bool:
     """Whether ``kernel(*args)`` should run rather than its numpy way: compiled here or in the
-    cache, or else neither another process compiling it (``compiled_elsewhere``) nor an input
-    of at most ``NUMPY_WAY_VALUES`` ``values``."""
-    numpy_way_pays = _ELSEWHERE[0] or (values is not None and values <= NUMPY_WAY_VALUES)
-    return not numpy_way_pays or compiled_or_cached(kernel, [numba.typeof(a) for a in args])
+    cache; or else no other process compiling it (``compiled_elsewhere``) and the input not
+    small (more than ``NUMPY_WAY_VALUES`` ``values``, or past ``NUMPY_WAY_BUDGET`` in all)."""
+    alone = not _ELSEWHERE[0]
+    if alone:
+        if values is None or values > NUMPY_WAY_VALUES:
+            return True
+        spent = _NUMPY_WAY_SPENT.get(kernel, 0) + values
+        if spent > NUMPY_WAY_BUDGET:
+            return True
+    if compiled_or_cached(kernel, [numba.typeof(a) for a in args]):
+        return True
+    if alone:
+        _NUMPY_WAY_SPENT[kernel] = spent
+    return False
 
 
 def _types_key(argument_types) -> int:

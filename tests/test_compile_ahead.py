@@ -629,3 +629,33 @@ def test_the_kernels_that_say_an_asset_is_cached_are_kernels_of_their_module():
     for module, name in named:
         kernel = getattr(importlib.import_module(f"texbake.kernels.{module}"), name)
         assert hasattr(kernel, "py_func") and kernel.py_func.__name__ == name
+
+
+def test_a_wait_inside_a_compile_runs_no_tiny_bake(tmp_path):
+    """A callee's lookup happens while numba types its caller: a tiny bake compiled there
+    failed to type numpy's own functions (and the real bake of that asset after it), so such
+    a wait only waits."""
+    import threading
+
+    from numba import types as nb
+    from numba.core import event
+
+    from texbake import warmup
+
+    dispatcher, module = _stand_in_module()
+    status = tmp_path / warmup.COMPILING_FILE
+    status.write_text(warmup._specialisation(dispatcher, (nb.int64,)))
+    helper = type("Helper", (), {"poll": lambda self: None})()
+    entries = [{"type": "brdf_lut", "fields": {}, "suffix": ".ktx2"}, {"type": "cube", "fields": {}, "suffix": ".ktx2"}]
+    while_waiting = warmup._WhileWaiting(entries, tmp_path / "bake")
+
+    def finish():
+        time.sleep(0.3)
+        dispatcher._cache.held[(nb.int64,)] = "compiled there"
+        status.write_text("")
+
+    threading.Thread(target=finish).start()
+    with warmup._sharing_compiles(helper, status, [module], while_waiting):
+        with event.trigger_event("numba:compile", data={"dispatcher": dispatcher, "args": (), "return_type": None}):
+            assert dispatcher._cache.load_overload((nb.int64,), None) == "compiled there"
+    assert len(while_waiting.pending) == 1 and len(while_waiting.stages) == 1

@@ -335,7 +335,8 @@ def _cube_face_solid_angles() -> None:
 
 class _WhileWaiting:
     """What the bake runs itself, one at a time, while it waits for the process compiling
-    ahead (``_sharing_compiles``): first the kernel of the texels' solid angles, which a cube's
+    ahead (``_sharing_compiles``) outside any compile (a callee's lookup while numba types its
+    caller only waits): first the kernel of the texels' solid angles, which a cube's
     mips and GGX chain need after the filter (the bake waited for the refinement, then compiled
     it, while that process compiled it too); then the tiny bakes (``_bake_tiny``) of the scene's
     assets other than cubes, in the bake's order: in a scene it waited for the GGX chain for
@@ -393,7 +394,8 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
     cached, and compiled it again, and in a scene the two met the GGX chain's kernels at the
     same time.  Waiting costs the bake no more than compiling would, and leaves that process
     free for its next kernels.  The wait ends when that process moves on or ends, or after
-    SHARED_WAIT_SECONDS; meanwhile the bake runs ``while_waiting``'s tiny bakes, one at a time.
+    SHARED_WAIT_SECONDS; meanwhile, unless the lookup is inside another compile, the bake runs
+    ``while_waiting``'s tiny bakes, one at a time.
 
     The hook is numba's cache lookup, which a dispatcher makes before compiling (a private
     API: without it the bake compiles them itself, as before).  ``kernels._jit.compiled_or_cached``
@@ -406,6 +408,27 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
         except OSError:
             return False
 
+    import threading
+
+    from numba.core import event
+
+    # how many compiles each thread is inside: a tiny bake run within one (a callee's lookup
+    # while numba types its caller) failed to type numpy's own functions; it runs only where
+    # the wait is for a kernel the bake called, outside any compile
+    nesting = threading.local()
+
+    class Nesting(event.Listener):
+        def on_start(self, ev):
+            nesting.depth = getattr(nesting, "depth", 0) + 1
+
+        def on_end(self, ev):
+            nesting.depth -= 1
+
+    def outside_compiles():
+        return not getattr(nesting, "depth", 0)
+
+    listener = Nesting()
+    event.register("numba:compile", listener)
     patched = []
     for module in modules:
         for dispatcher in list(vars(module).values()):
@@ -420,7 +443,7 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
                 if name is not None and compiling_there(name):
                     deadline = time.monotonic() + SHARED_WAIT_SECONDS
                     while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
-                        if while_waiting is None or not while_waiting.run_one():
+                        if while_waiting is None or not outside_compiles() or not while_waiting.run_one():
                             time.sleep(0.02)
                     # numba writes the cache file just after its compile event ends
                     deadline = min(deadline, time.monotonic() + SAVE_WAIT_SECONDS)
@@ -435,6 +458,7 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
     try:
         yield
     finally:
+        event.unregister("numba:compile", listener)
         for cache in patched:
             del cache.load_overload
 

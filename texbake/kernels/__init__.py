@@ -21,8 +21,9 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
 #: events of one bake's variants, numba's own overloads included, on the Intel host;
-#: "resample" re-measured on the AMD one, both processes' events of a default cube).
-COMPILE_SECONDS = {"resample": 9, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
+#: "resample" re-measured on the AMD one, both processes' events of a default cube: 3.4 s in
+#: the bake, 3.3 s in the second process, 2026-12-24).
+COMPILE_SECONDS = {"resample": 7, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
                    "halves": 1}
 #: "resample" for cubes without the area filter: its tap tables and gather (0.8 s, AMD host).
 TAP_FILTER_SECONDS = 1
@@ -31,9 +32,9 @@ TAP_FILTER_SECONDS = 1
 #: the demo scene's first runs with and without it.
 SHARED_CORE_SLOWDOWN = 0.3
 #: The part of "resample"'s figure that is the area filter's per-texel helpers
-#: (``resample.AREA_AHEAD``, their compile events on the Intel host), which the second
-#: process can take over.
-AREA_HELPER_SECONDS = 4.5
+#: (``resample.AREA_AHEAD``, their compile events in the second process, AMD host), which the
+#: second process can take over.
+AREA_HELPER_SECONDS = 3.3
 #: Modules whose kernels a first run's bake replaces by numpy's way to the same bits while
 #: the second process compiles them (``_jit.compiled_elsewhere``): the half floats, and the
 #: mips of cubes up to ``mips.NUMPY_HALVING_VALUES``.

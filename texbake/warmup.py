@@ -15,8 +15,9 @@ filter's per-texel helpers, which the bake meets after the filter's tables and f
 then it bakes tiny versions of the same assets with the cube filter left out (the cubes'
 later stages first, the other assets last first), so that the mips, the GGX chain, SH9 and
 the other assets' kernels are in numba's cache by the time the bake reaches them.  A kernel it
-is compiling when the bake needs it, the bake waits for (``_sharing_compiles``), and meanwhile
-bakes the tiny versions of the assets other than cubes itself, in its order (``_WhileWaiting``);
+is compiling when the bake needs it, the bake waits for (``_sharing_compiles``), and meanwhile,
+outside any compile of its own, bakes the tiny versions of the assets other than cubes itself,
+in its order (``_WhileWaiting``);
 the kernels with a numpy way to the same bits (the half-float conversions, small cube mips) take
 it meanwhile (``kernels._jit.compiled_elsewhere``), and the second process compiles them last.
 It writes nothing but numba's cache (whose files numba replaces atomically) and, in its own
@@ -362,7 +363,7 @@ class _WhileWaiting:
 
         self.running = True
         threads = numba.get_num_threads()
-        # one thread: this runs inside a numba compile, whose lock the pool's threads would wait for
+        # one thread: the wait holds numba's compiler lock, which the pool's threads would wait for
         numba.set_num_threads(1)
         try:
             if self.stages:
@@ -537,12 +538,11 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     from numba.core import event
 
     from .kernels import resample
+    from .kernels._jit import kernels_for_every_size
 
     with contextlib.suppress(OSError, AttributeError):
         os.nice(5)
     resample.resample_faces = _faces_unfiltered
-    from .kernels._jit import kernels_for_every_size
-
     folder = Path(folder)
     announcer = _announce_compiles(folder / COMPILING_FILE)
     try:

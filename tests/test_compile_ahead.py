@@ -169,6 +169,83 @@ def test_the_area_helpers_compiled_ahead_have_the_signatures_the_kernels_call(tm
     assert result.returncode == 0, result.stderr[-2000:]
 
 
+CHAIN_SIGNATURES = """
+from pathlib import Path
+from numba.core import sigutils
+from texbake import demo
+from texbake.bakers import spec_class
+from texbake.bakers.common import spec_from_mapping
+from texbake.kernels import ggx
+from texbake.pipeline import run_asset
+import OpenEXR
+OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+             {"RGB": demo.sky(32, 64)}).write("sky.exr")
+run_asset("cube", spec_from_mapping(spec_class("cube"), {"input": "sky.exr", "size": 16, "specular": "ggx"}),
+          Path("sky.ktx2"))
+for name, signature in ggx.CHAIN_AHEAD:
+    called = getattr(ggx, name).signatures
+    assert called == [tuple(sigutils.normalize_signature(signature)[0])], (name, called)
+"""
+
+
+def test_the_ggx_chain_compiled_ahead_has_the_signatures_a_cube_bake_calls(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    result = subprocess.run([sys.executable, "-c", CHAIN_SIGNATURES], capture_output=True, text=True, env=env,
+                            cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_the_second_process_takes_the_ggx_chain_last_kernel_first_leaving_out_what_the_bake_compiles(tmp_path):
+    """The bake meets the chain from its first kernel: the two would otherwise compile each
+    kernel at the same time.  One the bake names in its file is left out, not compiled twice."""
+    from texbake import warmup
+    from texbake.kernels import ggx
+
+    status = tmp_path / warmup.BAKE_COMPILING_FILE
+    status.write_text(warmup._specialisation(ggx._build_parents, ("any",)))
+    asked = []
+
+    def skip(kernel, types):
+        asked.append(kernel.py_func.__name__)
+        return True  # (nothing compiled here: a test of the order and of what is asked)
+
+    ggx.compile_chain_ahead(skip)
+    assert asked == ["_prefilter_adaptive", "_lobe_records", "_build_parents", "_base_radius", "_build_base"]
+    assert warmup._named_in(status, warmup._specialisation(ggx._build_parents, ("any",)))
+    assert not warmup._named_in(status, warmup._specialisation(ggx._build_base, ("any",)))
+    assert not warmup._named_in(tmp_path / "absent", "anything")
+
+
+def test_the_second_process_waits_for_what_the_bake_is_compiling_only_while_the_bake_runs(tmp_path):
+    """The other way round: its tiny bakes load what the bake is compiling once it is cached;
+    with the bake gone (no longer its parent) they do not wait."""
+    import threading
+
+    from numba import types as nb
+
+    from texbake import warmup
+
+    dispatcher, module = _stand_in_module()
+    status = tmp_path / warmup.BAKE_COMPILING_FILE
+    status.write_text(warmup._specialisation(dispatcher, (nb.int64,)))
+    assert warmup._Parent(os.getppid()).poll() is None
+    assert warmup._Parent(os.getppid() + 1).poll() is not None and warmup._Parent(None).poll() is not None
+
+    def finish():
+        time.sleep(0.3)
+        dispatcher._cache.held[(nb.int64,)] = "compiled by the bake"
+        status.write_text("")
+
+    started = time.monotonic()
+    with warmup._sharing_compiles(warmup._Parent(os.getppid() + 1), status, [module]):
+        assert dispatcher._cache.load_overload((nb.int64,), None) is None
+    assert time.monotonic() - started < warmup.SAVE_WAIT_SECONDS
+    threading.Thread(target=finish).start()
+    with warmup._sharing_compiles(warmup._Parent(os.getppid()), status, [module]):
+        assert dispatcher._cache.load_overload((nb.int64,), None) == "compiled by the bake"
+    assert time.monotonic() - started >= 0.3
+
+
 def _digests(folder: Path) -> dict:
     """The baked files' digests (not the manifest, which records timings and paths)."""
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())

@@ -46,6 +46,8 @@ AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
 STOP_GRACE_SECONDS = 0.05
 #: The file in its folder where the process compiling ahead names the kernels it is compiling.
 COMPILING_FILE = "compiling"
+#: The one where the bake names those it is compiling.
+BAKE_COMPILING_FILE = "compiling-bake"
 #: The longest the bake waits for the process compiling ahead to finish a kernel it needs.
 SHARED_WAIT_SECONDS = 30.0
 #: How long after that the bake looks for the kernel's file in numba's cache.
@@ -277,10 +279,16 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in plan.cold]
                 sharing.enter_context(_sharing_compiles(helper, Path(folder) / COMPILING_FILE, modules,
                                                         _WhileWaiting(_plan_entries(assets), Path(folder) / "bake")))
+                # and the other way round: that process waits for, or leaves out, what the bake is compiling
+                announcer = _announce_compiles(Path(folder) / BAKE_COMPILING_FILE)
             yield helper is not None
     finally:
         if helper is not None:
+            from numba.core import event
+
             compiled_elsewhere(False)
+            with contextlib.suppress(NameError, ValueError):
+                event.unregister("numba:compile", announcer)
             # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
             # it answers between two Python steps by removing the cache file numba may be
             # writing (numba replaces cache files atomically, but a killed writer leaves its
@@ -301,9 +309,17 @@ def _specialisation(dispatcher, argument_types) -> str:
     return f"{function.__module__}.{function.__qualname__}{tuple(argument_types)}"
 
 
+def _named_in(status: Path, name: str) -> bool:
+    """Whether the other process's ``_announce_compiles`` file names ``name``."""
+    try:
+        return name in status.read_text().split("\n")
+    except OSError:
+        return False
+
+
 def _announce_compiles(path: Path):
     """Keep ``path`` naming the specialisations this process is compiling, one a line (callers
-    first), for ``_sharing_compiles`` in the bake; returns the numba event listener."""
+    first), for ``_sharing_compiles`` in the other process; returns the numba event listener."""
     from numba.core import event
 
     compiling = []
@@ -404,10 +420,7 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
     from numba.core.sigutils import normalize_signature
 
     def compiling_there(name):
-        try:
-            return name in status.read_text().split("\n")
-        except OSError:
-            return False
+        return _named_in(status, name)
 
     import threading
 
@@ -525,7 +538,18 @@ def _write_plain_inputs(folder: Path, asset_types) -> None:
         write_image(folder / "height.png", np.rint(height * 65535).astype(np.uint16)[..., None])
 
 
-def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
+class _Parent:
+    """The bake as ``_sharing_compiles`` in the process compiling ahead sees it: running while
+    it is this process's parent."""
+
+    def __init__(self, pid: int | None):
+        self.pid = pid
+
+    def poll(self):
+        return None if self.pid and os.getppid() == self.pid else 0
+
+
+def compile_ahead(assets: list, folder, area_helpers: bool = False, parent: int | None = None) -> None:
     """Bake tiny versions of ``assets`` (``_plan_entries``) in ``folder`` with the cube
     filter left out: what ``compiling_ahead``'s process runs.  An asset whose tiny version
     fails is skipped: the bake compiles its kernels itself.
@@ -533,11 +557,16 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     With ``area_helpers`` the area filter's per-texel helpers come first
     (``resample.compile_area_ahead``).  Then cubes, in the bake's order: the bake meets their
     later stages right after compiling the filter (and waits for what this process is compiling
-    then, ``_sharing_compiles``).  The other assets follow last first, so that the bake, reaching
-    them in its order, and this process, in the opposite one, compile different kernels."""
+    then, ``_sharing_compiles``), except for the adaptive GGX chain, which this process takes
+    last kernel first (``ggx.compile_chain_ahead``).  The other assets follow last first, so
+    that the bake, reaching them in its order, and this process, in the opposite one, compile
+    different kernels.  With ``parent`` (the bake's pid), a kernel the bake is compiling this
+    process waits for, and one of the GGX chain it leaves out."""
+    import importlib
+
     from numba.core import event
 
-    from .kernels import resample
+    from .kernels import COMPILE_SECONDS, resample
     from .kernels._jit import kernels_for_every_size
 
     with contextlib.suppress(OSError, AttributeError):
@@ -546,8 +575,12 @@ def compile_ahead(assets: list, folder, area_helpers: bool = False) -> None:
     folder = Path(folder)
     announcer = _announce_compiles(folder / COMPILING_FILE)
     try:
-        with kernels_for_every_size():
-            _compile_in_turn(assets, folder, area_helpers)
+        with contextlib.ExitStack() as sharing:
+            sharing.enter_context(kernels_for_every_size())
+            if parent:
+                modules = [importlib.import_module(f"{__package__}.kernels.{name}") for name in COMPILE_SECONDS]
+                sharing.enter_context(_sharing_compiles(_Parent(parent), folder / BAKE_COMPILING_FILE, modules))
+            _compile_in_turn(assets, folder, area_helpers, folder / BAKE_COMPILING_FILE if parent else None)
     finally:
         event.unregister("numba:compile", announcer)
         # nothing is compiling here any more (and its folder keeps only the tiny inputs)
@@ -574,7 +607,12 @@ def _bake_tiny(entry: dict, output: Path, folder: Path, done: set) -> None:
         return
 
 
-def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
+def _adaptive_chain(entry: dict) -> bool:
+    fields = entry["fields"]
+    return entry["type"] == "cube" and fields.get("specular") == "ggx" and fields.get("estimator") == "adaptive"
+
+
+def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status: Path | None = None) -> None:
     from .kernels import resample
 
     if area_helpers:
@@ -583,6 +621,12 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
             # (not the pole tables' builder: the process would still be compiling it as the bake
             # runs its kernels, on the core they would use)
             resample.compile_area_ahead(builder=False)
+    if any(_adaptive_chain(entry) for entry in assets):
+        from .kernels import ggx
+
+        with contextlib.suppress(Exception):
+            ggx.compile_chain_ahead(None if bake_status is None else (
+                lambda kernel, types: _named_in(bake_status, _specialisation(kernel, types))))
     others = [entry for entry in assets if entry["type"] != "cube"]
     ordered = [entry for entry in assets if entry["type"] == "cube"] + others[::-1]
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
@@ -606,4 +650,4 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool) -> None:
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
     _plan = json.loads(sys.stdin.read())
     _die_with_parent(_plan["parent"], _plan["folder"])
-    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False))
+    compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False), _plan["parent"])

@@ -34,10 +34,19 @@ def smith_ggx_correlated(n_dot_v, n_dot_l, alpha2):
 def _lut(start, stop, u, v, out):
     height, width = out.shape[0], out.shape[1]
     count = u.shape[0]
+    # a row's half vectors do not depend on n.v: computed once a row, not once a texel (the
+    # trigonometry was most of the table's time); the same operations, so the same bits
+    half_x = np.empty(count)
+    half_z = np.empty(count)
     for j in range(start, stop):
         roughness = (j + 0.5) / height
         alpha = roughness * roughness
         alpha2 = alpha * alpha
+        for k in range(count):
+            cos_h = math.sqrt((1.0 - u[k]) / (1.0 + (alpha2 - 1.0) * u[k]))
+            sin_h = math.sqrt(max(0.0, 1.0 - cos_h * cos_h))
+            half_x[k] = sin_h * math.cos(2.0 * math.pi * v[k])
+            half_z[k] = cos_h
         for i in range(width):
             n_dot_v = (i + 0.5) / width
             vx = math.sqrt(1.0 - n_dot_v * n_dot_v)
@@ -45,11 +54,8 @@ def _lut(start, stop, u, v, out):
             scale = 0.0
             bias = 0.0
             for k in range(count):
-                cos_h = math.sqrt((1.0 - u[k]) / (1.0 + (alpha2 - 1.0) * u[k]))
-                sin_h = math.sqrt(max(0.0, 1.0 - cos_h * cos_h))
-                phi = 2.0 * math.pi * v[k]
-                hx = sin_h * math.cos(phi)
-                hz = cos_h
+                hx = half_x[k]
+                hz = half_z[k]
                 v_dot_h = vx * hx + vz * hz
                 n_dot_l = 2.0 * v_dot_h * hz - vz
                 if n_dot_l <= 0.0 or v_dot_h <= 0.0:

@@ -802,3 +802,46 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
               HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits,
               ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
     return out, float(visits.mean())
+
+
+#: The adaptive GGX chain's kernels, last used first, with the signatures a cube bake calls
+#: them with (a test holds these to what a bake compiles): the process compiling ahead
+#: (``texbake.warmup``) compiles them from this end while the bake meets them from the other
+#: one.  Both baked tiny cubes in the same order, a few milliseconds apart, so that each
+#: compiled the whole chain (2.4 s) and neither waited for the other.
+_ARRAY_1 = "float64[::1]"
+_ARRAY_2 = "float64[:, ::1]"
+_ARRAY_3 = "float64[:, :, ::1]"
+_INDICES = "int64[::1]"
+_FACE_TABLES = f"{_ARRAY_2}, {_ARRAY_2}, {_ARRAY_2}"
+_MOMENTS = f"{_ARRAY_1}, {_ARRAY_2}, {_ARRAY_2}, {_ARRAY_3}, {_ARRAY_2}"
+CHAIN_AHEAD = (
+    ("_prefilter_adaptive", f"(int64, int64, {_INDICES}, {_INDICES}, {_ARRAY_1}, float32[:, :, ::1], {_ARRAY_2}, "
+                            f"{_ARRAY_1}, {_ARRAY_2}, bool_[::1], float64, float64, float64, float64, int64, "
+                            f"{_FACE_TABLES}, float64[:, :, :, ::1], {_INDICES})"),
+    ("_lobe_records", f"({_ARRAY_3}, {_ARRAY_3}, float32[:, :, ::1])"),
+    ("_build_parents", f"({_INDICES}, {_INDICES}, int64, {_MOMENTS}, {_ARRAY_2}, {_ARRAY_1}, {_ARRAY_2}, "
+                       f"{_ARRAY_3})"),
+    ("_base_radius", f"(int64, int64, int64, int64, {_INDICES}, {_FACE_TABLES}, {_ARRAY_2}, {_ARRAY_1})"),
+    ("_build_base", f"(int64, int64, float32[:, :, :, ::1], {_ARRAY_2}, {_FACE_TABLES}, {_INDICES}, int64, "
+                    f"{_MOMENTS}, {_ARRAY_2}, {_ARRAY_3})"),
+)
+
+
+def compile_chain_ahead(skip=None) -> None:
+    """Compile the adaptive GGX chain's kernels (``CHAIN_AHEAD``) into numba's cache, or load
+    them from it, last used first.
+
+    Parameters
+    ----------
+    skip : callable, optional
+        Called with a kernel's dispatcher and argument types; true leaves that kernel out
+        (another process is compiling it).
+    """
+    from numba.core import sigutils
+
+    for name, signature in CHAIN_AHEAD:
+        argument_types = tuple(sigutils.normalize_signature(signature)[0])
+        kernel = globals()[name]
+        if skip is None or not skip(kernel, argument_types):
+            kernel.compile(argument_types)

@@ -631,16 +631,18 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
     ordered = [entry for entry in assets if entry["type"] == "cube"] + others[::-1]
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
-    for index, entry in enumerate(ordered):
-        _bake_tiny(entry, folder / f"ahead-{index}{entry['suffix']}", folder, done)
+    from .kernels import halves
+    from .kernels._jit import numpy_way_for
+
+    with numpy_way_for(halves._to_half_bits, halves._to_float_bits):
+        for index, entry in enumerate(ordered):
+            _bake_tiny(entry, folder / f"ahead-{index}{entry['suffix']}", folder, done)
     # last: the bake converts half floats, and sums the area filter's blocks, with numpy
     # meanwhile (``_jit.compiled_elsewhere``), so these are for the runs after it, at the
     # lowest priority: the bake is running its kernels by then, on both cores
     with contextlib.suppress(OSError, AttributeError):
         os.nice(19)
     with contextlib.suppress(Exception):
-        from .kernels import halves
-
         halves.compile_ahead()
     if area_helpers:
         with contextlib.suppress(Exception):

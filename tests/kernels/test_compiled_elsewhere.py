@@ -142,3 +142,21 @@ def test_a_process_baking_many_compiles_past_the_numpy_way_budget(monkeypatch):
         assert not _jit.ready_here(kernel, argument, values=4)
     finally:
         _jit.compiled_elsewhere(False)
+
+
+def test_the_second_process_leaves_the_half_floats_for_last(monkeypatch):
+    """Its tiny bakes take numpy's way to the kernels ``numpy_way_for`` names, whatever the
+    size, until they are cached (the bake takes that way to them meanwhile: compiling them
+    first served only the runs after); any other kernel and outside the block, as before."""
+    from texbake.kernels import _jit, halves
+
+    cached = set()
+    monkeypatch.setattr(_jit, "compiled_or_cached", lambda kernel, types: kernel in cached)
+    argument = np.zeros(3)
+    with _jit.kernels_for_every_size(), _jit.numpy_way_for(halves._to_half_bits, halves._to_float_bits):
+        assert not _jit.ready_here(halves._to_half_bits, argument, values=1 << 30)
+        assert not _jit.ready_here(halves._to_float_bits, argument, values=1)
+        assert _jit.ready_here(mips._halve_cube, argument, values=1)
+        cached.add(halves._to_half_bits)
+        assert _jit.ready_here(halves._to_half_bits, argument, values=1)
+    assert _jit.ready_here(halves._to_float_bits, argument, values=1 << 30)

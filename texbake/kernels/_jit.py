@@ -26,8 +26,8 @@ import numba.np.linalg as _linalg
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "call_compiled",
-           "entry_point"]
+__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "numpy_way_for",
+           "call_compiled", "entry_point"]
 
 #: njit options of a helper that only reads and writes the arrays it is given (numba's private
 #: ``_nrt`` flag, in one place should numba rename it).
@@ -111,6 +111,23 @@ def kernels_for_every_size():
         NUMPY_WAY_VALUES = kept
 
 
+#: Kernels that take their numpy way whenever neither compiled here nor cached (``numpy_way_for``).
+_NUMPY_WAY_KERNELS: set = set()
+
+
+@contextlib.contextmanager
+def numpy_way_for(*kernels):
+    """Within the block, ``ready_here`` says to take these kernels' numpy way, whatever the
+    size, until they are compiled here or cached: a first run's second process leaves the
+    half-float conversions for last (the bake takes numpy's way to them meanwhile, so compiling
+    them first, 0.7 s, served only the runs after it)."""
+    _NUMPY_WAY_KERNELS.update(kernels)
+    try:
+        yield
+    finally:
+        _NUMPY_WAY_KERNELS.difference_update(kernels)
+
+
 #: How many values in all a process takes numpy's way to for one kernel, inputs of at most
 #: ``NUMPY_WAY_VALUES`` each, before it compiles the kernel: a process baking many (a loop, the
 #: bench) pays the compile once and runs the kernel after (the block statistics were 5 ms of a
@@ -123,6 +140,8 @@ def ready_here(kernel, *args, values: int | None = None) -> bool:
     """Whether ``kernel(*args)`` should run rather than its numpy way: compiled here or in the
     cache; or else no other process compiling it (``compiled_elsewhere``) and the input not
     small (more than ``NUMPY_WAY_VALUES`` ``values``, or past ``NUMPY_WAY_BUDGET`` in all)."""
+    if kernel in _NUMPY_WAY_KERNELS:
+        return compiled_or_cached(kernel, [numba.typeof(a) for a in args])
     alone = not _ELSEWHERE[0]
     if alone:
         if values is None or values > NUMPY_WAY_VALUES:

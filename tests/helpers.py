@@ -110,3 +110,15 @@ def listed_weights(pixels, weights):
             texel = {k: v / weight for k, v in texel.items()}
     # a lone parallelogram's list ends in its total: its mean is the part itself
     return texel or part
+
+
+def from_python(kernel):
+    """A jitted shim calling ``kernel``: the per-texel helpers (``_jit.BORROWS_ARRAYS``) are
+    compiled without a Python entry, so tests call them through one."""
+    import numba
+
+    @numba.njit
+    def shim(*args):
+        return kernel(*args)
+
+    return shim

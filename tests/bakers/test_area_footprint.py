@@ -15,6 +15,16 @@ from texbake.kernels import resample, sphere
 NO_LIST = np.empty(0)
 
 
+def _shim(name):
+    from helpers import from_python
+
+    return from_python(getattr(resample, name))
+
+
+footprint_mean, footprint_window, split_footprint_mean = (
+    _shim(name) for name in ("_footprint_mean", "_footprint_window", "_split_footprint_mean"))
+
+
 def listed_mean(pano, entries):
     """The mean a weight list (``resample._add_entry``) gives ``pano``."""
     from helpers import listed_weights
@@ -90,7 +100,7 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     half = 1.0 / 48  # a texel of about 1.7 rows
     centre, corners = parallelogram(face, a, b, half, height, width)
     acc = np.empty(3)
-    ok = resample._footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
+    ok = footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
                                   face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
                                   float(centre[0]), float(centre[1]), acc, NO_LIST)
@@ -98,7 +108,7 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     np.testing.assert_allclose(acc, clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
     # as a weight list, the same mean (the pole tables' weights come from it)
     entries = np.zeros(1 + 2 * 4096)
-    assert resample._footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
+    assert footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
                                     conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
                                     face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
                                     float(centre[0]), float(centre[1]), np.empty(3), entries)
@@ -127,7 +137,7 @@ def test_footprint_window_weights_give_the_exact_overlap_mean(face, a, b):
     centre, corners = parallelogram(face, a, b, half, height, width)
     pano[int(centre[1]), int(centre[0]) % width] = 1e5  # a sun inside the footprint
     weights = np.full(resample.FOOTPRINT_WINDOW ** 2, np.nan, np.float32)
-    record = resample._footprint_window(pano, row_weight, *_bases(), face, a, b, half,
+    record = footprint_window(pano, row_weight, *_bases(), face, a, b, half,
                                         resample._u_sign(sphere.PRESET_IDS["openexr"]), float(centre[0]),
                                         float(centre[1]), np.empty(resample.FOOTPRINT_WINDOW ** 2), weights)
     assert record < resample.FOOTPRINT_GENERAL
@@ -147,7 +157,7 @@ def test_footprint_window_declines_what_it_cannot_hold():
 
     def record(face, a, b, half):
         centre, _ = parallelogram(face, a, b, half, height, width)
-        return resample._footprint_window(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),
+        return footprint_window(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),
                                           float(centre[1]), scratch, weights)
 
     assert record(2, 0.05, 0.0, 1.0 / 48) == resample.FOOTPRINT_POLE
@@ -199,7 +209,7 @@ def test_footprint_mean_declines_near_a_pole():
     # +Y face centre region: a few rows from the pole
     d = conventions.FACE_MAJOR[2] + 0.05 * conventions.FACE_U[2]
     u, v = conventions.openexr_dir_to_uv(*d)
-    ok = resample._footprint_mean(pano, sphere.latlong_row_bands(height), conventions.FACE_MAJOR.astype(np.float64),
+    ok = footprint_mean(pano, sphere.latlong_row_bands(height), conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64), 2,
                                   0.05, 0.0, 1.0 / 48, -1.0, u * width, v * height, acc, NO_LIST)
     assert not ok and acc[0] == 0.0
@@ -224,13 +234,13 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
     u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
     centre, _ = parallelogram(2, a, b, half, height, width)
     single = np.empty(3)
-    assert not resample._footprint_mean(pano, row_weight, *bases, 2, a, b, half, u_sign, float(centre[0]),
+    assert not footprint_mean(pano, row_weight, *bases, 2, a, b, half, u_sign, float(centre[0]),
                                         float(centre[1]), single, NO_LIST)
     acc, scratch = np.empty(3), np.empty(3)
-    assert resample._split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
+    assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
                                           u_sign, 0.0, acc, scratch, NO_LIST)
     entries = np.zeros(1 + 2 * 4096)
-    assert resample._split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
+    assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
                                           u_sign, 0.0, np.empty(3), scratch, entries)
     np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
     step = 2 * half / k
@@ -248,7 +258,7 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
         step = 2 * half / coarse
         near = [(a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step) for sj in range(coarse)
                 for si in range(coarse)]
-        assert any(not resample._footprint_mean(pano, row_weight, *bases, 2, sa, sb, step / 2, u_sign,
+        assert any(not footprint_mean(pano, row_weight, *bases, 2, sa, sb, step / 2, u_sign,
                                                 *(float(x) for x in parallelogram(2, sa, sb, step / 2, height,
                                                                                   width)[0]), single, NO_LIST)
                    for sa, sb in near)
@@ -258,10 +268,10 @@ def test_split_footprint_mean_declines_at_the_pole():
     """Even four by four sub-texels of a texel on the pole are too near it: sub-texel boxes then."""
     pano = np.ones((128, 256, 1), np.float32)
     acc, scratch = np.empty(1), np.empty(1)
-    assert not resample._split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
+    assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
                                               *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, NO_LIST)
     entries = np.zeros(1 + 2 * 4096)
-    assert not resample._split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
+    assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
                                               *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, entries)
     assert entries[0] == 0.0  # a split that fails leaves no weight behind
 

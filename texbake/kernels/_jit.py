@@ -15,6 +15,9 @@ the area filter's task loop took 1.5-2.3 s of a first run for a loop of a few li
 kernel owns: without numba's reference counting a call passes its arrays without an atomic
 increment and decrement each (atomics the two threads contend for: 15-25% of the area
 filter on real skies).  Such a helper cannot allocate; numba refuses to compile one that does.
+Nor can Python call it: it is compiled without numba's Python and C entry points, whose
+argument unboxing was 10-40% of each helper's compile (a first default cube 3.96 -> 3.60 s,
+paired); tests call one through a jitted shim.
 """
 
 import contextlib
@@ -29,9 +32,9 @@ from numba.extending import intrinsic
 __all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "numpy_way_for",
            "call_compiled", "entry_point"]
 
-#: njit options of a helper that only reads and writes the arrays it is given (numba's private
-#: ``_nrt`` flag, in one place should numba rename it).
-BORROWS_ARRAYS = {"_nrt": False}
+#: njit options of a helper that only reads and writes the arrays it is given, called only from
+#: other kernels (numba's private ``_nrt`` flag, in one place should numba rename it).
+BORROWS_ARRAYS = {"_nrt": False, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 
 
 def _no_blas():

@@ -83,6 +83,7 @@ import numpy as np
 
 from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, ready_here
 from ._tasks import run_tasks
+from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv, rectangle_solid_angle
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
@@ -484,14 +485,6 @@ def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v,
             # a negative width marks the texels the kernel splits into sub-texel boxes
             split = _near_pole(major, face, a, b, half, reach) or _texel_rows(a, b, half, height) > SPLIT_ROWS
             out[face, band_row, i, 3] = -width_px if split else width_px
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _texel_solid_angles(start, stop, size, scale, offset, half, out):
-    for j in range(start, stop):
-        b = j * scale + offset
-        for i in range(size):
-            out[j, i] = rectangle_solid_angle(i * scale + offset, b, half)
 
 
 @numba.njit(cache=True, inline="always")
@@ -2272,7 +2265,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     def texel_solid_angles():
         if not solid_angles:
             solid_angles.append(np.empty((size, size), np.float64))
-            run_tasks(_texel_solid_angles, size, int(size), float(scale), float(offset), float(half),
+            run_tasks(sphere_texel_solid_angles, size, int(size), float(scale), float(offset), float(half),
                       solid_angles[0])
         return solid_angles[0]
 

@@ -75,11 +75,17 @@ def rectangle_solid_angle(a, b, h):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _texel_solid_angles(start, stop, size, out):
-    half = 1.0 / size
+def _texel_solid_angles(start, stop, size, scale, offset, half, out):
+    """Rows ``start`` to ``stop`` of the solid angles of texels ``half`` wide at face-plane
+    ``(i * scale + offset, j * scale + offset)``; with ``scale`` 0, at the cube's own texel
+    centres ``(2 i + 1) half - 1`` (a scale of 0 in a grid of one texel is its centre either
+    way).  One kernel for the cube filter's grids and the mips' and
+    GGX chain's: two of them were two compiles in a first run's critical lane."""
     for j in range(start, stop):
+        b = (2 * j + 1) * half - 1.0 if scale == 0.0 else j * scale + offset
         for i in range(size):
-            out[j, i] = rectangle_solid_angle((2 * i + 1) * half - 1.0, (2 * j + 1) * half - 1.0, half)
+            a = (2 * i + 1) * half - 1.0 if scale == 0.0 else i * scale + offset
+            out[j, i] = rectangle_solid_angle(a, b, half)
 
 
 def texel_solid_angles(size: int) -> np.ndarray:
@@ -99,7 +105,7 @@ def texel_solid_angles(size: int) -> np.ndarray:
         ``(N, N)`` float64 steradians, rows top to bottom.
     """
     out = np.empty((size, size), np.float64)
-    run_tasks(_texel_solid_angles, size, int(size), out)
+    run_tasks(_texel_solid_angles, size, int(size), 0.0, 0.0, 1.0 / size, out)
     return out
 
 

@@ -209,11 +209,32 @@ def test_the_second_process_takes_the_ggx_chain_last_kernel_first_leaving_out_wh
         asked.append(kernel.py_func.__name__)
         return True  # (nothing compiled here: a test of the order and of what is asked)
 
-    ggx.compile_chain_ahead(skip)
-    assert asked == ["_prefilter_adaptive", "_lobe_records", "_build_parents", "_base_radius", "_build_base"]
+    assert ggx.compile_chain_ahead(skip) == asked == [
+        "_prefilter_adaptive", "_lobe_records", "_build_parents", "_base_radius", "_build_base"]
     assert warmup._named_in(status, warmup._specialisation(ggx._build_parents, ("any",)))
     assert not warmup._named_in(status, warmup._specialisation(ggx._build_base, ("any",)))
     assert not warmup._named_in(tmp_path / "absent", "anything")
+
+
+def test_with_the_bake_on_the_ggx_chain_the_second_process_bakes_the_other_assets_first(tmp_path, monkeypatch):
+    """A tiny cube would wait for the chain kernels the bake is compiling; the other assets
+    (last first) go before it then, and after it otherwise."""
+    from texbake import warmup
+    from texbake.kernels import ggx, halves
+
+    entries = [{"type": "cube", "fields": {"specular": "ggx", "estimator": "adaptive"}, "suffix": ".ktx2"},
+               {"type": "noise3d", "fields": {}, "suffix": ".ktx2"},
+               {"type": "brdf_lut", "fields": {}, "suffix": ".ktx2"}]
+    baked = []
+    monkeypatch.setattr(warmup, "_write_plain_inputs", lambda folder, types: None)
+    monkeypatch.setattr(warmup, "_bake_tiny", lambda entry, output, folder, done: baked.append(entry["type"]))
+    monkeypatch.setattr(halves, "compile_ahead", lambda: None)
+    monkeypatch.setattr(warmup.os, "nice", lambda increment: 0)  # (not this test process's priority)
+    for skipped, order in (([], ["cube", "brdf_lut", "noise3d"]), (["_build_parents"], ["brdf_lut", "noise3d", "cube"])):
+        monkeypatch.setattr(ggx, "compile_chain_ahead", lambda skip=None, skipped=skipped: skipped)
+        baked.clear()
+        warmup._compile_in_turn(entries, tmp_path, False, tmp_path / warmup.BAKE_COMPILING_FILE)
+        assert baked == order
 
 
 def test_the_second_process_waits_for_what_the_bake_is_compiling_only_while_the_bake_runs(tmp_path):

@@ -621,14 +621,18 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
             # (not the pole tables' builder: the process would still be compiling it as the bake
             # runs its kernels, on the core they would use)
             resample.compile_area_ahead(builder=False)
+    bake_on_chain = False
     if any(_adaptive_chain(entry) for entry in assets):
         from .kernels import ggx
 
         with contextlib.suppress(Exception):
-            ggx.compile_chain_ahead(None if bake_status is None else (
-                lambda kernel, types: _named_in(bake_status, _specialisation(kernel, types))))
-    others = [entry for entry in assets if entry["type"] != "cube"]
-    ordered = [entry for entry in assets if entry["type"] == "cube"] + others[::-1]
+            bake_on_chain = bool(ggx.compile_chain_ahead(None if bake_status is None else (
+                lambda kernel, types: _named_in(bake_status, _specialisation(kernel, types)))))
+    cubes = [entry for entry in assets if entry["type"] == "cube"]
+    others = [entry for entry in assets if entry["type"] != "cube"][::-1]
+    # with the bake on the chain's first kernels, a tiny cube would wait for them (0.3 s in the
+    # demo scene): the other assets first then, which the bake meets after its cubes
+    ordered = others + cubes if bake_on_chain else cubes + others
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
     from .kernels import halves

@@ -828,7 +828,7 @@ CHAIN_AHEAD = (
 )
 
 
-def compile_chain_ahead(skip=None) -> None:
+def compile_chain_ahead(skip=None) -> list:
     """Compile the adaptive GGX chain's kernels (``CHAIN_AHEAD``) into numba's cache, or load
     them from it, last used first.
 
@@ -837,11 +837,20 @@ def compile_chain_ahead(skip=None) -> None:
     skip : callable, optional
         Called with a kernel's dispatcher and argument types; true leaves that kernel out
         (another process is compiling it).
+
+    Returns
+    -------
+    list of str
+        The names of the kernels left out.
     """
     from numba.core import sigutils
 
+    skipped = []
     for name, signature in CHAIN_AHEAD:
         argument_types = tuple(sigutils.normalize_signature(signature)[0])
         kernel = globals()[name]
-        if skip is None or not skip(kernel, argument_types):
+        if skip is not None and skip(kernel, argument_types):
+            skipped.append(name)
+        else:
             kernel.compile(argument_types)
+    return skipped

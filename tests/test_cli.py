@@ -379,3 +379,23 @@ def test_warmup_leaves_nothing_to_compile_for_a_first_bake(tmp_path):
     assert check.stdout.strip() == "True", check.stdout + check.stderr
     again = run("warmup", env=env)
     assert "every kernel module is cached" in again.stderr
+
+
+def test_the_console_script_exits_without_teardown_after_flushing_and_running_exit_handlers(tmp_path):
+    """``texbake.cli.run`` (the console script and ``python -m texbake.cli``) leaves out
+    Python's teardown, not the exit code, the streams' last bytes or the exit handlers."""
+    script = ("import atexit, sys\n"
+              "atexit.register(lambda: print('HANDLER RAN', file=sys.stderr))\n"
+              "sys.argv = ['texbake', *sys.argv[1:]]\n"
+              "from texbake.cli import run\n"
+              "run()\n")
+    missing = subprocess.run([sys.executable, "-c", script, "cube", str(tmp_path / "nope.exr"), "-o",
+                              str(tmp_path / "o.ktx2")], capture_output=True, text=True)
+    assert missing.returncode == EXIT_IO and "nope.exr: input file does not exist" in missing.stderr
+    assert "HANDLER RAN" in missing.stderr
+    baked = subprocess.run([sys.executable, "-c", script, "brdf-lut", "--size", "8", "--samples", "16", "--json",
+                            "-o", str(tmp_path / "lut.ktx2")], capture_output=True, text=True)
+    assert baked.returncode == 0, baked.stderr
+    assert json.loads(baked.stdout)  # the whole report, flushed
+    assert (tmp_path / "lut.ktx2").stat().st_size > 0 and "HANDLER RAN" in baked.stderr
+    assert run("--bogus").returncode == EXIT_USAGE

@@ -391,5 +391,33 @@ def bench(quick, output_dir, update_docs, sections):
     click.echo(f"texbake: bench -> {where}", err=True)
 
 
+def run() -> None:
+    """The ``texbake`` console script: ``main``, then an exit without Python's teardown of the
+    process's objects, which for numba's compiled code (its LLVM modules and engines, freed
+    one by one) took 0.08 s of a warm cube's 0.46 s and 0.15-0.25 s of a first run.  By then
+    every output is written, verified and renamed, and the second process compiling ahead has
+    been stopped; the streams are flushed and the exit handlers run first.  A process that
+    started Dask's machinery (``distributed``: its own threads and processes) exits as usual."""
+    import atexit
+    import os
+
+    try:
+        main()
+        code = 0
+    except SystemExit as exit:
+        code = exit.code
+    if code is None:
+        code = 0
+    if not isinstance(code, int) or "distributed" in sys.modules:
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # the reader went away, or the stream was closed
+            pass
+    atexit._run_exitfuncs()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    run()

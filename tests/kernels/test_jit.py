@@ -67,3 +67,33 @@ def test_call_compiled_runs_the_entry_point_and_refuses_other_argument_types():
     values32, out32 = values.astype(np.float32), np.zeros(5, np.float32)
     assert not through(entry, values32, out32, 2.5)
     assert not out32.any()
+
+
+def test_a_prefetch_is_only_a_hint():
+    """Nothing is read and nothing changes, whatever the index (the gather asks for cache lines
+    of rows it has not reached, up to past a panorama's end); it types only for a flat array."""
+    import numba
+    import numpy as np
+    import pytest
+
+    from texbake.kernels._jit import prefetch
+
+    @numba.njit
+    def sum_with_hints(values, reach):
+        total = 0.0
+        for k in range(values.size):
+            prefetch(values, np.uint64(k + reach))
+            total += values[k]
+        return total
+
+    values = np.arange(1000, dtype=np.float32)
+    before = values.copy()
+    assert sum_with_hints(values, 0) == sum_with_hints(values, 1 << 40) == float(before.sum())
+    np.testing.assert_array_equal(values, before)
+
+    @numba.njit
+    def on_a_grid(values):
+        prefetch(values, 0)
+
+    with pytest.raises(numba.TypingError):
+        on_a_grid(np.zeros((2, 2)))

@@ -30,7 +30,7 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 __all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "numpy_way_for",
-           "call_compiled", "entry_point"]
+           "call_compiled", "entry_point", "prefetch"]
 
 #: njit options of a helper that only reads and writes the arrays it is given, called only from
 #: other kernels (numba's private ``_nrt`` flag, in one place should numba rename it).
@@ -188,6 +188,29 @@ def call_compiled(typingctx, address, key, arguments):
         return matches
 
     return types.boolean(address, key, arguments), codegen
+
+
+@intrinsic
+def prefetch(typingctx, flat, index):
+    """Ask the CPU to bring the cache line of ``flat[index]`` in ahead of its use (LLVM's
+    ``prefetch`` for reading, kept in all cache levels).  A hint: nothing is read, an index
+    outside the array faults nothing, and no value depends on it."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C"
+            and isinstance(index, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        byte_pointer, word = ir.IntType(8).as_pointer(), ir.IntType(32)
+        function = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [byte_pointer, word, word, word]), "llvm.prefetch.p0")
+        address = builder.bitcast(builder.gep(array.data, [args[1]]), byte_pointer)
+        builder.call(function, [address, word(0), word(3), word(1)])
+        return context.get_dummy_value()
+
+    return types.none(flat, index), codegen
 
 
 def entry_point(dispatcher, argument_types) -> tuple[int, int]:

@@ -81,7 +81,7 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, ready_here
+from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, prefetch, ready_here
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv, rectangle_solid_angle
@@ -89,6 +89,10 @@ from .sphere import latlong_row_bands, latlong_u, latlong_uv, rectangle_solid_an
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
 TILE = 32
+#: How many texel rows ahead the gather asks for its taps' cache lines (``_jit.prefetch``):
+#: its loads waited on memory, and the two threads took 25.7 ms for 4096x2048 -> 1024 faces
+#: without, 16.6 ms with 8 rows (18.4 with 2, 20.0 with 16), the same bytes.
+PREFETCH_ROWS = 8
 #: Texels taller than this many panorama rows are split into sub-texels.
 SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
@@ -313,8 +317,15 @@ def _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, channel
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
         for j in range(j_start, min(size, j_start + TILE)):
             row_start = np.uint64((face * size + j) * size)
+            later_row = np.uint64((face * size + min(size - 1, j + PREFETCH_ROWS)) * size)
             for i in range(i_start, min(size, i_start + TILE)):
                 texel = row_start + np.uint64(i)
+                later = record_flat[later_row + np.uint64(i)]
+                if later != GENERAL_RECORD:
+                    later_top = (later & PIXEL_MASK) * channels
+                    prefetch(flat, later_top)
+                    if mode != 0:
+                        prefetch(flat, later_top + stride)
                 record = record_flat[texel]
                 if record == GENERAL_RECORD:
                     continue  # _gather_general's

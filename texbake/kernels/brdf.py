@@ -30,12 +30,14 @@ def smith_ggx_correlated(n_dot_v, n_dot_l, alpha2):
     return 0.5 / (view + light)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+# reassociation lets LLVM sum a texel's samples in SIMD lanes (each texel is one task's, so
+# its sum does not depend on the thread count); without, 0.11 s for the default table
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract", "nsz", "arcp"})
 def _lut(start, stop, u, v, out):
     height, width = out.shape[0], out.shape[1]
     count = u.shape[0]
     # a row's half vectors do not depend on n.v: computed once a row, not once a texel (the
-    # trigonometry was most of the table's time); the same operations, so the same bits
+    # trigonometry was most of the table's time)
     half_x = np.empty(count)
     half_z = np.empty(count)
     for j in range(start, stop):
@@ -58,10 +60,12 @@ def _lut(start, stop, u, v, out):
                 hz = half_z[k]
                 v_dot_h = vx * hx + vz * hz
                 n_dot_l = 2.0 * v_dot_h * hz - vz
-                if n_dot_l <= 0.0 or v_dot_h <= 0.0:
-                    continue
+                # below the horizon or facing away: no contribution (a select, not a branch,
+                # so that the loop vectorises; the clamps keep the discarded lanes finite)
+                below = n_dot_l <= 0.0 or v_dot_h <= 0.0
+                n_dot_l = max(n_dot_l, 0.0)
                 visibility = smith_ggx_correlated(n_dot_v, n_dot_l, alpha2)
-                term = 4.0 * visibility * n_dot_l * v_dot_h / hz
+                term = 0.0 if below else 4.0 * visibility * n_dot_l * v_dot_h / hz
                 fresnel = (1.0 - v_dot_h) ** 5
                 scale += term * (1.0 - fresnel)
                 bias += term * fresnel

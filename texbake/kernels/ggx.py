@@ -395,15 +395,12 @@ def pyramid_sizes(size: int, base: int) -> list:
     return sizes, first
 
 
-@numba.njit(cache=True)
 def _chain_map(n, sizes, first):
-    """Index at level ``first`` of each of the ``n`` level-0 rows (or columns)."""
-    out = np.empty(n, np.int64)
-    for i in range(n):
-        index = i
-        for k in range(first):
-            index = (index * sizes[k + 1]) // sizes[k]
-        out[i] = index
+    """Index at level ``first`` of each of the ``n`` level-0 rows (or columns).  In numpy
+    (integers, so the same indices): as a kernel it was 0.1 s of a first run's critical lane."""
+    out = np.arange(n, dtype=np.int64)
+    for k in range(first):
+        out = (out * sizes[k + 1]) // sizes[k]
     return out
 
 

@@ -360,7 +360,7 @@ def test_the_first_run_notice_counts_the_two_processes(tmp_path, monkeypatch):
     lanes = (kernels.TAP_FILTER_SECONDS, sum(kernels.COMPILE_SECONDS[m] for m in modules[1:]))
     numpy_way = sum(kernels.COMPILE_SECONDS[m] for m in kernels.NUMPY_WAY_MODULES)
     assert seconds(True) == round(max(lanes[0], lanes[1] - numpy_way) + kernels.SHARED_CORE_SLOWDOWN * min(lanes))
-    assert seconds(True) < seconds(False) == sum(lanes)
+    assert seconds(True) < seconds(False) == round(sum(lanes))
     monkeypatch.setattr(kernels, "cold_modules", lambda names, entries=None: [])
     assert kernels.first_use_notice(modules, True) is None
     # small inputs take numpy's way to these while they are not cached, so they may stay

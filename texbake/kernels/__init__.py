@@ -20,11 +20,13 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
 
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
-#: events of one bake's variants, numba's own overloads included, on the Intel host;
-#: "resample" re-measured on the AMD one, both processes' events of a default cube: 3.4 s in
-#: the bake, 3.3 s in the second process, 2026-12-24).
-COMPILE_SECONDS = {"resample": 7, "mips": 1, "sphere": 1, "ggx": 4, "brdf": 1, "noise": 2, "gradient": 1, "bc6h": 9,
-                   "halves": 1}
+#: events of one bake's variants, numba's own overloads included).  Re-measured on the AMD host
+#: (2026-12-24, both processes' events, rounded up): "resample" for a default cube, 3.3 s in
+#: the bake and 3.0 s in the second process; "sphere", "ggx" (the adaptive chain), "brdf",
+#: "noise" (Perlin) and "gradient" in the demo scene.  "mips", "halves" and "bc6h" are the
+#: Intel host's rough figures.
+COMPILE_SECONDS = {"resample": 6, "mips": 1, "sphere": 0.2, "ggx": 3, "brdf": 0.5, "noise": 1, "gradient": 0.5,
+                   "bc6h": 9, "halves": 1}
 #: "resample" for cubes without the area filter: its tap tables and gather (0.8 s, AMD host).
 TAP_FILTER_SECONDS = 1
 #: What a second process compiling at the same time costs the first (2 vCPUs share a core's
@@ -34,7 +36,7 @@ SHARED_CORE_SLOWDOWN = 0.3
 #: The part of "resample"'s figure that is the area filter's per-texel helpers
 #: (``resample.AREA_AHEAD``, their compile events in the second process, AMD host), which the
 #: second process can take over.
-AREA_HELPER_SECONDS = 3.3
+AREA_HELPER_SECONDS = 3.0
 #: Modules whose kernels a first run's bake replaces by numpy's way to the same bits while
 #: the second process compiles them (``_jit.compiled_elsewhere``): the half floats, and the
 #: mips of cubes up to ``mips.NUMPY_HALVING_VALUES``.
@@ -230,5 +232,5 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
         # it does not wait for
         shared = other - sum(COMPILE_SECONDS.get(name, 2) for name in cold if name in NUMPY_WAY_MODULES)
         longer = max(bake, (bake + shared) / 2) if area_ahead else max(bake, shared)
-        seconds = round(longer + SHARED_CORE_SLOWDOWN * min(bake, other))
-    return f"texbake: compiling kernels for first use, about {seconds} s (cached for later runs)"
+        seconds = longer + SHARED_CORE_SLOWDOWN * min(bake, other)
+    return f"texbake: compiling kernels for first use, about {max(1, round(seconds))} s (cached for later runs)"

@@ -14,7 +14,10 @@ process meanwhile.  When the bake compiles the area filter, that process first c
 filter's per-texel helpers, which the bake meets after the filter's tables and first pass;
 then it bakes tiny versions of the same assets with the cube filter left out (the cubes'
 later stages first, the other assets last first), so that the mips, the GGX chain, SH9 and
-the other assets' kernels are in numba's cache by the time the bake reaches them.  A kernel it
+the other assets' kernels are in numba's cache by the time the bake reaches them.  The
+adaptive GGX chain it compiles by signature from its last kernel, while the bake meets it from
+its first; and it waits for, or leaves out, what the bake names as compiling in a file of its
+own, as the bake does for it.  A kernel it
 is compiling when the bake needs it, the bake waits for (``_sharing_compiles``), and meanwhile,
 outside any compile of its own, bakes the tiny versions of the assets other than cubes itself,
 in its order (``_WhileWaiting``);
@@ -248,7 +251,7 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
     """
     import shutil
 
-    helper = folder = None
+    helper = folder = announcer = None
     if plan is None:
         plan = ahead_plan(assets)
     if assets and plan.start:
@@ -287,7 +290,7 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
             from numba.core import event
 
             compiled_elsewhere(False)
-            with contextlib.suppress(NameError, ValueError):
+            if announcer is not None:
                 event.unregister("numba:compile", announcer)
             # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
             # it answers between two Python steps by removing the cache file numba may be
@@ -613,7 +616,8 @@ def _adaptive_chain(entry: dict) -> bool:
 
 
 def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status: Path | None = None) -> None:
-    from .kernels import resample
+    from .kernels import halves, resample
+    from .kernels._jit import numpy_way_for
 
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
@@ -635,9 +639,7 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
     ordered = others + cubes if bake_on_chain else cubes + others
     _write_plain_inputs(folder, {entry["type"] for entry in ordered})
     done = set()
-    from .kernels import halves
-    from .kernels._jit import numpy_way_for
-
+    # the bake takes numpy's way to the half floats meanwhile: compiled last, with the rest below
     with numpy_way_for(halves._to_half_bits, halves._to_float_bits):
         for index, entry in enumerate(ordered):
             _bake_tiny(entry, folder / f"ahead-{index}{entry['suffix']}", folder, done)

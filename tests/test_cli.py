@@ -399,3 +399,7 @@ def test_the_console_script_exits_without_teardown_after_flushing_and_running_ex
     assert json.loads(baked.stdout)  # the whole report, flushed
     assert (tmp_path / "lut.ktx2").stat().st_size > 0 and "HANDLER RAN" in baked.stderr
     assert run("--bogus").returncode == EXIT_USAGE
+    # under a profiler, which writes its report once the command returns: the usual exit
+    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(tmp_path / "profile"), "-m", "texbake.cli",
+                               "--version"], capture_output=True, text=True)
+    assert profiled.returncode == 0 and (tmp_path / "profile").stat().st_size > 0

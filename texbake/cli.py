@@ -397,7 +397,9 @@ def run() -> None:
     one by one) took 0.08 s of a warm cube's 0.46 s and 0.15-0.25 s of a first run.  By then
     every output is written, verified and renamed, and the second process compiling ahead has
     been stopped; the streams are flushed and the exit handlers run first.  A process that
-    started Dask's machinery (``distributed``: its own threads and processes) exits as usual."""
+    started Dask's machinery (``distributed``: its own threads and processes), or that a
+    profiler or tracer watches (``python -m cProfile``, which writes its report after this
+    returns), exits as usual."""
     import atexit
     import os
 
@@ -408,7 +410,7 @@ def run() -> None:
         code = exit.code
     if code is None:
         code = 0
-    if not isinstance(code, int) or "distributed" in sys.modules:
+    if not isinstance(code, int) or "distributed" in sys.modules or sys.getprofile() or sys.gettrace():
         sys.exit(code)
     for stream in (sys.stdout, sys.stderr):
         try:

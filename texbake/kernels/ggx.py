@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import BORROWS_ARRAYS, numba
 from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
 from .. import conventions
 from .sphere import texel_solid_angles
@@ -437,7 +437,7 @@ def _build_base(start, stop, faces, omega0, major, axis_u, axis_v, index_map, ba
                         low[node, c] = value
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _angle(ax, ay, az, bx, by, bz):
     dot = ax * bx + ay * by + az * bz
     return math.acos(min(1.0, max(-1.0, dot)))
@@ -623,7 +623,7 @@ def _moment_weight(rx, ry, rz, rxx, ryy, rzz, rxy, rxz, ryz, px, py, pz, inside,
     return above * (x * inverse2 + np.float32(0.5) * curvature * variance)
 
 
-@numba.njit(cache=True, fastmath=True, error_model="numpy")
+@numba.njit(cache=True, fastmath=True, error_model="numpy", **BORROWS_ARRAYS)
 def _accumulate(node, count, rays, records, omega, energy, alpha2, slope, half_diff, weights, acc):
     """Add one node's three channels and its geometric weight to every texel of a tile."""
     # every node value in a local first: the texel loop then has no loads that could

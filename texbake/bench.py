@@ -368,6 +368,16 @@ def _area_on_real_skies() -> list:
                                        "large": lambda: _bake_faces(large, 256, "area")}, 5)
         rows.append({"case": f"texbake area, {name} 8192x4096 -> 256 (against 1024x512 -> 256)",
                      "seconds": seconds["large"], "vs_1024x512": seconds["large"] / seconds["small"]})
+        # interleaved, each bake's tables evict the other's: the small one alone, its tables
+        # kept, and what reading the large input once costs, for the floor of "cost follows
+        # the output"
+        alone = interleaved_medians({"small": lambda: _bake_faces(small, 256, "area")}, 9)["small"]
+        read = interleaved_medians({"read": lambda: float(large.max())}, 9)["read"]
+        rows.append({"case": f"texbake area, {name} 1024x512 -> 256 alone (its tables kept)", "seconds": alone})
+        rows.append({"case": f"texbake area, {name} 8192x4096 -> 256 against that", "seconds": seconds["large"],
+                     "vs_1024x512": seconds["large"] / alone})
+        rows.append({"case": "one read of the 8192x4096 panorama (numpy max, one thread) against that",
+                     "seconds": read, "vs_1024x512": read / alone})
     return rows
 
 

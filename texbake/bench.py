@@ -376,8 +376,8 @@ def _area_on_real_skies() -> list:
         rows.append({"case": f"texbake area, {name} 1024x512 -> 256 alone (its tables kept)", "seconds": alone})
         rows.append({"case": f"texbake area, {name} 8192x4096 -> 256 against that", "seconds": seconds["large"],
                      "vs_1024x512": seconds["large"] / alone})
-        rows.append({"case": "one read of the 8192x4096 panorama (numpy max, one thread) against that",
-                     "seconds": read, "vs_1024x512": read / alone})
+        rows.append({"case": f"one read of {name} 8192x4096 (numpy max, one thread: a floor for -> 256) "
+                             "against that", "seconds": read, "vs_1024x512": read / alone})
     return rows
 
 

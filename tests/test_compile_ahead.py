@@ -517,8 +517,7 @@ def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path):
 
 
 def test_while_it_waits_the_bake_runs_the_other_assets_tiny_bakes_one_at_a_time(tmp_path, monkeypatch):
-    """The wait runs inside a numba compile: the cube's later stage first, then each tiny bake
-    runs on the waiting thread alone
+    """The wait runs inside a numba compile: each tiny bake runs on the waiting thread alone
     (the pool's threads would wait for the compiler's lock), none inside another, and none
     adds an output to the transaction of the asset the bake is writing."""
     import threading
@@ -571,7 +570,7 @@ def test_while_it_waits_the_bake_runs_the_other_assets_tiny_bakes_one_at_a_time(
     baking.join(120)
     assert not baking.is_alive(), "the bake and its tiny bakes are waiting for each other"
     assert loaded == ["compiled there", ({}, 2)]
-    assert sorted(entry[0] for entry in seen) == ["brdf_lut", "normalmap"] and not while_waiting.stages
+    assert sorted(entry[0] for entry in seen) == ["brdf_lut", "normalmap"]
     assert all(threads == 1 and transaction is None and not nested for _, threads, transaction, nested in seen)
     assert len(list((tmp_path / "ahead" / "bake").glob("bake-*.ktx2"))) == 2
 
@@ -756,4 +755,4 @@ def test_a_wait_inside_a_compile_runs_no_tiny_bake(tmp_path):
     with warmup._sharing_compiles(helper, status, [module], while_waiting):
         with event.trigger_event("numba:compile", data={"dispatcher": dispatcher, "args": (), "return_type": None}):
             assert dispatcher._cache.load_overload((nb.int64,), None) == "compiled there"
-    assert len(while_waiting.pending) == 1 and len(while_waiting.stages) == 1
+    assert len(while_waiting.pending) == 1

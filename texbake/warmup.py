@@ -347,24 +347,15 @@ def _announce_compiles(path: Path):
     return announcer
 
 
-def _cube_face_solid_angles() -> None:
-    from .kernels import sphere
-
-    sphere.texel_solid_angles(2)
-
-
 class _WhileWaiting:
     """What the bake runs itself, one at a time, while it waits for the process compiling
     ahead (``_sharing_compiles``) outside any compile (a callee's lookup while numba types its
-    caller only waits): first the kernel of the texels' solid angles, which a cube's
-    mips and GGX chain need after the filter (the bake waited for the refinement, then compiled
-    it, while that process compiled it too); then the tiny bakes (``_bake_tiny``) of the scene's
-    assets other than cubes, in the bake's order: in a scene it waited for the GGX chain for
-    about 3 s, then compiled these assets' kernels after it, while that process takes them
-    last first."""
+    caller only waits): the tiny bakes (``_bake_tiny``) of the scene's assets other than cubes,
+    in the bake's order: in a scene it waited for the GGX chain for about 3 s, then compiled
+    these assets' kernels after it, while that process takes them last first.  (The texels'
+    solid angles, which it compiled first, are the area filter's own kernel now.)"""
 
     def __init__(self, entries: list, folder: Path):
-        self.stages = [_cube_face_solid_angles] if any(entry["type"] == "cube" for entry in entries) else []
         self.pending = [entry for entry in entries if entry["type"] != "cube"]
         self.folder = folder
         self.done: set = set()
@@ -374,7 +365,7 @@ class _WhileWaiting:
     def run_one(self) -> bool:
         """Bake the next one, unless none is left or one is running (a kernel it waits for);
         False when nothing was run."""
-        if self.running or not (self.stages or self.pending):
+        if self.running or not self.pending:
             return False
         import contextvars
 
@@ -385,9 +376,6 @@ class _WhileWaiting:
         # one thread: the wait holds numba's compiler lock, which the pool's threads would wait for
         numba.set_num_threads(1)
         try:
-            if self.stages:
-                self.stages.pop(0)()
-                return True
             entry = self.pending.pop(0)
             if not self.baked:
                 self.folder.mkdir(exist_ok=True)

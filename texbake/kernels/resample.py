@@ -84,7 +84,7 @@ import numpy as np
 from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, prefetch, ready_here
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
-from .sphere import latlong_row_bands, latlong_u, latlong_uv, rectangle_solid_angle
+from .sphere import latlong_row_bands, latlong_u, latlong_uv
 
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.

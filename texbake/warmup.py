@@ -408,14 +408,10 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
     The hook is numba's cache lookup, which a dispatcher makes before compiling (a private
     API: without it the bake compiles them itself, as before).  ``kernels._jit.compiled_or_cached``
     asks the cache unhooked: the kernels with a numpy way take it rather than wait."""
-    from numba.core.sigutils import normalize_signature
-
-    def compiling_there(name):
-        return _named_in(status, name)
-
     import threading
 
     from numba.core import event
+    from numba.core.sigutils import normalize_signature
 
     # how many compiles each thread is inside: a tiny bake run within one (a callee's lookup
     # while numba types its caller) failed to type numpy's own functions; it runs only where
@@ -445,9 +441,9 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
             def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
                 loaded = original(sig, target_context)
                 name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
-                if name is not None and compiling_there(name):
+                if name is not None and _named_in(status, name):
                     deadline = time.monotonic() + SHARED_WAIT_SECONDS
-                    while helper.poll() is None and compiling_there(name) and time.monotonic() < deadline:
+                    while helper.poll() is None and _named_in(status, name) and time.monotonic() < deadline:
                         if while_waiting is None or not outside_compiles() or not while_waiting.run_one():
                             time.sleep(0.02)
                     # numba writes the cache file just after its compile event ends

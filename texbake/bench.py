@@ -378,6 +378,13 @@ def _area_on_real_skies() -> list:
                      "vs_1024x512": seconds["large"] / alone})
         rows.append({"case": f"one read of {name} 8192x4096 (numpy max, one thread: a floor for -> 256) "
                              "against that", "seconds": read, "vs_1024x512": read / alone})
+        # small faces, whose refined texels are larger than a parallelogram can stand in for
+        seconds = interleaved_medians({"small": lambda: _bake_faces(small, 64, "area"),
+                                       "large": lambda: _bake_faces(large, 64, "area"),
+                                       "bilinear": lambda: _bake_faces(large, 64, "bilinear")}, 5)
+        rows.append({"case": f"texbake area, {name} 8192x4096 -> 64 (against 1024x512 -> 64)",
+                     "seconds": seconds["large"], "vs_1024x512": seconds["large"] / seconds["small"],
+                     "vs_bilinear": seconds["large"] / seconds["bilinear"]})
     return rows
 
 
@@ -1407,7 +1414,7 @@ def write_report(results: dict, folder: Path) -> None:
         parts += ["", "### Speed: 4096x2048 RGB float -> 6 x 1024^2", "",
                   _table(results["cube"]["speed"], [("case", "case"), ("seconds", "seconds"),
                                                     ("area / bilinear", "vs_bilinear"),
-                                                    ("against 1024x512 -> 256", "vs_1024x512"),
+                                                    ("against the 1024x512 input", "vs_1024x512"),
                                                     ("py360convert / texbake bilinear", "texbake_bilinear_speedup"),
                                                     ("peer process / texbake process", "peer_over_texbake"),
                                                     ("peak MiB", "peak_memory_mib")])]
@@ -1626,10 +1633,11 @@ def summary_table(results: dict) -> str:
             value = f"{row['seconds']:.3g} s"
             if "texbake_bilinear_speedup" in row:
                 value += f" (texbake bilinear {row['texbake_bilinear_speedup']:.3g}x faster)"
-            elif "vs_bilinear" in row:
-                value += f" ({row['vs_bilinear']:.3g}x bilinear)"
-            elif "vs_1024x512" in row:
-                value += f" ({row['vs_1024x512']:.3g}x the 1024x512 input)"
+            else:
+                ratios = [f"{row['vs_bilinear']:.3g}x bilinear"] if "vs_bilinear" in row else []
+                if "vs_1024x512" in row:
+                    ratios.append(f"{row['vs_1024x512']:.3g}x the 1024x512 input")
+                value += f" ({', '.join(ratios)})" if ratios else ""
             where = "cube" if "->" in row["case"] else "cube 4096x2048 -> 6x1024^2"
             lines.append(f"| {where}: {row['case']} | | {value} |")
     for row in results["cube"]["speed"]:

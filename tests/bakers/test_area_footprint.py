@@ -238,10 +238,10 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
                                         float(centre[1]), single, NO_LIST)
     acc, scratch = np.empty(3), np.empty(3)
     assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
-                                          u_sign, 0.0, acc, scratch, NO_LIST)
+                                          u_sign, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc, scratch, NO_LIST)
     entries = np.zeros(1 + 2 * 4096)
     assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
-                                          u_sign, 0.0, np.empty(3), scratch, entries)
+                                          u_sign, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, np.empty(3), scratch, entries)
     np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
     step = 2 * half / k
     means, weights = [], []
@@ -269,10 +269,10 @@ def test_split_footprint_mean_declines_at_the_pole():
     pano = np.ones((128, 256, 1), np.float32)
     acc, scratch = np.empty(1), np.empty(1)
     assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
-                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, NO_LIST)
+                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc, scratch, NO_LIST)
     entries = np.zeros(1 + 2 * 4096)
     assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
-                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, acc, scratch, entries)
+                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc, scratch, entries)
     assert entries[0] == 0.0  # a split that fails leaves no weight behind
 
 
@@ -319,6 +319,27 @@ def test_sun_near_a_pole_keeps_its_energy(background, row, size):
     faces = cube.bake(spec, pano).levels[0]
     energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
     assert abs(energy / truth - 1.0) <= 0.005
+
+
+@pytest.mark.parametrize("width, size, row, bound", [(4096, 128, 20, 0.005), (4096, 256, 10, 0.005),
+                                                   (2048, 128, 10, 0.005), (2048, 128, 15, 0.005),
+                                                   (2048, 64, 25, 0.01)])
+def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row, bound):
+    """A 3-pixel sun two to three of its texels' heights from the zenith: their footprints reach
+    past their boxes in longitude, so the refinement's test reads their rings of rows and splits
+    them as finely as the pole's own texels.  Within 0.5% (measured at most 0.33%), and 1% where
+    the sun lies inside one face-64 texel whose 64 x 64 sub-texel boxes leave gaps (0.8%; 0.06%
+    with 256 a side, which costs 16 times as much).  Before: testing their boxes alone left one
+    unrefined (12% and 5.4% too much at the first two), and quarter-row sub-texel boxes put 1.2-2.8%
+    in the wrong place at the other three."""
+    pano = np.full((width // 2, width, 3), 0.01, np.float32)
+    pano[row:row + 3, 700:703] = 1e5
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= bound
 
 
 def band_sums(pano, height_factor):
@@ -375,6 +396,61 @@ def test_sun_energy_kept_on_a_reduced_panorama(where, size):
     faces = cube.bake(spec, pano).levels[0]
     energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
     assert abs(energy / truth - 1.0) <= (0.02 if where == "pole" and size == 16 else 0.01)
+
+
+@pytest.mark.parametrize("half, k", [(1 / 32, 8), (1 / 64, 4), (1 / 16, 16), (1 / 8, 32), (1 / 128, 2),
+                                     (1 / 256, 17), (1 / 1024, 17)])
+def test_parallelogram_split_makes_sub_texels_of_at_most_the_refined_size(half, k):
+    """The fewest sub-texels a side of at most REFINED_FOOTPRINT_MAX_HALF; a texel within that
+    size gets more than MAX_REFINED_FOOTPRINT_SPLIT (sub-texel boxes: it needs a split only
+    where it is too near a pole for its own parallelogram)."""
+    assert resample.REFINED_FOOTPRINT_MAX_HALF == 1 / 256 and resample.MAX_REFINED_FOOTPRINT_SPLIT == 16
+    assert resample._parallelogram_split(half) == k
+
+
+def test_split_footprint_mean_from_a_finer_first_split():
+    """A face-32 texel on a side face, split 8 x 8 from the start (as the refinement asks for
+    one of its size): the solid-angle-weighted mean of its 64 sub-parallelograms, each clipped
+    against the pixels in plain Python."""
+    rng = np.random.default_rng(11)
+    height, width = 256, 512
+    pano = rng.random((height, width, 3)).astype(np.float32) * np.float32(10.0)
+    row_weight = sphere.latlong_row_bands(height)
+    a, b, half, k = 0.3, -0.2, 1.0 / 32, 8
+    u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
+    acc, scratch = np.empty(3), np.empty(3)
+    assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *_bases(), 0, a, b, half, u_sign,
+                                0.0, k, k, acc, scratch, NO_LIST)
+    step = 2 * half / k
+    means, weights = [], []
+    for sj in range(k):
+        for si in range(k):
+            sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
+            _, corners = parallelogram(0, sa, sb, step / 2, height, width)
+            means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
+            weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
+    np.testing.assert_allclose(acc, np.average(means, axis=0, weights=weights), rtol=1e-6)
+
+
+@pytest.mark.parametrize("where", ["corner", "seam", "mid"])
+@pytest.mark.parametrize("width, size", [(1024, 16), (1024, 32), (2048, 16), (2048, 32), (4096, 16), (4096, 32)])
+def test_sun_energy_kept_by_large_refined_texels(where, width, size):
+    """Faces of 16 and 32, whose refined texels are integrated over sub-parallelograms (where far
+    enough from a pole): a sun of a few pixels keeps its energy within 0.1% at 32 and 0.15% at
+    16 (measured: 0.053% and 0.13% at most, at the corner, where the face-16 texels nearest the
+    pole keep their boxes; with sub-texel boxes everywhere, 0.14% and 0.20%)."""
+    height = width // 2
+    if where == "mid":
+        pano = np.full((height, width, 3), 0.01, np.float32)
+        pano[int(0.37 * height):int(0.37 * height) + 3, int(0.29 * width):int(0.29 * width) + 3] = 1e5
+    else:
+        pano = sun_panorama(where, height, width)
+    weights = sphere.latlong_pixel_solid_angles(height, width)
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= (1e-3 if size == 32 else 1.5e-3)
 
 
 def test_reduction_leaves_accuracy_unchanged(monkeypatch):

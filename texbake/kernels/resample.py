@@ -54,12 +54,16 @@ Filters
     are refined: from face size 64 up and away from the poles, by the exact mean
     over the parallelogram the texel's Jacobian maps it to (every pixel weighted
     by its exact overlap); nearer a pole, by the parallelograms of 2 x 2 to 4 x 4
-    sub-texels when each of them is far enough from it; otherwise by exact
-    sub-texel boxes a quarter row tall.
+    sub-texels when each of them is far enough from it; below face size 64 and
+    far enough from the poles, by the parallelograms of sub-texels of at most
+    1/256 of a face; otherwise by exact sub-texel boxes a quarter row tall, a
+    tenth of a row for texels within four of their heights of a pole, whose
+    footprints reach past their boxes in longitude (their concentration test
+    reads their whole rings of rows).
     Small bright sources keep their energy within 1% from the matched size down
     to W/64, at a pole, a cube corner or the u = 0/1 seam, for a sun of 3 pixels
-    per 1024 columns; a sun of 3 pixels on an 8192-wide panorama loses 1.6% at a
-    cube corner at W/64 (4% at W/128).
+    per 1024 columns; a sun of 3 pixels on an 8192-wide panorama is off by 1.6%
+    at a cube corner at W/64 (4% at W/128), and within 2.1% near a pole (README).
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
     size up), or within 4 x 3 (most at half that size), are read from a per-yaw
     plan of float32 weights, like bilinear taps (relative error about 1e-6
@@ -115,6 +119,11 @@ POLE_SUB_ROWS = 0.1
 #: the real photographs' pole texels the coarser one's error against a converged reference is
 #: within 3% of it (0.0092 against 0.0089 at W/4), and smooth skies stay within 1e-4.
 POLE_SMOOTH_SUB_ROWS = 0.5
+#: A texel whose rows' centre is within this many of its heights of a pole reaches past its box
+#: in longitude: the refinement tests its whole rings of rows for a concentration and splits it
+#: into sub-texels at most POLE_SUB_ROWS tall (with its own box's test and quarter-row sub-texels,
+#: a 3-pixel sun two texels from the zenith came out 12% too bright at 128 faces of 4096 wide).
+RING_POLE_RATIO = 4.0
 #: A refined texel farther from a pole than this many of its own sizes is integrated exactly
 #: over the parallelogram its centre's Jacobian maps it to; nearer, meridians bend the
 #: footprint too much for a parallelogram.
@@ -126,6 +135,14 @@ FOOTPRINT_MAX_HALF = 1.0 / 64
 #: A refined texel too near a pole for one parallelogram is integrated over k x k sub-texels'
 #: parallelograms, k up to this, when each of them is far enough (sub-texel boxes otherwise).
 MAX_FOOTPRINT_SPLIT = 4
+#: A refined texel larger than REFINED_FOOTPRINT_MAX_HALF (faces under 256) and farther from a
+#: pole than FLAT_POLE_RATIO of its sizes is integrated over k x k sub-texels' parallelograms of
+#: at most that size, k up to MAX_REFINED_FOOTPRINT_SPLIT (sub-texel boxes otherwise: refine
+#: * rows a side, 32 to 64 at faces of 16 to 64, where these take a few dozen parallelograms).
+#: Sub-texels of TALL_FOOTPRINT_MAX_HALF moved a sun at a cube corner by 0.6-0.9% of its energy;
+#: of 1/256 by 0.05% at most, against up to 0.2% with the boxes.
+REFINED_FOOTPRINT_MAX_HALF = 1.0 / 256
+MAX_REFINED_FOOTPRINT_SPLIT = 16
 #: Texels taller than SPLIT_ROWS are integrated over their parallelogram (instead of split into
 #: sub-texel boxes) from face size 128 up: a sun of a few pixels between two such texels loses
 #: 0.06% of its energy at 128 and 0.24% at 64, where sub-texels lose none.
@@ -614,6 +631,15 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
                                 int(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
 
 
+@numba.njit(cache=True, inline="always")
+def _ringed(y0, y1, height):
+    """Whether a texel's box of rows [y0, y1] lies within RING_POLE_RATIO of its heights of a pole:
+    there its footprint reaches past its box in longitude (meridians converge), so whether it
+    sits beside a bright source is a question for its rings of rows (``_ring_concentrated``)."""
+    y_centre = 0.5 * (y0 + y1)
+    return min(y_centre, height - y_centre) < RING_POLE_RATIO * (y1 - y0)
+
+
 # forced inline: in the refinement compiled on its own (``_area_entries``) LLVM kept it a call
 # per texel, and the refinement ran 25-30% slower at 256 faces on the real skies
 @numba.njit(cache=True, forceinline=True, **BORROWS_ARRAYS)
@@ -748,6 +774,13 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
         for j in range(j_start, min(rows, j_start + TILE)):
             for i in range(i_start, min(size, i_start + TILE)):
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
+                if _ringed(y0, y1, height):
+                    # the rings the refinement's test reads for it (``_ring_concentrated``)
+                    margin = (y1 - y0) + 1.0
+                    reach_x0 = min(reach_x0, -1.0)
+                    reach_x1 = max(reach_x1, width + 1.0)
+                    reach_y0 = min(reach_y0, y0 - margin)
+                    reach_y1 = max(reach_y1, y1 + margin)
                 reach_x0 = min(reach_x0, x_centre - 0.5 * width_px - 1.0)
                 reach_x1 = max(reach_x1, x_centre + 0.5 * width_px + 1.0)
                 reach_y0 = min(reach_y0, y0 - 1.0)
@@ -1035,10 +1068,10 @@ def _windowed_rgb(flat, top, stride, weights, out, face, j, i):
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, acc,
-                          scratch, entries):
+def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
+                          k_first, k_last, acc, scratch, entries):
     """Mean over k x k sub-texels' parallelograms (``_footprint_mean``), each weighted by its solid
-    angle, for the smallest k up to MAX_FOOTPRINT_SPLIT whose sub-texels are all far enough from
+    angle, for the smallest k from ``k_first`` to ``k_last`` whose sub-texels are all far enough from
     the pole; False (``acc`` undefined) when even the finest split is too near it.  With a
     non-empty weight list ``entries`` (``_add_entry``), the pixels' weights and the steps are
     appended to it as well (none are, on False).
@@ -1049,7 +1082,7 @@ def _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face,
     height, width, channels = pano.shape
     listing = entries.shape[0] > 0
     start = entries[0] if listing else 0.0
-    for k in range(2, MAX_FOOTPRINT_SPLIT + 1):
+    for k in range(k_first, k_last + 1):
         step = 2.0 * half / k
         for c in range(channels):
             acc[c] = 0.0
@@ -1091,10 +1124,23 @@ def _pole_split(rows, reduction, concentrated):
 
 
 @numba.njit(cache=True, inline="always")
-def _refine_split(refine, reduction, rows):
+def _parallelogram_split(half):
+    """Sub-texels a side for a refined texel too large for one parallelogram: the fewest whose
+    parallelograms are at most REFINED_FOOTPRINT_MAX_HALF, or MAX_REFINED_FOOTPRINT_SPLIT + 1 for
+    a texel within that size (one too near a pole for its parallelogram: sub-texel boxes)."""
+    if half <= REFINED_FOOTPRINT_MAX_HALF:
+        return MAX_REFINED_FOOTPRINT_SPLIT + 1
+    return int(math.ceil(half / REFINED_FOOTPRINT_MAX_HALF - 1e-9))
+
+
+@numba.njit(cache=True, inline="always")
+def _refine_split(refine, reduction, rows, ringed):
     """Sub-texels a side of a refined texel that no parallelogram stands in for (``rows`` are
-    the shrunk panorama's: sub-texels keep their height in the input's rows)."""
-    return min(max(int(math.ceil(refine * reduction * rows)), 2), MAX_SUBTEXELS)
+    the shrunk panorama's: sub-texels keep their height in the input's rows).  Near a pole
+    (``ringed``, ``_ringed``) at most POLE_SUB_ROWS tall, as the pole's own texels: boxes a
+    quarter of a row tall put 1-4% of a 3-pixel sun's energy in the wrong texel there."""
+    per_row = max(refine, 1.0 / POLE_SUB_ROWS) if ringed else refine
+    return min(max(int(math.ceil(per_row * reduction * rows)), 2), MAX_SUBTEXELS)
 
 
 @numba.njit(cache=True, inline="always")
@@ -1114,11 +1160,11 @@ def _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, 
 
 @numba.njit(cache=True, inline="always")
 def _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift, x_c, y_c,
-                  record, refine, reduction, rows, acc, scratch, entries):
+                  record, refine, reduction, rows, ringed, acc, scratch, entries):
     """The refined mean of a texel whose footprint has no window (``record`` FOOTPRINT_GENERAL
     or FOOTPRINT_POLE) into ``acc``: its parallelogram, or its sub-texels' parallelograms, or
-    sub-texel boxes.  With a non-empty ``entries``, its weight list (``_add_entry``) too; False
-    where that would be longer than ``entries`` holds."""
+    sub-texel boxes (``ringed``: ``_refine_split``).  With a non-empty ``entries``, its weight list
+    (``_add_entry``) too; False where that would be longer than ``entries`` holds."""
     listing = entries.shape[0] > 0
     if listing:
         entries[0] = 0.0
@@ -1132,12 +1178,12 @@ def _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
     if listing:
         entries[0] = 0.0
     if _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
-                             acc, scratch, entries):
+                             np.int64(2), np.int64(MAX_FOOTPRINT_SPLIT), acc, scratch, entries):
         return not listing or entries[0] > 0.0
     if listing:
         entries[0] = 0.0
     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                 _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, entries)
+                 _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch, entries)
     return not listing or entries[0] > 0.0
 
 
@@ -1393,7 +1439,9 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             # (texels around a pole are split finer than any refinement already)
             if split and _near_pole(major, face, a0, b0, half, reach):
                 continue
-            if not _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright):
+            ringed = _ringed(y0, y1, height)
+            if not (_ring_concentrated(block_max, block_min, y0, y1, bright) if ringed else
+                    _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright)):
                 continue
             rows = _texel_rows(a0, b0, half, height)
             if rows < REFINE_MIN_ROWS:
@@ -1434,10 +1482,21 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 continue
             if flat:
                 _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
-                              x_centre, 0.5 * (y0 + y1), record, refine, reduction, rows, acc, scratch, no_entries)
+                              x_centre, 0.5 * (y0 + y1), record, refine, reduction, rows, ringed, acc, scratch,
+                              no_entries)
             else:
-                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                             _refine_split(refine, reduction, rows), u_shift, 1e-6, acc, scratch, no_entries)
+                # a texel too large for one parallelogram, and far from the poles for its size: its
+                # sub-texels' parallelograms (exact, a few dozen at most) before sub-texel boxes
+                # (refine * rows a side: a thousand and more for a face of 64)
+                k = _parallelogram_split(half)
+                if k > MAX_REFINED_FOOTPRINT_SPLIT or not _parallelogram(
+                        major, axis_u, axis_v, face, a0, b0, half, u_sign, height, width, 0.5 * (y0 + y1))[0] or (
+                        not _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                                  u_sign, u_shift, k, max(k, MAX_FOOTPRINT_SPLIT), acc, scratch,
+                                                  no_entries)):
+                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                 _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch,
+                                 no_entries)
             for c in range(channels):
                 out[face, j, i, c] = acc[c]
 
@@ -1602,8 +1661,8 @@ def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset
                     if kind == POLE_REFINED:
                         if not (listed and _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face,
                                                          a0, b0, half, u_sign, u_shift, x_centre, 0.5 * (y0 + y1),
-                                                         record, refine, reduction, texel_rows, acc, scratch,
-                                                         entries)):
+                                                         record, refine, reduction, texel_rows,
+                                                         _ringed(y0, y1, height), acc, scratch, entries)):
                             continue
                     elif not (pole_split and _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v,
                                                               face, a0, b0, half, texel_rows, reduction,
@@ -1633,10 +1692,12 @@ def _reduce(start, stop, pano, factor, row_weight, out):
         for row in range(reduced_row * factor, (reduced_row + 1) * factor):
             weight = row_weight[row]
             band += weight
-            for column in range(width):
-                for k in range(column * factor, (column + 1) * factor):
+            # each sum takes its pixels in the same order as a column-by-column loop would, but
+            # the sums of one step are independent of each other (no add waits on the last)
+            for k in range(factor):
+                for column in range(width):
                     for c in range(channels):
-                        sums[column, c] += weight * pano[row, k, c]
+                        sums[column, c] += weight * pano[row, column * factor + k, c]
         scale = 1.0 / (band * factor)
         for column in range(width):
             for c in range(channels):
@@ -1778,7 +1839,7 @@ AREA_AHEAD = (
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
-                              f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
+                              f"float64, int64, int64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
                      f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
                      f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "

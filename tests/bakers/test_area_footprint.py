@@ -321,17 +321,14 @@ def test_sun_near_a_pole_keeps_its_energy(background, row, size):
     assert abs(energy / truth - 1.0) <= 0.005
 
 
-@pytest.mark.parametrize("width, size, row, bound", [(4096, 128, 20, 0.005), (4096, 256, 10, 0.005),
-                                                   (2048, 128, 10, 0.005), (2048, 128, 15, 0.005),
-                                                   (2048, 64, 25, 0.01)])
-def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row, bound):
+@pytest.mark.parametrize("width, size, row", [(4096, 128, 20), (4096, 256, 10), (2048, 128, 10), (2048, 128, 15),
+                                            (2048, 64, 25)])
+def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row):
     """A 3-pixel sun two to three of its texels' heights from the zenith: their footprints reach
     past their boxes in longitude, so the refinement's test reads their rings of rows and splits
-    them as finely as the pole's own texels.  Within 0.5% (measured at most 0.33%), and 1% where
-    the sun lies inside one face-64 texel whose 64 x 64 sub-texel boxes leave gaps (0.8%; 0.06%
-    with 256 a side, which costs 16 times as much).  Before: testing their boxes alone left one
-    unrefined (12% and 5.4% too much at the first two), and quarter-row sub-texel boxes put 1.2-2.8%
-    in the wrong place at the other three."""
+    them into fifth-of-a-row sub-texel boxes.  Within 1% (measured at most 0.86%).  Before,
+    testing their boxes alone left one unrefined (12% and 5.4% too much at the first two), and
+    quarter-row boxes put 1.2-2.8% in the wrong place at the other three."""
     pano = np.full((width // 2, width, 3), 0.01, np.float32)
     pano[row:row + 3, 700:703] = 1e5
     weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
@@ -339,7 +336,7 @@ def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row, bound):
     spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
     faces = cube.bake(spec, pano).levels[0]
     energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= bound
+    assert abs(energy / truth - 1.0) <= 0.01
 
 
 def band_sums(pano, height_factor):
@@ -436,9 +433,8 @@ def test_split_footprint_mean_from_a_finer_first_split():
 @pytest.mark.parametrize("width, size", [(1024, 16), (1024, 32), (2048, 16), (2048, 32), (4096, 16), (4096, 32)])
 def test_sun_energy_kept_by_large_refined_texels(where, width, size):
     """Faces of 16 and 32, whose refined texels are integrated over sub-parallelograms (where far
-    enough from a pole): a sun of a few pixels keeps its energy within 0.1% at 32 and 0.15% at
-    16 (measured: 0.053% and 0.13% at most, at the corner, where the face-16 texels nearest the
-    pole keep their boxes; with sub-texel boxes everywhere, 0.14% and 0.20%)."""
+    enough from a pole): a sun of a few pixels keeps its energy within 0.1% (measured: 0.053% at
+    most, at the corner; with sub-texel boxes, 0.14% at 32 and 0.20% at 16)."""
     height = width // 2
     if where == "mid":
         pano = np.full((height, width, 3), 0.01, np.float32)
@@ -450,7 +446,7 @@ def test_sun_energy_kept_by_large_refined_texels(where, width, size):
     spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
     faces = cube.bake(spec, pano).levels[0]
     energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= (1e-3 if size == 32 else 1.5e-3)
+    assert abs(energy / truth - 1.0) <= 1e-3
 
 
 def test_reduction_leaves_accuracy_unchanged(monkeypatch):

@@ -56,10 +56,10 @@ Filters
     by its exact overlap); nearer a pole, by the parallelograms of 2 x 2 to 4 x 4
     sub-texels when each of them is far enough from it; below face size 64 and
     far enough from the poles, by the parallelograms of sub-texels of at most
-    1/256 of a face; otherwise by exact sub-texel boxes a quarter row tall, a
-    tenth of a row for texels within four of their heights of a pole, whose
+    1/256 of a face; otherwise by exact sub-texel boxes a quarter row tall, or
+    for texels within four of their heights of a pole, whose
     footprints reach past their boxes in longitude (their concentration test
-    reads their whole rings of rows).
+    reads their whole rings of rows), a fifth of a row.
     Small bright sources keep their energy within 1% from the matched size down
     to W/64, at a pole, a cube corner or the u = 0/1 seam, for a sun of 3 pixels
     per 1024 columns; a sun of 3 pixels on an 8192-wide panorama is off by 1.6%
@@ -121,9 +121,12 @@ POLE_SUB_ROWS = 0.1
 POLE_SMOOTH_SUB_ROWS = 0.5
 #: A texel whose rows' centre is within this many of its heights of a pole reaches past its box
 #: in longitude: the refinement tests its whole rings of rows for a concentration and splits it
-#: into sub-texels at most POLE_SUB_ROWS tall (with its own box's test and quarter-row sub-texels,
-#: a 3-pixel sun two texels from the zenith came out 12% too bright at 128 faces of 4096 wide).
+#: into sub-texels at most RING_SUB_ROWS tall (with its own box's test and quarter-row sub-texels,
+#: a 3-pixel sun two texels from the zenith came out 12% too bright at 128 faces of 4096 wide,
+#: and 1.2-2.8% off in three other places; with fifth-row ones within 0.9% in all five, with
+#: tenth-row ones within 0.7%, for 40% more time at 64 faces of the 1024-wide real skies).
 RING_POLE_RATIO = 4.0
+RING_SUB_ROWS = 0.2
 #: A refined texel farther from a pole than this many of its own sizes is integrated exactly
 #: over the parallelogram its centre's Jacobian maps it to; nearer, meridians bend the
 #: footprint too much for a parallelogram.
@@ -632,12 +635,18 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
 
 
 @numba.njit(cache=True, inline="always")
+def _within_heights(y0, y1, height, ratio):
+    """Whether the centre of a box of rows [y0, y1] lies within ``ratio`` of its heights of a pole."""
+    y_centre = 0.5 * (y0 + y1)
+    return min(y_centre, height - y_centre) < ratio * (y1 - y0)
+
+
+@numba.njit(cache=True, inline="always")
 def _ringed(y0, y1, height):
     """Whether a texel's box of rows [y0, y1] lies within RING_POLE_RATIO of its heights of a pole:
     there its footprint reaches past its box in longitude (meridians converge), so whether it
     sits beside a bright source is a question for its rings of rows (``_ring_concentrated``)."""
-    y_centre = 0.5 * (y0 + y1)
-    return min(y_centre, height - y_centre) < RING_POLE_RATIO * (y1 - y0)
+    return _within_heights(y0, y1, height, RING_POLE_RATIO)
 
 
 # forced inline: in the refinement compiled on its own (``_area_entries``) LLVM kept it a call
@@ -1137,9 +1146,8 @@ def _parallelogram_split(half):
 def _refine_split(refine, reduction, rows, ringed):
     """Sub-texels a side of a refined texel that no parallelogram stands in for (``rows`` are
     the shrunk panorama's: sub-texels keep their height in the input's rows).  Near a pole
-    (``ringed``, ``_ringed``) at most POLE_SUB_ROWS tall, as the pole's own texels: boxes a
-    quarter of a row tall put 1-4% of a 3-pixel sun's energy in the wrong texel there."""
-    per_row = max(refine, 1.0 / POLE_SUB_ROWS) if ringed else refine
+    (``ringed``, ``_ringed``) at most RING_SUB_ROWS tall."""
+    per_row = max(refine, 1.0 / RING_SUB_ROWS) if ringed else refine
     return min(max(int(math.ceil(per_row * reduction * rows)), 2), MAX_SUBTEXELS)
 
 
@@ -1485,15 +1493,14 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                               x_centre, 0.5 * (y0 + y1), record, refine, reduction, rows, ringed, acc, scratch,
                               no_entries)
             else:
-                # a texel too large for one parallelogram, and far from the poles for its size: its
-                # sub-texels' parallelograms (exact, a few dozen at most) before sub-texel boxes
-                # (refine * rows a side: a thousand and more for a face of 64)
+                # a texel too tall or too large for one parallelogram: where it is far enough from the
+                # poles for its size, its sub-texels' parallelograms (exact, a few dozen at most),
+                # otherwise sub-texel boxes (refine * rows a side: a thousand and more at a face of 64)
                 k = _parallelogram_split(half)
-                if k > MAX_REFINED_FOOTPRINT_SPLIT or not _parallelogram(
-                        major, axis_u, axis_v, face, a0, b0, half, u_sign, height, width, 0.5 * (y0 + y1))[0] or (
-                        not _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                                                  u_sign, u_shift, k, max(k, MAX_FOOTPRINT_SPLIT), acc, scratch,
-                                                  no_entries)):
+                if k > MAX_REFINED_FOOTPRINT_SPLIT or _within_heights(y0, y1, height, FLAT_POLE_RATIO) or not (
+                        _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                              u_sign, u_shift, k, max(k, MAX_FOOTPRINT_SPLIT), acc, scratch,
+                                              no_entries)):
                     _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                                  _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch,
                                  no_entries)

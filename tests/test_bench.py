@@ -139,6 +139,34 @@ def test_the_cli_writes_the_report_where_output_dir_says(tmp_path, monkeypatch):
     assert folders == [tmp_path / "out"]
 
 
+@pytest.mark.parametrize("inside", [True, False])
+def test_the_cli_without_output_dir_never_writes_into_the_checkout(tmp_path, monkeypatch, inside):
+    """From a folder in the source checkout the report goes to the user's cache folder (the
+    bench writes there only when asked); from elsewhere to ./texbake-bench."""
+    from click.testing import CliRunner
+
+    from texbake import bench
+    from texbake.cli import main
+
+    repo = bench.source_checkout()
+    assert repo is not None
+    fake = {name: (lambda quick, name=name: {"measured": name}) for name in bench.SECTIONS}
+    monkeypatch.setattr(bench, "SECTIONS", fake)
+    monkeypatch.setattr(bench, "_machine", lambda: {"cpu": "test"})
+    folders = []
+    monkeypatch.setattr(bench, "write_report", lambda results, folder: folders.append(Path(folder)))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.chdir(repo / "docs" if inside else tmp_path)
+    result = CliRunner().invoke(main, ["bench", "--quick"])
+    assert result.exit_code == 0, result.output
+    if inside:
+        assert folders == [tmp_path / "cache" / "texbake" / "bench"]
+        assert not (repo / "docs" / "texbake-bench").exists()
+    else:
+        assert [folder.resolve() for folder in folders] == [tmp_path / "texbake-bench"]
+    assert str(folders[0]) in result.output
+
+
 def test_the_cli_offers_every_section(bench):
     from texbake.cli import bench as command
 

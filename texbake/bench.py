@@ -3,7 +3,8 @@
 Run as ``texbake bench [--quick] [-o DIR] [--update-docs]`` (or
 ``python benchmarks/accuracy_vs_time.py``, a wrapper).  Writes ``accuracy-vs-time.md``
 (tables), ``accuracy-vs-time.png`` (error vs time) and ``accuracy-vs-time.json`` into
-DIR, default ``./texbake-bench/``; never into the source tree unless
+DIR, default ``./texbake-bench/`` (``~/.cache/texbake/bench`` when the working folder is in
+the source checkout); never into the source tree unless ``-o`` names a folder there or
 ``--update-docs`` asks for ``docs/`` and the README's summary (maintainers, from a
 checkout).  Times are medians of several runs after a warm-up
 (numba compilation is excluded and reported separately where it matters).
@@ -1705,6 +1706,18 @@ def source_checkout():
     return repo if (repo / "README.md").is_file() and (repo / "docs").is_dir() else None
 
 
+def default_output_dir() -> Path:
+    """Where a report goes without ``-o``: ``./texbake-bench``, unless the working folder is in
+    the source checkout texbake runs from, which the bench writes into only when asked
+    (``--update-docs``, or an explicit ``-o``): then ``texbake/bench`` in the user's cache folder
+    (``$XDG_CACHE_HOME``, else ``~/.cache``)."""
+    folder = Path("texbake-bench")
+    repo = source_checkout()
+    if repo is not None and folder.resolve().is_relative_to(repo.resolve()):
+        return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "texbake" / "bench"
+    return folder
+
+
 SECTIONS = {"cube": bench_cube, "ibl": bench_ibl, "noise": bench_noise, "normalmap": bench_normalmap,
             "blocks": bench_blocks, "preview": bench_preview, "cluster": bench_cluster}
 
@@ -1717,7 +1730,7 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
     quick : bool
         Small sizes (a smoke run: its times do not rank the methods).
     output : path-like, optional
-        Report folder, default ``./texbake-bench``.
+        Report folder, default ``default_output_dir()``.
     update_docs : bool
         Write ``docs/`` and the README's summary in the source checkout instead.
     sections : list of str, optional
@@ -1729,7 +1742,7 @@ def run(quick: bool = False, output=None, update_docs: bool = False, sections=No
     repo = source_checkout()
     if update_docs and repo is None:
         raise ConfigError("--update-docs: texbake is not running from a source checkout (no README.md and docs/)")
-    folder = repo / "docs" if update_docs else Path(output or "texbake-bench")
+    folder = repo / "docs" if update_docs else Path(output or default_output_dir())
     names = list(SECTIONS) if not sections else list(sections)
     unknown = [name for name in names if name not in SECTIONS]
     if unknown:

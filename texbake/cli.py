@@ -374,8 +374,9 @@ def preview(scene, output_dir, size, check, cube, volume, normal, displacement, 
 
 @main.command()
 @click.option("--quick", is_flag=True, help="Small sizes: a smoke run (its times do not rank the methods).")
-@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default="texbake-bench", show_default=True,
-              help="Where the report goes.")
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False), default=None,
+              help="Where the report goes [default: ./texbake-bench, or ~/.cache/texbake/bench when the working "
+                   "folder is in the source checkout].")
 @click.option("--update-docs", is_flag=True, help="Write docs/ and the README summary in the source checkout "
                                                   "(maintainers) instead of --output-dir.")
 @click.option("--section", "sections", multiple=True,
@@ -386,6 +387,8 @@ def bench(quick, output_dir, update_docs, sections):
     """Measure error and time of every quality setting, peers side by side."""
     from . import bench as bench_module
 
+    if output_dir is None:
+        output_dir = bench_module.default_output_dir()
     bench_module.run(quick, output_dir, update_docs, list(sections) or None)
     where = bench_module.source_checkout() / "docs" if update_docs else output_dir
     click.echo(f"texbake: bench -> {where}", err=True)

@@ -153,6 +153,9 @@ TALL_FOOTPRINT_MAX_HALF = 1.0 / 128
 #: The area filter shrinks a panorama (by powers of two) while it stays this many times the
 #: face size wide.
 REDUCED_COLUMNS_PER_TEXEL = 32
+#: Blocks up to this many get their concentration flags on the calling thread: a 1024x512
+#: panorama's 8192 take 36 us there and 58 us on two threads (handing ranges over costs more).
+SERIAL_BLOCK_FLAGS = 1 << 15
 #: Side, in pixels, of the blocks whose minimum and maximum drive refinement.
 BLOCK = 8
 #: Bilinear tap records: the top-left tap's pixel index in the low 32 bits, then the x and y
@@ -2336,7 +2339,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     bright = float(BRIGHT_FACTOR * block_sum.sum() / (height * width))
     block_flag = np.empty(block_shape, np.bool_)
     if ready_here(_block_flags, 0, 1, block_max, block_min, bright, block_flag, values=pano32.size):
-        run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
+        if block_max.size <= SERIAL_BLOCK_FLAGS:
+            _block_flags(0, block_shape[0], block_max, block_min, bright, block_flag)
+        else:
+            run_tasks(_block_flags, block_shape[0], block_max, block_min, bright, block_flag)
     else:
         _numpy_block_flags(block_max, block_min, bright, block_flag)
     solid_angles = []

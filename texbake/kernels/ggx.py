@@ -213,7 +213,7 @@ def _tap_value(flat, top, bottom, channels, c, w00, w01, w10, w11):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_u, axis_v, table, out):
-    faces, n = out.shape[0], out.shape[1]
+    n = out.shape[1]
     count = table.shape[0]
     top_level = sizes.shape[0] - 1
     acc = np.empty(channels)
@@ -271,7 +271,7 @@ def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prefilter_direct(start, stop, source, directions, omega, alpha2, major, axis_u, axis_v, out):
-    faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
+    n, channels = out.shape[1], out.shape[3]
     count = directions.shape[0]
     acc = np.empty(channels)
     for task in range(start, stop):
@@ -648,7 +648,7 @@ def _accumulate(node, count, rays, records, omega, energy, alpha2, slope, half_d
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, radius, energy, signed, alpha2,
                         tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
-    faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
+    n, channels = out.shape[1], out.shape[3]
     tiles = (n + tile - 1) // tile
     top = sizes.shape[0] - 1
     half_sum = 0.5 * (1.0 + alpha2)

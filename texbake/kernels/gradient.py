@@ -125,8 +125,6 @@ def height_to_normals(height: np.ndarray, kernel: str = "sobel", strength: float
     numpy.ndarray
         ``(H, W, 3)`` float32 unit vectors; exactly (0, 0, 1) where the height is flat.
     """
-    from ..conventions import NORMAL_CONVENTIONS
-
     normals, _ = stored_normals(height, kernel, strength, convention, wrap)
     return normals
 

@@ -4,6 +4,7 @@ conventions' lat-long map, exact band sums."""
 
 import math
 
+import numba
 import numpy as np
 import pytest
 
@@ -21,8 +22,20 @@ def _shim(name):
     return from_python(getattr(resample, name))
 
 
-footprint_mean, footprint_window, split_footprint_mean = (
-    _shim(name) for name in ("_footprint_mean", "_footprint_window", "_split_footprint_mean"))
+split_footprint_mean = _shim("_split_footprint_mean")
+
+
+# inlined into their callers (numba inlines no call through *args): shims that name every argument
+@numba.njit
+def footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc, entries):
+    return resample._footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc,
+                                    entries)
+
+
+@numba.njit
+def footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, window, weights):
+    return resample._footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c,
+                                      window, weights)
 
 
 def listed_mean(pano, entries):
@@ -90,6 +103,29 @@ def parallelogram(face, a, b, half, height, width):
                     ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))]
 
 
+
+def exact_corners(face, a, b, half, height, width, centre_x):
+    """The texel's four corners mapped exactly (columns unwrapped around ``centre_x``)."""
+    corners = []
+    for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+        d = conventions.FACE_MAJOR[face] + (a + sa * half) * conventions.FACE_U[face] + (b + sb * half) * conventions.FACE_V[face]
+        u, v = conventions.openexr_dir_to_uv(*d)
+        x = u * width
+        corners.append((x - width * round((x - centre_x) / width), v * height))
+    return corners
+
+
+def footprint(face, a, b, half, height, width):
+    """The footprint the kernel integrates: the Jacobian parallelogram, or within QUAD_POLE_RATIO
+    of its heights of a pole or near a cube corner (QUAD_CORNER) the quadrilateral through the
+    exact corners."""
+    centre, corners = parallelogram(face, a, b, half, height, width)
+    reach_y = 0.5 * (max(y for _, y in corners) - min(y for _, y in corners))
+    near_corner = abs(a) + half > resample.QUAD_CORNER and abs(b) + half > resample.QUAD_CORNER
+    if min(centre[1], height - centre[1]) < resample.QUAD_POLE_RATIO * 2 * reach_y or near_corner:
+        return centre, exact_corners(face, a, b, half, height, width, centre[0])
+    return centre, corners
+
 @pytest.mark.parametrize("face, a, b", [(4, 0.1, -0.3), (0, -0.83, 0.77), (2, 0.6, -0.55), (5, 0.97, 0.02),
                                         (3, -0.4, 0.9)])
 def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
@@ -98,7 +134,7 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
     pano = rng.random((height, width, 3)).astype(np.float32) * np.float32(10.0)
     row_weight = sphere.latlong_row_bands(height)
     half = 1.0 / 48  # a texel of about 1.7 rows
-    centre, corners = parallelogram(face, a, b, half, height, width)
+    centre, corners = footprint(face, a, b, half, height, width)
     acc = np.empty(3)
     ok = footprint_mean(pano, row_weight, conventions.FACE_MAJOR.astype(np.float64),
                                   conventions.FACE_U.astype(np.float64), conventions.FACE_V.astype(np.float64),
@@ -113,6 +149,31 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
                                     face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
                                     float(centre[0]), float(centre[1]), np.empty(3), entries)
     np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
+
+
+@pytest.mark.parametrize("face, a, b, quad", [(4, 0.1, -0.3, False), (0, -0.6, 0.2, False), (2, 0.6, -0.55, True),
+                                              (2, 0.2, -0.3, True), (3, 0.3, 0.1, True), (1, 0.7, -0.8, True)])
+def test_footprint_is_the_parallelogram_far_from_the_poles_and_the_exact_quadrilateral_near(face, a, b, quad):
+    """At 1024 x 512 a texel of about 0.9 rows: within QUAD_POLE_RATIO of its heights of a pole
+    (72 rows) or near a cube corner (both |a| and |b| past QUAD_CORNER) the kernel integrates the
+    quadrilateral through its exact corners, elsewhere its Jacobian parallelogram; each against
+    polygon clipping."""
+    rng = np.random.default_rng(3)
+    height, width = 512, 1024
+    pano = rng.random((height, width, 3)).astype(np.float32)
+    row_weight = sphere.latlong_row_bands(height)
+    half = 1.0 / 192
+    centre, corners = parallelogram(face, a, b, half, height, width)
+    near = min(centre[1], height - centre[1]) < resample.QUAD_POLE_RATIO * 2 * 0.5 * (
+        max(y for _, y in corners) - min(y for _, y in corners)) or (
+        abs(a) + half > resample.QUAD_CORNER and abs(b) + half > resample.QUAD_CORNER)
+    assert near == quad
+    if quad:
+        corners = exact_corners(face, a, b, half, height, width, centre[0])
+    acc = np.empty(3)
+    assert footprint_mean(pano, row_weight, *_bases(), face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
+                          float(centre[0]), float(centre[1]), acc, NO_LIST)
+    np.testing.assert_allclose(acc, clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-6)
 
 
 def _window_mean(pano, record, weights):
@@ -134,7 +195,7 @@ def test_footprint_window_weights_give_the_exact_overlap_mean(face, a, b):
     pano = np.exp(rng.normal(0.0, 3.0, (height, width, 3))).astype(np.float32)
     row_weight = sphere.latlong_row_bands(height)
     half = 1.0 / 48
-    centre, corners = parallelogram(face, a, b, half, height, width)
+    centre, corners = footprint(face, a, b, half, height, width)
     pano[int(centre[1]), int(centre[0]) % width] = 1e5  # a sun inside the footprint
     weights = np.full(resample.FOOTPRINT_WINDOW ** 2, np.nan, np.float32)
     record = footprint_window(pano, row_weight, *_bases(), face, a, b, half,
@@ -248,7 +309,7 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
     for sj in range(k):
         for si in range(k):
             sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
-            _, corners = parallelogram(2, sa, sb, step / 2, height, width)
+            _, corners = footprint(2, sa, sb, step / 2, height, width)
             means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
             weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
     expected = np.average(means, axis=0, weights=weights)
@@ -339,6 +400,40 @@ def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row):
     assert abs(energy / truth - 1.0) <= 0.01
 
 
+@pytest.mark.parametrize("size", [64, 128])
+def test_sun_at_a_cube_corner_keeps_its_energy_on_a_big_panorama(size):
+    """A 3-pixel sun at the cube's corner on a 4096-wide panorama, where the refined texels of
+    three faces meet: their quadrilaterals through exact corners tile, within 0.01% (measured
+    0.005%; the Jacobian parallelograms gained 3.5% at 64 faces and 0.9% at 128)."""
+    height, width = 2048, 4096
+    pano = np.full((height, width, 3), 0.01, np.float32)
+    u, v = conventions.direction_to_latlong(np.ones(3) / math.sqrt(3), "openexr")
+    c, r = int(u * width), int(v * height)
+    pano[r - 1:r + 2, c - 1:c + 2] = 1e5
+    weights = sphere.latlong_pixel_solid_angles(height, width)
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= 1e-4
+
+
+@pytest.mark.parametrize("width, size, row, col", [(4096, 128, 1951, 211), (2048, 128, 946, 469), (2048, 64, 93, 1640)])
+def test_sun_on_four_texels_corner_near_a_pole_keeps_its_energy(width, size, row, col):
+    """A 3-pixel sun on the corner four texels share 12-20 of their heights from a pole (found by
+    a random scan): their quadrilaterals tile where their parallelograms left a gap (6.7%, 6.2%
+    and 3.8% lost), and their tests for a concentration read their boxes grown by
+    POLE_FACE_GROWTH (two of the four went unrefined).  Within 0.5% (measured at most 0.22%)."""
+    pano = np.full((width // 2, width, 3), 0.01, np.float32)
+    pano[row:row + 3, col:col + 3] = 1e5
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    faces = cube.bake(spec, pano).levels[0]
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= 0.005
+
+
 def band_sums(pano, height_factor):
     weights = sphere.latlong_row_bands(pano.shape[0])
     weighted = pano.astype(np.float64) * weights[:, None, None]
@@ -423,7 +518,7 @@ def test_split_footprint_mean_from_a_finer_first_split():
     for sj in range(k):
         for si in range(k):
             sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
-            _, corners = parallelogram(0, sa, sb, step / 2, height, width)
+            _, corners = footprint(0, sa, sb, step / 2, height, width)
             means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
             weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
     np.testing.assert_allclose(acc, np.average(means, axis=0, weights=weights), rtol=1e-6)

@@ -59,11 +59,14 @@ Filters
     1/256 of a face; otherwise by exact sub-texel boxes a quarter row tall, or
     for texels within four of their heights of a pole, whose
     footprints reach past their boxes in longitude (their concentration test
-    reads their whole rings of rows), a fifth of a row.
+    reads their whole rings of rows), a fifth of a row.  Within 40 of its heights
+    of a pole, or towards a cube corner, a footprint is the quadrilateral through
+    the texel's exact corners instead of its parallelogram: those tile.
     Small bright sources keep their energy within 1% from the matched size down
     to W/64, at a pole, a cube corner or the u = 0/1 seam, for a sun of 3 pixels
-    per 1024 columns; a sun of 3 pixels on an 8192-wide panorama is off by 1.6%
-    at a cube corner at W/64 (4% at W/128), and within 2.1% near a pole (README).
+    per 1024 columns; a sun of 3 pixels on an 8192-wide panorama within 0.01% at
+    a cube corner from W/32 to W/128, and within 0.9% near a pole from ten rows
+    out, 1.7% nearer (README).
     Boxes within 3 x 2 pixels that wrap nothing (most texels from the matched
     size up), or within 4 x 3 (most at half that size), are read from a per-yaw
     plan of float32 weights, like bilinear taps (relative error about 1e-6
@@ -127,6 +130,20 @@ POLE_SMOOTH_SUB_ROWS = 0.5
 #: tenth-row ones within 0.7%, for 40% more time at 64 faces of the 1024-wide real skies).
 RING_POLE_RATIO = 4.0
 RING_SUB_ROWS = 0.2
+#: A footprint within this many of its heights of a pole, or of a texel reaching past QUAD_CORNER
+#: in both face coordinates (towards a cube corner), is the quadrilateral through the texel's four
+#: exact corners, not its centre's Jacobian parallelogram: neighbours' quadrilaterals share
+#: corners and edges, so they tile, where the parallelograms of four texels around a shared corner
+#: left a gap or an overlap (a 3-pixel sun there lost 6.7% at 128 faces of 4096 wide, 12 heights
+#: from the pole; at a cube corner it gained 3.5% at 64 faces of 4096 wide, 4% of 8192; now within
+#: 0.9% and 0.005%).  Elsewhere the gap is small and the corners' trigonometry is saved.
+QUAD_POLE_RATIO = 40.0
+QUAD_CORNER = 0.5
+#: A pole face's texel is turned against the meridians, so its footprint reaches past its box
+#: (the same solid angle, aligned with them) by up to sqrt(2) in each direction: the
+#: refinement's concentration test reads the box grown by this (with the box alone, two of
+#: four texels sharing a corner with a sun 12 of their heights from the pole went unrefined).
+POLE_FACE_GROWTH = 1.5
 #: A refined texel farther from a pole than this many of its own sizes is integrated exactly
 #: over the parallelogram its centre's Jacobian maps it to; nearer, meridians bend the
 #: footprint too much for a parallelogram.
@@ -793,10 +810,14 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
                     reach_x1 = max(reach_x1, width + 1.0)
                     reach_y0 = min(reach_y0, y0 - margin)
                     reach_y1 = max(reach_y1, y1 + margin)
-                reach_x0 = min(reach_x0, x_centre - 0.5 * width_px - 1.0)
-                reach_x1 = max(reach_x1, x_centre + 0.5 * width_px + 1.0)
-                reach_y0 = min(reach_y0, y0 - 1.0)
-                reach_y1 = max(reach_y1, y1 + 1.0)
+                # grown as the refinement grows a pole face's texel's box (on every face: no face
+                # axes here, and a tile passing the test only has its texels tested one by one)
+                grown_x = 0.5 * POLE_FACE_GROWTH * width_px + 1.0
+                grown_y = 0.5 * POLE_FACE_GROWTH * (y1 - y0) + 1.0
+                reach_x0 = min(reach_x0, x_centre - grown_x)
+                reach_x1 = max(reach_x1, x_centre + grown_x)
+                reach_y0 = min(reach_y0, 0.5 * (y0 + y1) - grown_y)
+                reach_y1 = max(reach_y1, 0.5 * (y0 + y1) + grown_y)
                 x0 = x_centre - 0.5 * width_px
                 x1 = x0 + width_px
                 first = int(math.floor(x0))
@@ -853,24 +874,6 @@ def _edge_inverse(f0, f1):
 
 
 @numba.njit(cache=True, inline="always")
-def _cross_section(dy, ay, inverse_by, slope, shear, x_c):
-    """x interval of the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2, |ay| >= |by|) at
-    row offset ``dy`` from its centre; ``inverse_by`` is 1 / by (0 when by is) and ``slope``
-    ax / ay."""
-    t0 = -0.5
-    t1 = 0.5
-    if inverse_by != 0.0:
-        first = (dy - 0.5 * ay) * inverse_by
-        second = (dy + 0.5 * ay) * inverse_by
-        t0 = max(t0, min(first, second))
-        t1 = min(t1, max(first, second))
-    if t1 < t0:  # a corner, within rounding
-        t0 = t1 = 0.5 * (t0 + t1)
-    x_mid = x_c + dy * slope
-    return x_mid + min(t0 * shear, t1 * shear), x_mid + max(t0 * shear, t1 * shear)
-
-
-@numba.njit(cache=True, inline="always")
 def _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, y_c):
     """The texel's footprint as the parallelogram its centre's Jacobian maps the face-plane
     square to, in panorama pixels: ``(ok, ax, ay, bx, by, reach_y)``, its edge vectors (the
@@ -900,18 +903,96 @@ def _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, widt
     return ok, ax, ay, bx, by, reach_y
 
 
+@numba.njit(cache=True, inline="always")
+def _azimuth_and_row(major, axis_u, axis_v, face, a, b, height):
+    """phi = atan2(x, z) of the face-plane point (a, b), and its panorama row theta * H / pi."""
+    dx, dy, dz = _face_direction(major, axis_u, axis_v, face, a, b)
+    return math.atan2(dx, dz), math.atan2(math.sqrt(dx * dx + dz * dz), dy) * height / math.pi
+
+
+# a function of its own, one corner a turn of its loop: unrolled and inlined at each use, the
+# quadrilaterals doubled the footprint sums' compile (0.9 -> 1.9 s of a first run's second lane;
+# inlined once, 0.1 s more than called)
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out, row_0, column_0, entries):
-    """Sum over the parallelogram ``x_c + s a + t b`` (|s|, |t| <= 1/2) of its pixels, each
-    weighted by its exact overlap and its row's solid angle; returns the total weight.
+def _footprint_quad(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c, reach_y):
+    """``(quad, corners)``: whether the footprint at ``(x_c, y_c)`` is near enough a pole
+    (QUAD_POLE_RATIO) or a cube corner (QUAD_CORNER) to be the quadrilateral through the texel's
+    exact corners, and those corners in pixels, ``(x0, y0, ..., x3, y3)`` in order around the
+    square (columns unwrapped to lie around ``x_c``)."""
+    x0 = y0 = x1 = y1 = x2 = y2 = x3 = y3 = 0.0
+    near_corner = abs(a) + half > QUAD_CORNER and abs(b) + half > QUAD_CORNER
+    if min(y_c, height - y_c) >= QUAD_POLE_RATIO * 2.0 * reach_y and not near_corner:
+        return False, (x0, y0, x1, y1, x2, y2, x3, y3)
+    phi_c, _ = _azimuth_and_row(major, axis_u, axis_v, face, a, b, height)
+    x_scale = u_sign * width / (2.0 * math.pi)
+    for corner in range(4):
+        # (-, -), (+, -), (+, +), (-, +): around the square
+        da = half if corner == 1 or corner == 2 else -half
+        db = half if corner >= 2 else -half
+        phi, y = _azimuth_and_row(major, axis_u, axis_v, face, a + da, b + db, height)
+        x = x_c + _phi_step(phi - phi_c) * x_scale
+        if corner == 0:
+            x0, y0 = x, y
+        elif corner == 1:
+            x1, y1 = x, y
+        elif corner == 2:
+            x2, y2 = x, y
+        else:
+            x3, y3 = x, y
+    return True, (x0, y0, x1, y1, x2, y2, x3, y3)
+
+
+@numba.njit(cache=True, inline="always")
+def _phi_step(step):
+    """An azimuth difference the short way round, in (-pi, pi]."""
+    if step > math.pi:
+        return step - 2.0 * math.pi
+    if step <= -math.pi:
+        return step + 2.0 * math.pi
+    return step
+
+
+@numba.njit(cache=True, inline="always")
+def _sorted_rows(y0, y1, y2, y3):
+    """Four rows in ascending order."""
+    low_a, high_a = min(y0, y1), max(y0, y1)
+    low_b, high_b = min(y2, y3), max(y2, y3)
+    first, last = min(low_a, low_b), max(high_a, high_b)
+    middle_low, middle_high = max(low_a, low_b), min(high_a, high_b)
+    return first, min(middle_low, middle_high), max(middle_low, middle_high), last
+
+
+@numba.njit(cache=True, inline="always")
+def _quad_section(y, corners):
+    """The x interval of the convex quadrilateral ``corners`` at row ``y`` (clamped into it)."""
+    y = min(max(y, min(corners[1], corners[3], corners[5], corners[7])),
+            max(corners[1], corners[3], corners[5], corners[7]))
+    left, right = np.inf, -np.inf
+    for edge in range(4):
+        xa, ya = corners[2 * edge], corners[2 * edge + 1]
+        xb, yb = corners[(2 * edge + 2) % 8], corners[(2 * edge + 3) % 8]
+        if ya == yb:
+            if y == ya:
+                left, right = min(left, xa, xb), max(right, xa, xb)
+        elif (y - ya) * (y - yb) <= 0.0:
+            x = xa + (y - ya) * (xb - xa) / (yb - ya)
+            left, right = min(left, x), max(right, x)
+    return left, right
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries):
+    """Sum over the convex quadrilateral ``corners`` (``(x0, y0, ..., x3, y3)`` in pixels, in
+    order around it: a texel's parallelogram or its exact corners, ``_footprint_sum``) of its
+    pixels, each weighted by its exact overlap and its row's solid angle; returns the total weight.
 
     With a non-empty ``entries`` (a weight list, ``_add_entry``) the pixels' weights are
     appended to it.  Otherwise, with a negative ``row_0``, the weighted pixels' channels go
     into ``out``; with another, their weights do instead, pixel (row, column) at ``(row -
     row_0) * FOOTPRINT_WINDOW + column - column_0``, and the return is -1 where a pixel is
-    outside that window.  ``out`` is zeroed first.  Within each row the two sides of the parallelogram's cross-section move
-    linearly between its corners' rows, so a pixel's overlap is the integral of a clamped
-    linear function: exact, without clipping."""
+    outside that window.  ``out`` is zeroed first.  Between its corners' rows both sides of
+    the cross-section move linearly, so a pixel's overlap is the integral of a clamped linear
+    function: exact, without clipping."""
     height, width, channels = pano.shape
     listing = entries.shape[0] > 0
     window = row_0 >= 0 and not listing
@@ -922,30 +1003,47 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
     red = 0.0
     green = 0.0
     blue = 0.0
-    # along a row at offset dy: s = (dy - t by) / ay, so x = x_c + dy ax / ay + t shear
-    slope = ax / ay
-    shear = bx - by * slope
-    inverse_by = 1.0 / by if by != 0.0 else 0.0
-    # between the corners' rows both sides of the cross-section move linearly
-    inner = 0.5 * abs(abs(ay) - abs(by))
+    # the corners' rows, in order, and the cross-section at each: a piece's sides come from the
+    # two rows bounding it (one section a corner row, none a pixel row)
+    top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
+    left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
+    for corner_row in range(4):
+        y = top if corner_row == 0 else upper if corner_row == 1 else lower if corner_row == 2 else bottom
+        left, right = _quad_section(y, corners)
+        if corner_row == 0:
+            left_0, right_0 = left, right
+        elif corner_row == 1:
+            left_1, right_1 = left, right
+        elif corner_row == 2:
+            left_2, right_2 = left, right
+        else:
+            left_3, right_3 = left, right
     total = 0.0
-    for row in range(int(math.floor(y_c - reach_y)), int(math.floor(y_c + reach_y)) + 1):
-        y_low = max(float(row), y_c - reach_y)
-        y_high = min(row + 1.0, y_c + reach_y)
+    for row in range(int(math.floor(top)), int(math.floor(bottom)) + 1):
+        y_low = max(float(row), top)
+        y_high = min(row + 1.0, bottom)
         if y_high <= y_low:
             continue
         for piece in range(3):
-            # the row's pieces between the corners' rows y_c -+ inner
+            # the row's pieces between the corners' rows
             if piece == 0:
-                ya, yb = y_low, min(y_high, y_c - inner)
+                ya, yb = y_low, min(y_high, upper)
+                y_from, y_to, from_left, to_left, from_right, to_right = top, upper, left_0, left_1, right_0, right_1
             elif piece == 1:
-                ya, yb = max(y_low, y_c - inner), min(y_high, y_c + inner)
+                ya, yb = max(y_low, upper), min(y_high, lower)
+                y_from, y_to, from_left, to_left, from_right, to_right = upper, lower, left_1, left_2, right_1, right_2
             else:
-                ya, yb = max(y_low, y_c + inner), y_high
+                ya, yb = max(y_low, lower), y_high
+                y_from, y_to, from_left, to_left, from_right, to_right = lower, bottom, left_2, left_3, right_2, right_3
             if yb <= ya:
                 continue
-            left0, right0 = _cross_section(ya - y_c, ay, inverse_by, slope, shear, x_c)
-            left1, right1 = _cross_section(yb - y_c, ay, inverse_by, slope, shear, x_c)
+            # yb > ya within [y_from, y_to], so the piece has a height to divide by
+            left_slope = (to_left - from_left) / (y_to - y_from)
+            right_slope = (to_right - from_right) / (y_to - y_from)
+            left0 = from_left + (ya - y_from) * left_slope
+            left1 = from_left + (yb - y_from) * left_slope
+            right0 = from_right + (ya - y_from) * right_slope
+            right1 = from_right + (yb - y_from) * right_slope
             inverse_left = _edge_inverse(left0, left1)
             inverse_right = _edge_inverse(right0, right1)
             piece_w = (yb - ya) * row_weight[row]
@@ -992,32 +1090,60 @@ def _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, out,
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
+def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, out, entries,
+                   window_mode):
+    """``_footprint_mean`` and ``_footprint_window`` in one function (two cost a first run's
+    lane 0.3 s more to compile): ``(code, total)``, the code 1 for a mean into ``out`` (0 where
+    none), or with ``window_mode`` 1 the window's record, its unnormalised weights in ``out``."""
+    height, width, channels = pano.shape
+    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
+                                                 y_c)
+    if not ok:
+        return (np.int64(FOOTPRINT_POLE) if window_mode else np.int64(0)), 0.0
+    quad, corners = _footprint_quad(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c,
+                                    reach_y)
+    if not quad:
+        # the parallelogram x_c + s a + t b, |s|, |t| <= 1/2, corner by corner around it
+        corners = (x_c - 0.5 * ax - 0.5 * bx, y_c - 0.5 * ay - 0.5 * by, x_c + 0.5 * ax - 0.5 * bx,
+                   y_c + 0.5 * ay - 0.5 * by, x_c + 0.5 * ax + 0.5 * bx, y_c + 0.5 * ay + 0.5 * by,
+                   x_c - 0.5 * ax + 0.5 * bx, y_c - 0.5 * ay + 0.5 * by)
+    if window_mode:
+        row_0 = int(math.floor(min(corners[1], corners[3], corners[5], corners[7])))
+        column_0 = int(math.floor(min(corners[0], corners[2], corners[4], corners[6])))
+        if row_0 < 0 or row_0 + FOOTPRINT_WINDOW > height or column_0 < 0 or column_0 + FOOTPRINT_WINDOW > width:
+            return np.int64(FOOTPRINT_GENERAL), 0.0
+        total = _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
+        if not total > 0.0:
+            return np.int64(FOOTPRINT_GENERAL), 0.0
+        return np.int64(row_0 * width + column_0), total
+    # -height, not a literal -1, which numba would compile a specialisation of its own for
+    total = _quadrilateral_sum(pano, row_weight, corners, out, -height, -width, entries)
+    if not total > 0.0:
+        return np.int64(0), 0.0
+    if entries.shape[0] > 0:
+        _add_entry(entries, LIST_FOOTPRINT_TOTAL, total)
+    for c in range(channels):
+        out[c] /= total
+    return np.int64(1), total
+
+
+@numba.njit(cache=True, inline="always")
 def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc, entries):
-    """Mean over the texel's footprint (``_parallelogram``), each pixel weighted by its exact
-    overlap and its row's solid angle (``_parallelogram_sum``).
+    """Mean over the texel's footprint (``_parallelogram``, or near a pole ``_footprint_quad``),
+    each pixel weighted by its exact overlap and its row's solid angle (``_quadrilateral_sum``).
 
     ``(x_c, y_c)`` is the footprint's centre in pixels and ``u_sign`` the sign of du/dphi for
     phi = atan2(x, z).  Returns False (``acc`` untouched) near a pole, where a parallelogram
     is not a fair stand-in for the footprint.  With a non-empty weight list ``entries``
     (``_add_entry``), the pixels' weights and the total are appended to it as well.
     """
-    height, width, channels = pano.shape
-    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
-                                                 y_c)
-    if not ok:
-        return False
-    # -height, not a literal -1, which numba would compile a specialisation of its own for
-    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, acc, -height, -width, entries)
-    if not total > 0.0:
-        return False
-    if entries.shape[0] > 0:
-        _add_entry(entries, LIST_FOOTPRINT_TOTAL, total)
-    for c in range(channels):
-        acc[c] /= total
-    return True
+    # np.int64: a literal would make each mode a specialisation of its own
+    code, _ = _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc,
+                             entries, np.int64(0))
+    return code == 1
 
 
-@numba.njit(cache=True, **BORROWS_ARRAYS)
+@numba.njit(cache=True, inline="always")
 def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, window,
                       weights):
     """``_footprint_mean``'s weights where the footprint lies within FOOTPRINT_WINDOW x
@@ -1026,23 +1152,13 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
     same size.  Returns the first pixel's index, FOOTPRINT_GENERAL where the footprint needs
     ``_footprint_mean`` and FOOTPRINT_POLE where it is near a pole (``_footprint_mean`` fails
     there)."""
-    height, width, channels = pano.shape
-    ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
-                                                 y_c)
-    if not ok:
-        return FOOTPRINT_POLE
-    row_0 = int(math.floor(y_c - reach_y))
-    column_0 = int(math.floor(x_c - 0.5 * (abs(ax) + abs(bx))))
-    if row_0 < 0 or row_0 + FOOTPRINT_WINDOW > height or column_0 < 0 or column_0 + FOOTPRINT_WINDOW > width:
-        return FOOTPRINT_GENERAL
     # an empty slice of the window: no weight list, and no array of another type to compile for
-    total = _parallelogram_sum(pano, row_weight, ax, ay, bx, by, reach_y, x_c, y_c, window, row_0, column_0,
-                               window[:0])
-    if not total > 0.0:
-        return FOOTPRINT_GENERAL
-    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
-        weights[k] = np.float32(window[k] / total)
-    return np.uint32(row_0 * width + column_0)
+    record, total = _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c,
+                                   window, window[:0], np.int64(1))
+    if record < np.int64(FOOTPRINT_GENERAL):
+        for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
+            weights[k] = np.float32(window[k] / total)
+    return np.uint32(record)
 
 
 @numba.njit(cache=True, inline="always")
@@ -1451,8 +1567,17 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             if split and _near_pole(major, face, a0, b0, half, reach):
                 continue
             ringed = _ringed(y0, y1, height)
-            if not (_ring_concentrated(block_max, block_min, y0, y1, bright) if ringed else
-                    _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_px, bright)):
+            if ringed:
+                concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
+            else:
+                # a pole face's texel turns against the meridians: its footprint reaches past its box
+                # (one inlined test for both: a second copy cost 0.3 s of the refinement's compile)
+                growth = POLE_FACE_GROWTH if major[face, 1] != 0.0 else 1.0
+                grown = 0.5 * growth * (y1 - y0)
+                y_mid = 0.5 * (y0 + y1)
+                concentrated = _is_concentrated(block_max, block_min, block_flag, x_centre, y_mid - grown,
+                                                y_mid + grown, growth * width_px, bright)
+            if not concentrated:
                 continue
             rows = _texel_rows(a0, b0, half, height)
             if rows < REFINE_MIN_ROWS:
@@ -1843,9 +1968,9 @@ AREA_AHEAD = (
     # refinement's, then the pole tables' reader: the bake, typing _area_tile, reaches that one
     # while this process is on the refinement, and compiles it (0.3 s); then the refinement is
     # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_compiles)
-    ("_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
-                        f"float64, {_VECTOR}, {_VECTOR})"),
-    ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float32, float32, float32, float64)"),
+    ("_footprint_sum", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
+                       f"float64, {_VECTOR}, {_VECTOR}, int64)"),
+    ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float64, float64, float64, float64)"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "

@@ -108,7 +108,8 @@ def exact_corners(face, a, b, half, height, width, centre_x):
     """The texel's four corners mapped exactly (columns unwrapped around ``centre_x``)."""
     corners = []
     for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-        d = conventions.FACE_MAJOR[face] + (a + sa * half) * conventions.FACE_U[face] + (b + sb * half) * conventions.FACE_V[face]
+        d = (conventions.FACE_MAJOR[face] + (a + sa * half) * conventions.FACE_U[face]
+             + (b + sb * half) * conventions.FACE_V[face])
         u, v = conventions.openexr_dir_to_uv(*d)
         x = u * width
         corners.append((x - width * round((x - centre_x) / width), v * height))
@@ -330,10 +331,12 @@ def test_split_footprint_mean_declines_at_the_pole():
     pano = np.ones((128, 256, 1), np.float32)
     acc, scratch = np.empty(1), np.empty(1)
     assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
-                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc, scratch, NO_LIST)
+                                    *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc,
+                                    scratch, NO_LIST)
     entries = np.zeros(1 + 2 * 4096)
     assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
-                                              *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc, scratch, entries)
+                                    *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc,
+                                    scratch, entries)
     assert entries[0] == 0.0  # a split that fails leaves no weight behind
 
 

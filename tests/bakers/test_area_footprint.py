@@ -437,6 +437,25 @@ def test_sun_on_four_texels_corner_near_a_pole_keeps_its_energy(width, size, row
     assert abs(energy / truth - 1.0) <= 0.005
 
 
+@pytest.mark.parametrize("preset, yaw, row, col, size", [("gltf", 0.7, 58, 1482, 128), ("gltf", 0.7, 711, 1051, 64),
+                                                        ("cmft", 0.0, 711, 1280, 64)])
+def test_sun_keeps_its_energy_under_other_presets_and_a_yaw(preset, yaw, row, col, size):
+    """The footprints' corners and the pole tests under the gltf and cmft presets turned by a
+    yaw, 2048 wide: a 3-pixel sun 58 rows from the zenith lost 19% (its texels' parallelograms left
+    it in a gap, and two of them went unrefined), ones near a cube corner gained 2.1-2.2%; within 0.5%."""
+    height, width = 1024, 2048
+    pano = np.full((height, width, 3), 0.01, np.float32)
+    pano[row:row + 3][:, np.arange(col - 1, col + 2) % width] = 1e5
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    rotation = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
+    faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], rotation, *_bases(), 2.0 / size,
+                                    1.0 / size - 1.0, 1.0 / size, "area")
+    weights = sphere.latlong_pixel_solid_angles(height, width)
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
+    assert abs(energy / truth - 1.0) <= 0.005
+
+
 def band_sums(pano, height_factor):
     weights = sphere.latlong_row_bands(pano.shape[0])
     weighted = pano.astype(np.float64) * weights[:, None, None]

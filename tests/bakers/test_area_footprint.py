@@ -38,6 +38,20 @@ def footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half, 
                                       window, weights)
 
 
+def energy_error(pano, faces):
+    """Relative error of the first channel's energy of ``faces`` against ``pano``'s."""
+    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
+    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
+    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(faces.shape[1])[None]).sum()
+    return energy / truth - 1.0
+
+
+def area_energy_error(pano, size):
+    """``energy_error`` of the default area cube of ``pano`` at ``size`` faces."""
+    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
+    return energy_error(pano, cube.bake(spec, pano).levels[0])
+
+
 def listed_mean(pano, entries):
     """The mean a weight list (``resample._add_entry``) gives ``pano``."""
     from helpers import listed_weights
@@ -377,12 +391,7 @@ def test_sun_near_a_pole_keeps_its_energy(background, row, size):
     else:  # the 512 x 256 photograph at 1024 x 512, each pixel repeated
         pano = np.repeat(np.repeat(real_panoramas()[background], 2, 0), 2, 1)
     pano[row - 1:row + 2, 516:519] = 1e5
-    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 0.005
+    assert abs(area_energy_error(pano, size)) <= 0.005
 
 
 @pytest.mark.parametrize("width, size, row", [(4096, 128, 20), (4096, 256, 10), (2048, 128, 10), (2048, 128, 15),
@@ -395,12 +404,7 @@ def test_sun_a_few_texels_from_a_pole_keeps_its_energy(width, size, row):
     quarter-row boxes put 1.2-2.8% in the wrong place at the other three."""
     pano = np.full((width // 2, width, 3), 0.01, np.float32)
     pano[row:row + 3, 700:703] = 1e5
-    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 0.01
+    assert abs(area_energy_error(pano, size)) <= 0.01
 
 
 @pytest.mark.parametrize("size", [64, 128])
@@ -413,12 +417,7 @@ def test_sun_at_a_cube_corner_keeps_its_energy_on_a_big_panorama(size):
     u, v = conventions.direction_to_latlong(np.ones(3) / math.sqrt(3), "openexr")
     c, r = int(u * width), int(v * height)
     pano[r - 1:r + 2, c - 1:c + 2] = 1e5
-    weights = sphere.latlong_pixel_solid_angles(height, width)
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 1e-4
+    assert abs(area_energy_error(pano, size)) <= 1e-4
 
 
 @pytest.mark.parametrize("width, size, row, col", [(4096, 128, 1951, 211), (2048, 128, 946, 469), (2048, 64, 93, 1640)])
@@ -429,12 +428,7 @@ def test_sun_on_four_texels_corner_near_a_pole_keeps_its_energy(width, size, row
     POLE_FACE_GROWTH (two of the four went unrefined).  Within 0.5% (measured at most 0.22%)."""
     pano = np.full((width // 2, width, 3), 0.01, np.float32)
     pano[row:row + 3, col:col + 3] = 1e5
-    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 0.005
+    assert abs(area_energy_error(pano, size)) <= 0.005
 
 
 @pytest.mark.parametrize("preset, yaw, row, col, size", [("gltf", 0.7, 58, 1482, 128), ("gltf", 0.7, 711, 1051, 64),
@@ -450,10 +444,7 @@ def test_sun_keeps_its_energy_under_other_presets_and_a_yaw(preset, yaw, row, co
     rotation = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
     faces = resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], rotation, *_bases(), 2.0 / size,
                                     1.0 / size - 1.0, 1.0 / size, "area")
-    weights = sphere.latlong_pixel_solid_angles(height, width)
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 0.005
+    assert abs(energy_error(pano, faces)) <= 0.005
 
 
 def band_sums(pano, height_factor):
@@ -504,12 +495,7 @@ def test_sun_energy_kept_on_a_reduced_panorama(where, size):
     1.5%)."""
     pano = sun_panorama(where, 1024, 2048)
     assert resample.reduction_factor(1024, 2048, size) > 1
-    weights = sphere.latlong_pixel_solid_angles(*pano.shape[:2])
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= (0.02 if where == "pole" and size == 16 else 0.01)
+    assert abs(area_energy_error(pano, size)) <= (0.02 if where == "pole" and size == 16 else 0.01)
 
 
 @pytest.mark.parametrize("half, k", [(1 / 32, 8), (1 / 64, 4), (1 / 16, 16), (1 / 8, 32), (1 / 128, 2),
@@ -558,12 +544,7 @@ def test_sun_energy_kept_by_large_refined_texels(where, width, size):
         pano[int(0.37 * height):int(0.37 * height) + 3, int(0.29 * width):int(0.29 * width) + 3] = 1e5
     else:
         pano = sun_panorama(where, height, width)
-    weights = sphere.latlong_pixel_solid_angles(height, width)
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= 1e-3
+    assert abs(area_energy_error(pano, size)) <= 1e-3
 
 
 def test_reduction_leaves_accuracy_unchanged(monkeypatch):
@@ -611,12 +592,7 @@ def test_sun_energy_kept_by_tall_texels(where, bound, size):
         u, v = conventions.direction_to_latlong(np.ones(3) / math.sqrt(3), "openexr")
         c, r = int(u * width), int(v * height)
         pano[r - 1:r + 2, c - 1:c + 2] = 1e5
-    weights = sphere.latlong_pixel_solid_angles(height, width)
-    truth = (pano[..., 0].astype(np.float64) * weights[:, None]).sum()
-    spec = cube.CubeSpec(input="x", size=size, filter="area").validate()
-    faces = cube.bake(spec, pano).levels[0]
-    energy = (faces[..., 0].astype(np.float64) * sphere.texel_solid_angles(size)[None]).sum()
-    assert abs(energy / truth - 1.0) <= bound
+    assert abs(area_energy_error(pano, size)) <= bound
 
 
 @pytest.mark.parametrize("size", [128, 256])

@@ -1004,7 +1004,8 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
     green = 0.0
     blue = 0.0
     # the corners' rows, in order, and the cross-section at each: a piece's sides come from the
-    # two rows bounding it (one section a corner row, none a pixel row)
+    # two rows bounding it (one section a corner row, none a pixel row; a loop, as
+    # ``_footprint_quad``'s corners, so that the section is inlined once)
     top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
     left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
     for corner_row in range(4):

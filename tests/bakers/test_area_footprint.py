@@ -25,6 +25,12 @@ def _shim(name):
 split_footprint_mean = _shim("_split_footprint_mean")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _helpers_linked():
+    """The footprint sums call their helpers through cells a bake fills first (``_jit.linked``)."""
+    resample.link_area_helpers()
+
+
 # inlined into their callers (numba inlines no call through *args): shims that name every argument
 @numba.njit
 def footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc, entries):

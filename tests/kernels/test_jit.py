@@ -97,3 +97,103 @@ def test_a_prefetch_is_only_a_hint():
 
     with pytest.raises(numba.TypingError):
         on_a_grid(np.zeros((2, 2)))
+
+
+LINKED_MODULE = '''
+import numba
+import numpy as np
+from texbake.kernels._jit import BORROWS_ARRAYS, link, linked
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def weighted(values, scale):
+    total = 0.0
+    for value in values:
+        total += value * scale
+    return total, scale + 1.0
+
+call_weighted = linked("texbake_test_weighted", "(float64[::1], float64)",
+                       numba.types.UniTuple(numba.float64, 2))
+
+@numba.njit(cache=True)
+def caller(values):
+    total = 0.0
+    for step in range(3):
+        part, next_scale = call_weighted((values, step))
+        total += part + next_scale
+    return total
+'''
+
+LINKED_RUN = """
+import sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import linked_module as m
+m.link(m.call_weighted, m.weighted)
+print(m.caller(np.arange(3.0)), sum(m.caller.stats.cache_hits.values()))
+"""
+
+
+def test_a_linked_helper_is_called_through_its_cell_compiled_or_from_the_cache(tmp_path):
+    """The caller holds the cell's name, not the helper: the process that compiled it and one
+    that loads it from numba's cache (filling the cell with its own helper's address) agree."""
+    (tmp_path / "linked_module.py").write_text(LINKED_MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    runs = [subprocess.run([sys.executable, "-c", LINKED_RUN, str(tmp_path)], capture_output=True, text=True,
+                           timeout=120, env=env) for _ in range(2)]
+    assert all(run.returncode == 0 for run in runs), [run.stderr[-2000:] for run in runs]
+    # sum over scales 0, 1, 2 of (0 + 1 + 2) * scale + scale + 1
+    assert [run.stdout.split() for run in runs] == [["15.0", "0"], ["15.0", "1"]]
+
+
+def test_a_linked_helper_refuses_other_argument_types_and_another_result():
+    import numba
+    import numpy as np
+    import pytest
+
+    from texbake.kernels._jit import BORROWS_ARRAYS, link, linked
+
+    @numba.njit(**BORROWS_ARRAYS)
+    def doubled(values):
+        return values[0] * 2.0
+
+    call_doubled = linked("texbake_test_doubled", "(float64[::1],)", numba.float64)
+    call_as_int = linked("texbake_test_doubled_int", "(float64[::1],)", numba.int64)
+    link(call_doubled, doubled)
+    with pytest.raises(TypeError, match="returns float64"):
+        link(call_as_int, doubled)
+
+    @numba.njit
+    def through(values):
+        return call_doubled((values,))
+
+    assert through(np.array([1.5, 9.0])) == 3.0
+    with pytest.raises(numba.TypingError):
+        through(np.array([1.5, 9.0], np.float32))
+
+
+def test_min_max_and_int_of_numbers_are_the_builtins():
+    """The same values and types as numba's builtins, NaNs and signed zeros included (Python's
+    pairwise order from the left), for mixed integer and float arguments."""
+    import numba
+    import numpy as np
+
+    from texbake.kernels._jit import int_of, max_of, min_of
+
+    @numba.njit
+    def builtins(x, y, z, i):
+        return (min(x, y), max(x, y, z), min(i, 3), int(x), int(i), min(x, i), max(1, 2), min(True, False),
+                max(x, 0.0), min(np.float32(x), y), max(np.uint64(abs(i)), 2), int(np.float32(i * -0.75)),
+                min(x, y, z, i), max(z, y, x), int(True))
+
+    @numba.njit
+    def ours(x, y, z, i):
+        return (min_of(x, y), max_of(x, y, z), min_of(i, 3), int_of(x), int_of(i), min_of(x, i), max_of(1, 2),
+                min_of(True, False), max_of(x, 0.0), min_of(np.float32(x), y), max_of(np.uint64(abs(i)), 2),
+                int_of(np.float32(i * -0.75)), min_of(x, y, z, i), max_of(z, y, x), int_of(True))
+
+    for args in [(1.5, np.nan, 2.5, 7), (np.nan, 1.0, -0.0, -2), (-0.0, 0.0, 0.0, 5), (-2.7, -3.5, np.inf, 1),
+                 (0.0, -0.0, 3e9, 2 ** 40), (7.9, -7.9, np.nan, -3)]:
+        expected, got = builtins(*args), ours(*args)
+        assert [type(value) for value in got] == [type(value) for value in expected]
+        assert np.array(got, np.float64).tobytes() == np.array(expected, np.float64).tobytes(), args
+    assert ours.nopython_signatures[0].return_type == builtins.nopython_signatures[0].return_type

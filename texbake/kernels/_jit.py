@@ -11,6 +11,17 @@ the BLAS themselves if a kernel ever calls them.  Kernel modules import numba fr
 numba does not link the callee into the caller and optimise and emit it a second time there:
 the area filter's task loop took 1.5-2.3 s of a first run for a loop of a few lines.
 
+``linked`` goes a step further for the per-texel helpers several kernels call: a caller loads
+the helper's address from a cell the JIT resolves by name, so neither numba's typing of the
+caller compiles the helper nor LLVM optimises and emits it again inside every caller (the
+area filter's tile kernels compiled 0.2-0.35 s longer each for the helpers linked into them),
+and a first run's two processes compile callers and helpers side by side.
+
+``min_of``, ``max_of`` and ``int_of`` are the builtins ``min``, ``max`` and ``int`` of numbers,
+lowered in place as numba lowers them: the builtins are overloads that numba compiles as a
+function of their own for every combination of argument types (about 80 of them, 0.85 s of the
+demo scene's first bake, and again in each of a first run's two processes).
+
 ``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the
 kernel owns: without numba's reference counting a call passes its arrays without an atomic
 increment and decrement each (atomics the two threads contend for: 15-25% of the area
@@ -21,6 +32,7 @@ paired); tests call one through a jitted shim.
 """
 
 import contextlib
+import ctypes
 import sys
 import zlib
 
@@ -30,7 +42,8 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 __all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "numpy_way_for",
-           "call_compiled", "entry_point", "prefetch"]
+           "call_compiled", "entry_point", "prefetch",
+           "linked", "link", "min_of", "max_of", "int_of"]
 
 #: njit options of a helper that only reads and writes the arrays it is given, called only from
 #: other kernels (numba's private ``_nrt`` flag, in one place should numba rename it).
@@ -234,3 +247,150 @@ def entry_point(dispatcher, argument_types) -> tuple[int, int]:
     result = dispatcher.overloads[argument_types]
     address = result.library.get_pointer_to_function(result.fndesc.llvm_func_name)
     return address, _types_key(argument_types)
+
+
+#: The cells of the ``linked`` helpers, by the intrinsic that calls each: (cell, its argument types, result).
+_LINKS: dict = {}
+
+
+def linked(symbol: str, signature, result):
+    """An intrinsic that calls a helper through the address in a cell named ``symbol``, filled
+    by ``link``: ``caller((argument, ...))`` in a kernel returns the helper's ``result``.
+
+    The caller's machine code holds the cell's name, not the helper, so it stays valid in
+    numba's cache whatever process compiled the helper.  The arguments must convert to
+    ``signature`` as a call would (a kernel calling with other types does not compile), and the
+    helper, compiled with ``BORROWS_ARRAYS``, must raise nothing: its status is not looked at.
+
+    Parameters
+    ----------
+    symbol : str
+        The cell's name, unique in the process (``texbake_<helper>``).
+    signature : str or tuple
+        The helper's argument types, as numba's ``compile`` takes them.
+    result : numba.types.Type
+        What the helper returns.
+
+    Returns
+    -------
+    intrinsic
+        Call it from jitted code only, after ``link`` filled its cell.
+    """
+    from llvmlite import binding
+
+    cell = ctypes.c_void_p(0)
+    binding.add_symbol(symbol, ctypes.addressof(cell))
+    formal = []
+
+    def formal_types():
+        if not formal:
+            from numba.core import sigutils
+
+            formal.extend(sigutils.normalize_signature(signature)[0])
+        return tuple(formal)
+
+    @intrinsic
+    def call(typingctx, arguments):
+        if not isinstance(arguments, types.BaseTuple):
+            return None
+        expected = formal_types()
+        if len(arguments.types) != len(expected) or any(
+                typingctx.can_convert(actual, wanted) is None for actual, wanted in zip(arguments.types, expected)):
+            return None
+
+        def codegen(context, builder, call_signature, args):
+            from llvmlite import ir
+
+            variable = builder.module.globals.get(symbol)
+            if variable is None:
+                variable = ir.GlobalVariable(builder.module, ir.IntType(8).as_pointer(), symbol)
+            function_type = context.call_conv.get_function_type(result, expected)
+            function = builder.bitcast(builder.load(variable), function_type.as_pointer())
+            values = [context.cast(builder, value, actual, wanted) for value, actual, wanted
+                      in zip(cgutils.unpack_tuple(builder, args[0], len(expected)), arguments.types, expected)]
+            _, value = context.call_conv.call_function(builder, function, result, expected, values)
+            return value
+
+        return result(arguments), codegen
+
+    _LINKS[call] = (cell, formal_types, result)
+    return call
+
+
+def link(caller, dispatcher) -> None:
+    """Fill the cell of ``caller`` (a ``linked`` intrinsic) with ``dispatcher``'s machine code
+    for its signature, compiled here or loaded from numba's cache first; before any kernel that
+    uses ``caller`` runs (one that calls an empty cell crashes the process).
+
+    Parameters
+    ----------
+    caller : intrinsic
+        From ``linked``.
+    dispatcher : numba.core.registry.CPUDispatcher
+        The helper, compiled with ``BORROWS_ARRAYS``.
+    """
+    cell, formal_types, result = _LINKS[caller]
+    if not cell.value:
+        address, _ = entry_point(dispatcher, formal_types())
+        returned = dispatcher.overloads[formal_types()].signature.return_type
+        if returned != result:
+            raise TypeError(f"link: {dispatcher.py_func.__name__} returns {returned}, its callers expect {result}")
+        cell.value = address
+
+
+def _numbers(values) -> bool:
+    return len(values) > 0 and all(isinstance(value, (types.Number, types.Boolean)) for value in values)
+
+
+def _extremum(typingctx, values, comparison):
+    """The typing and lowering of ``min_of`` and ``max_of``: numba's ``do_minmax``, which
+    compares pairwise from the left in each pair's unified type."""
+    if not _numbers(values):
+        return None
+    result = typingctx.unify_types(*values)
+    if result is None:
+        return None
+    result = types.unliteral(result)
+
+    def codegen(context, builder, signature, args):
+        import functools
+
+        from numba.cpython.builtins import do_minmax
+
+        kinds = list(signature.args[0].types)
+        value = do_minmax(context, builder, kinds, cgutils.unpack_tuple(builder, args[0]), comparison)
+        return context.cast(builder, value, functools.reduce(context.typing_context.unify_types, kinds),
+                            signature.return_type)
+
+    return result(types.StarArgTuple.from_types(values)), codegen
+
+
+@intrinsic
+def min_of(typingctx, *values):
+    """``min(*values)`` of numbers, as numba's builtin computes it (Python's order of
+    comparisons, so a NaN is kept or passed over as Python would)."""
+    import operator
+
+    return _extremum(typingctx, values, operator.lt)
+
+
+@intrinsic
+def max_of(typingctx, *values):
+    """``max(*values)`` of numbers, as numba's builtin computes it."""
+    import operator
+
+    return _extremum(typingctx, values, operator.gt)
+
+
+@intrinsic
+def int_of(typingctx, value):
+    """``int(value)`` of a number, as numba's builtin: an integer keeps its type, a float or a
+    bool becomes an intp (a float truncated towards zero)."""
+    if not isinstance(value, (types.Integer, types.Boolean, types.Float)):
+        return None
+    result = types.unliteral(value) if isinstance(value, types.Integer) else types.intp
+
+    def codegen(context, builder, signature, args):
+        return context.cast(builder, args[0], signature.args[0], signature.return_type)
+
+    return result(value), codegen

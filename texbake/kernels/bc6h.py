@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import int_of, max_of, min_of, numba
 from ._tasks import run_tasks
 
 WEIGHTS = np.array([0, 4, 9, 13, 17, 21, 26, 30, 34, 38, 43, 47, 51, 55, 60, 64], dtype=np.int64)
@@ -92,9 +92,9 @@ def _unquantize(q, bits):
 def _quantize(value, bits):
     """The ``bits``-bit endpoint whose unquantized value is nearest ``value``."""
     top = (1 << bits) - 1
-    guess = int(np.rint(value * top / 65535.0))
+    guess = int_of(np.rint(value * top / 65535.0))
     best, best_error = 0, 1e30
-    for q in range(max(guess - 1, 0), min(guess + 1, top) + 1):
+    for q in range(max_of(guess - 1, 0), min_of(guess + 1, top) + 1):
         error = abs(_unquantize(q, bits) - value)
         if error < best_error:
             best, best_error = q, error
@@ -134,9 +134,9 @@ def _fit(halves, palette, levels, regions, region, anchor, indices):
         if length > 0:
             along = ((halves[t, 0] - palette[0, 0]) * d0 + (halves[t, 1] - palette[0, 1]) * d1
                      + (halves[t, 2] - palette[0, 2]) * d2) / length
-            guess = min(max(int(along * last + 0.5), 0), top)
+            guess = min_of(max_of(int_of(along * last + 0.5), 0), top)
         best, best_error = 0, 1 << 62
-        for i in range(max(guess - 1, 0), min(guess + 1, top) + 1):
+        for i in range(max_of(guess - 1, 0), min_of(guess + 1, top) + 1):
             e0 = palette[i, 0] - halves[t, 0]
             e1 = palette[i, 1] - halves[t, 1]
             e2 = palette[i, 2] - halves[t, 2]
@@ -160,8 +160,8 @@ def _quantize_pair(a, b, mode, q0, q1):
         q1[c] = _quantize(b[c], bits)
         if delta_bits:
             limit = (1 << (delta_bits - 1)) - 1
-            delta = min(max(q1[c] - q0[c], -limit), limit)
-            q1[c] = min(max(q0[c] + delta, 0), top)
+            delta = min_of(max_of(q1[c] - q0[c], -limit), limit)
+            q1[c] = min_of(max_of(q0[c] + delta, 0), top)
 
 
 @numba.njit(cache=True)
@@ -196,8 +196,8 @@ def _least_squares(targets, indices, weights, regions, region, a, b):
                 w = weights[indices[t]] / top
                 r0 += (1 - w) * targets[t, c]
                 r1 += w * targets[t, c]
-        a[c] = min(max((s11 * r0 - s01 * r1) / det, 0.0), 65535.0)
-        b[c] = min(max((s00 * r1 - s01 * r0) / det, 0.0), 65535.0)
+        a[c] = min_of(max_of((s11 * r0 - s01 * r1) / det, 0.0), 65535.0)
+        b[c] = min_of(max_of((s00 * r1 - s01 * r0) / det, 0.0), 65535.0)
     return True
 
 
@@ -237,18 +237,18 @@ def _principal_endpoints(targets, regions, region, anchor, a, b):
     for t in range(16):
         if regions[t] == region:
             p = (targets[t, 0] - m0) * v0 + (targets[t, 1] - m1) * v1 + (targets[t, 2] - m2) * v2
-            low = min(low, p)
-            high = max(high, p)
+            low = min_of(low, p)
+            high = max_of(high, p)
             if t == anchor:
                 anchor_p = p
     if anchor_p - low > high - anchor_p:
         low, high = high, low  # the anchor's index must be in the lower half
-    a[0] = min(max(m0 + low * v0, 0.0), 65535.0)
-    a[1] = min(max(m1 + low * v1, 0.0), 65535.0)
-    a[2] = min(max(m2 + low * v2, 0.0), 65535.0)
-    b[0] = min(max(m0 + high * v0, 0.0), 65535.0)
-    b[1] = min(max(m1 + high * v1, 0.0), 65535.0)
-    b[2] = min(max(m2 + high * v2, 0.0), 65535.0)
+    a[0] = min_of(max_of(m0 + low * v0, 0.0), 65535.0)
+    a[1] = min_of(max_of(m1 + low * v1, 0.0), 65535.0)
+    a[2] = min_of(max_of(m2 + low * v2, 0.0), 65535.0)
+    b[0] = min_of(max_of(m0 + high * v0, 0.0), 65535.0)
+    b[1] = min_of(max_of(m1 + high * v1, 0.0), 65535.0)
+    b[2] = min_of(max_of(m2 + high * v2, 0.0), 65535.0)
 
 
 @numba.njit(cache=True)
@@ -293,7 +293,7 @@ def _quantize_regions(a, b, mode, q):
         if delta_bits:
             limit = (1 << (delta_bits - 1)) - 1
             for k in range(1, 4):
-                q[k, c] = min(max(q[0, c] + min(max(q[k, c] - q[0, c], -limit), limit), 0), top)
+                q[k, c] = min_of(max_of(q[0, c] + min_of(max_of(q[k, c] - q[0, c], -limit), limit), 0), top)
 
 
 @numba.njit(cache=True)

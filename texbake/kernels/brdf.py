@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import max_of, numba
 from ._tasks import run_tasks
 from .ggx import hammersley
 
@@ -46,7 +46,7 @@ def _lut(start, stop, u, v, out):
         alpha2 = alpha * alpha
         for k in range(count):
             cos_h = math.sqrt((1.0 - u[k]) / (1.0 + (alpha2 - 1.0) * u[k]))
-            sin_h = math.sqrt(max(0.0, 1.0 - cos_h * cos_h))
+            sin_h = math.sqrt(max_of(0.0, 1.0 - cos_h * cos_h))
             half_x[k] = sin_h * math.cos(2.0 * math.pi * v[k])
             half_z[k] = cos_h
         for i in range(width):
@@ -63,7 +63,7 @@ def _lut(start, stop, u, v, out):
                 # below the horizon or facing away: no contribution (a select, not a branch,
                 # so that the loop vectorises; the clamps keep the discarded lanes finite)
                 below = n_dot_l <= 0.0 or v_dot_h <= 0.0
-                n_dot_l = max(n_dot_l, 0.0)
+                n_dot_l = max_of(n_dot_l, 0.0)
                 visibility = smith_ggx_correlated(n_dot_v, n_dot_l, alpha2)
                 term = 0.0 if below else 4.0 * visibility * n_dot_l * v_dot_h / hz
                 fresnel = (1.0 - v_dot_h) ** 5

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, numba
+from ._jit import BORROWS_ARRAYS, int_of, max_of, min_of, numba
 from ._tasks import UNEVEN_RANGES_PER_THREAD, run_tasks
 from .. import conventions
 from .sphere import texel_solid_angles
@@ -194,10 +194,10 @@ def _padded_taps(offset, size, channels, face, s, t, weight):
     stride = size + 2
     x = s * size + 0.5  # +1 for the border, -0.5 to texel centres
     y = t * size + 0.5
-    x0 = min(max(int(math.floor(x)), 0), size)
-    y0 = min(max(int(math.floor(y)), 0), size)
-    fx = min(max(x - x0, 0.0), 1.0)
-    fy = min(max(y - y0, 0.0), 1.0)
+    x0 = min_of(max_of(int_of(math.floor(x)), 0), size)
+    y0 = min_of(max_of(int_of(math.floor(y)), 0), size)
+    fx = min_of(max_of(x - x0, 0.0), 1.0)
+    fy = min_of(max_of(y - y0, 0.0), 1.0)
     base = offset + face * stride * stride * channels
     top = base + (y0 * stride + x0) * channels
     bottom = top + stride * channels
@@ -244,7 +244,7 @@ def _prefilter_sampled(start, stop, flat, offsets, sizes, channels, major, axis_
                 f, m = _select_face(lx, ly, lz)
                 s = 0.5 * ((lx * axis_u[f, 0] + ly * axis_u[f, 1] + lz * axis_u[f, 2]) / m + 1.0)
                 t = 0.5 * ((lx * axis_v[f, 0] + ly * axis_v[f, 1] + lz * axis_v[f, 2]) / m + 1.0)
-                lower = min(int(lod), top_level)
+                lower = min_of(int_of(lod), top_level)
                 fraction = lod - lower
                 # one level, or the two around lod, lower first
                 single = lower == top_level or fraction <= 0.0
@@ -440,7 +440,7 @@ def _build_base(start, stop, faces, omega0, major, axis_u, axis_v, index_map, ba
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _angle(ax, ay, az, bx, by, bz):
     dot = ax * bx + ay * by + az * bz
-    return math.acos(min(1.0, max(-1.0, dot)))
+    return math.acos(min_of(1.0, max_of(-1.0, dot)))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -451,11 +451,11 @@ def _base_radius(start, stop, n, base, index_map, major, axis_u, axis_v, gn, rad
     # smallest cosine, so one acos per node rather than per corner
     for face in range(start, stop):
         for j in range(n + 1):
-            pj_lo = index_map[max(j - 1, 0)]
-            pj_hi = index_map[min(j, n - 1)]
+            pj_lo = index_map[max_of(j - 1, 0)]
+            pj_hi = index_map[min_of(j, n - 1)]
             for i in range(n + 1):
-                pi_lo = index_map[max(i - 1, 0)]
-                pi_hi = index_map[min(i, n - 1)]
+                pi_lo = index_map[max_of(i - 1, 0)]
+                pi_hi = index_map[min_of(i, n - 1)]
                 cx, cy, cz = _texel_direction(major, axis_u, axis_v, face, 2.0 * i / n - 1.0, 2.0 * j / n - 1.0)
                 # a corner belongs to up to four texels, hence up to four nodes
                 for pj in (pj_lo, pj_hi):
@@ -465,7 +465,7 @@ def _base_radius(start, stop, n, base, index_map, major, axis_u, axis_v, gn, rad
                         if dot < lowest[node]:
                             lowest[node] = dot
     for node in range(start * base * base, stop * base * base):
-        radius[node] = math.acos(min(1.0, max(-1.0, lowest[node])))
+        radius[node] = math.acos(min_of(1.0, max_of(-1.0, lowest[node])))
 
 
 @numba.njit(cache=True)
@@ -597,7 +597,7 @@ def _lobe_records(centroid, spread, records):
             px, py, pz = centroid[node, c, 0], centroid[node, c, 1], centroid[node, c, 2]
             centre = (px * px, py * py, pz * pz, px * py, px * pz, py * pz)
             records[node, c, 0], records[node, c, 1], records[node, c, 2] = px, py, pz
-            records[node, c, 3] = 0.5 * max(0.0, 1.0 - centre[0] - centre[1] - centre[2])
+            records[node, c, 3] = 0.5 * max_of(0.0, 1.0 - centre[0] - centre[1] - centre[2])
             for a in range(6):
                 records[node, c, 4 + a] = spread[node, c, a] - centre[a]
 
@@ -664,8 +664,8 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
         rest = task - face * tiles * tiles
         j0 = (rest // tiles) * tile
         i0 = (rest % tiles) * tile
-        rows = min(tile, n - j0)
-        cols = min(tile, n - i0)
+        rows = min_of(tile, n - j0)
+        cols = min_of(tile, n - i0)
         count = rows * cols
         dirs = np.empty((count, 3))
         rays = np.empty((9, count), np.float32)
@@ -687,7 +687,7 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
         cx, cy, cz = cx / norm, cy / norm, cz / norm
         spread = 0.0
         for t in range(count):
-            spread = max(spread, _angle(cx, cy, cz, dirs[t, 0], dirs[t, 1], dirs[t, 2]))
+            spread = max_of(spread, _angle(cx, cy, cz, dirs[t, 0], dirs[t, 1], dirs[t, 2]))
         depth = 0
         for f in range(6):
             stack_level[depth] = top
@@ -701,8 +701,8 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
             visited += 1
             theta = _angle(cx, cy, cz, direction[node, 0], direction[node, 1], direction[node, 2])
             rho = radius[node]
-            nearest = max(0.0, theta - spread)
-            farthest = min(math.pi, theta + spread)
+            nearest = max_of(0.0, theta - spread)
+            farthest = min_of(math.pi, theta + spread)
             if nearest - rho >= 0.5 * math.pi:
                 continue
             whole = level == 0
@@ -715,7 +715,7 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
                 for c in range(channels):
                     brightness += abs(energy[node, c])
                 brightness /= mean_radiance * omega[node]
-                whole = 2.0 * rho * max(1.0, brightness) <= horizon_range
+                whole = 2.0 * rho * max_of(1.0, brightness) <= horizon_range
             else:
                 whole = True
                 for probe in range(4):
@@ -726,9 +726,9 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
                     elif probe == 2:
                         angle = 0.5 * (nearest + farthest)
                     else:
-                        angle = min(max(peak_angle, nearest), farthest)
-                    x_high = math.cos(max(0.0, angle - rho))
-                    x_low = math.cos(min(math.pi, angle + rho))
+                        angle = min_of(max_of(peak_angle, nearest), farthest)
+                    x_high = math.cos(max_of(0.0, angle - rho))
+                    x_low = math.cos(min_of(math.pi, angle + rho))
                     if (x_high - x_low) * slope > tolerance * (half_sum + half_diff * x_high):
                         whole = False
                         break

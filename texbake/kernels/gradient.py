@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import max_of, min_of, numba
 from ._tasks import run_tasks
 
 DERIVATIVE = np.array([-1.0, 0.0, 1.0])
@@ -45,7 +45,7 @@ def ramp_gain(name: str) -> float:
 def _index(i, n, wrap):
     if wrap:
         return i % n
-    return min(max(i, 0), n - 1)
+    return min_of(max_of(i, 0), n - 1)
 
 
 # fastmath: the height is validated finite and the kernel has no reductions, so the
@@ -76,7 +76,7 @@ def _normals(start, stop, height, smooth, gain, strength, green_sign, wrap, bias
             nx = -strength * (gx / gain)
             ny = green_sign * strength * (grow / gain)
             nz = 1.0
-            m = max(abs(nx), abs(ny))
+            m = max_of(abs(nx), abs(ny))
             if m > 1e100:
                 # Scale by the largest component first so huge slopes neither overflow
                 # nor flush the z term to zero.
@@ -87,7 +87,7 @@ def _normals(start, stop, height, smooth, gain, strength, green_sign, wrap, bias
             x = np.float32(nx * inv)
             y = np.float32(ny * inv)
             z = np.float32(nz * inv)
-            lowest = min(lowest, z) if c else z
+            lowest = min_of(lowest, z) if c else z
             if bias:
                 # float32, like the numpy expression it replaces (x 0.5 is exact, so a fused
                 # multiply-add rounds the same)

@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from ._jit import numba
+from ._jit import max_of, numba
 from ._tasks import run_tasks
 
 PERLIN_BOUND = 1.03635
@@ -366,7 +366,7 @@ def _corner_term(x, y, z, iu, iv, iw, packed):
     dy = y - 0.5 * (iu - iv + iw)
     dz = z - 0.5 * (iu + iv - iw)
     # a corner beyond the falloff radius adds an exact zero (the sum never holds -0.0)
-    weight = max(0.5 - (dx * dx + dy * dy + dz * dz), 0.0)
+    weight = max_of(0.5 - (dx * dx + dy * dy + dz * dz), 0.0)
     return weight * weight * weight * (gx * dx + gy * dy + gz * dz)
 
 

@@ -88,7 +88,8 @@ import math
 
 import numpy as np
 
-from ._jit import BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, numba, prefetch, ready_here
+from ._jit import (BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, int_of, link, linked, max_of, min_of,
+                   numba, prefetch, ready_here)
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv
@@ -239,10 +240,10 @@ def _bilinear(pano, u, v, out):
     acc = np.zeros(channels)
     for dy in range(2):
         wy = fy if dy else 1.0 - fy
-        row, shift = _reflect_row(int(y0) + dy, height, width)
+        row, shift = _reflect_row(int_of(y0) + dy, height, width)
         for dx in range(2):
             wx = fx if dx else 1.0 - fx
-            col = int(x0 + dx + shift) % width
+            col = int_of(x0 + dx + shift) % width
             weight = wx * wy
             for c in range(channels):
                 acc[c] += weight * pano[row, col, c]
@@ -292,15 +293,15 @@ def _small_square_solid_angle(a, b, step):
 
 @numba.njit(cache=True, inline="always")
 def _weight_bits(fraction):
-    return np.uint64(min(int(fraction * WEIGHT_ONE + 0.5), WEIGHT_ONE - 1))
+    return np.uint64(min_of(int_of(fraction * WEIGHT_ONE + 0.5), WEIGHT_ONE - 1))
 
 
 @numba.njit(cache=True, inline="always")
 def _tap_record(u, v, height, width, mode):
     """The packed tap record of a sample at (u, v) (see ``tap_records``)."""
     if mode == 0:
-        col = int(math.floor(u * width)) % width
-        row = min(int(math.floor(v * height)), height - 1)
+        col = int_of(math.floor(u * width)) % width
+        row = min_of(int_of(math.floor(v * height)), height - 1)
         return np.uint64(row * width + col)
     x = u * width - 0.5
     y = v * height - 0.5
@@ -309,7 +310,7 @@ def _tap_record(u, v, height, width, mode):
     if x0 < 0 or y0 < 0 or x0 >= width - 1 or y0 >= height - 1:
         # the taps wrap the u = 0/1 seam or cross a pole
         return GENERAL_RECORD
-    pixel = np.uint64(int(y0) * width + int(x0))
+    pixel = np.uint64(int_of(y0) * width + int_of(x0))
     return pixel | (_weight_bits(x - x0) << np.uint64(32)) | (_weight_bits(y - y0) << np.uint64(48))
 
 
@@ -355,10 +356,10 @@ def _gather_tiles(start, stop, flat, record_flat, out_flat, size, width, channel
     weight_scale = np.float32(1.0 / WEIGHT_ONE)
     for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
-        for j in range(j_start, min(size, j_start + TILE)):
+        for j in range(j_start, min_of(size, j_start + TILE)):
             row_start = np.uint64((face * size + j) * size)
-            later_row = np.uint64((face * size + min(size - 1, j + PREFETCH_ROWS)) * size)
-            for i in range(i_start, min(size, i_start + TILE)):
+            later_row = np.uint64((face * size + min_of(size - 1, j + PREFETCH_ROWS)) * size)
+            for i in range(i_start, min_of(size, i_start + TILE)):
                 texel = row_start + np.uint64(i)
                 later = record_flat[later_row + np.uint64(i)]
                 if later != GENERAL_RECORD:
@@ -417,8 +418,8 @@ def _gather_overflowed(pano, records, out, tasks):
     tiles = (size + TILE - 1) // TILE
     for task in tasks:
         face, tile, j_start, i_start = _tile_origin(task, tiles, tiles)
-        for j in range(j_start, min(size, j_start + TILE)):
-            for i in range(i_start, min(size, i_start + TILE)):
+        for j in range(j_start, min_of(size, j_start + TILE)):
+            for i in range(i_start, min_of(size, i_start + TILE)):
                 record = records[face, j, i]
                 # the float32 sum, as _gather_tiles made it
                 magnitude = np.float32(0.0)
@@ -463,7 +464,7 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
         for corner in range(4):
             ca = a + (h if corner & 1 else -h)
             cb = b + (h if corner & 2 else -h)
-            farthest = max(farthest, math.atan2(math.sqrt(ca * ca + cb * cb), 1.0))
+            farthest = max_of(farthest, math.atan2(math.sqrt(ca * ca + cb * cb), 1.0))
         if major[face, 1] > 0.0:
             theta0, theta1 = 0.0, farthest
         else:
@@ -478,20 +479,20 @@ def _box(preset, height, width, major, axis_u, axis_v, face, a, b, h, omega, min
         theta_b = (dy * along_v - axis_v[face, 1] * r2) / (r2 * rho)
         half_extent = h * math.sqrt(theta_a * theta_a + theta_b * theta_b)
         theta = v * math.pi
-        theta0 = max(theta - half_extent, 0.0)
-        theta1 = min(theta + half_extent, math.pi)
+        theta0 = max_of(theta - half_extent, 0.0)
+        theta1 = min_of(theta + half_extent, math.pi)
     if theta0 > 0.0 and theta1 < math.pi and not pole:
         # cos(t - e) - cos(t + e) = 2 sin(t) sin(e), and sin(t) = rho / |d|
         band = 2.0 * rho / math.sqrt(r2) * math.sin(half_extent)
     else:
         band = math.cos(theta0) - math.cos(theta1)
     ring = omega / band if band > 0.0 else 2.0 * math.pi
-    width_px = min(max(ring * width / (2.0 * math.pi), minimum), float(width))
+    width_px = min_of(max_of(ring * width / (2.0 * math.pi), minimum), float(width))
     y0 = theta0 * height / math.pi
     y1 = theta1 * height / math.pi
     if y1 - y0 < minimum:
         centre = 0.5 * (y0 + y1)
-        y0 = min(max(centre - 0.5 * minimum, 0.0), height - minimum)
+        y0 = min_of(max_of(centre - 0.5 * minimum, 0.0), height - minimum)
         y1 = y0 + minimum
     return u, y0, y1, width_px
 
@@ -553,7 +554,7 @@ def _add_entry(entries, pixel, weight):
     it overflowed: the list is then void).  Besides pixels, a list holds the steps that turn
     their weighted sums into the texel's mean, as a negative index (``LIST_OMEGA`` and the
     others) with its operand, so that ``_pole_mean`` sums it exactly as the sums summed."""
-    count = int(entries[0])
+    count = int_of(entries[0])
     if count < 0:
         return
     if 2 * count + 3 > entries.shape[0]:
@@ -581,16 +582,16 @@ def _box_sum(pano, row_weight, x_centre, y0, y1, width_px, acc, entries):
     if width_px >= width:
         x0, x1 = 0.0, float(width)
     # x_centre is in [0, W) and width_px <= W, so columns stay within [-W, 2W)
-    first = int(math.floor(x0))
-    last = min(int(math.floor(x1)), first + width - 1)
+    first = int_of(math.floor(x0))
+    last = min_of(int_of(math.floor(x1)), first + width - 1)
     listing = entries.shape[0] > 0
     total = 0.0
-    row = min(int(y0), height - 1)
+    row = min_of(int_of(y0), height - 1)
     while row < height and row < y1:
-        row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
+        row_w = (min_of(y1, row + 1.0) - max_of(y0, float(row))) * row_weight[row]
         if row_w > 0.0:
             for k in range(first, last + 1):
-                weight = row_w * (min(x1, k + 1.0) - max(x0, float(k)))
+                weight = row_w * (min_of(x1, k + 1.0) - max_of(x0, float(k)))
                 col = _wrap_column(k, width)
                 if listing:
                     _add_entry(entries, np.float64(row * width + col), weight)
@@ -617,8 +618,8 @@ def _blocks_concentrated(block_max, block_min, r0, r1, c0, c1, bright):
     """Whether block rows r0..r1 (clamped) and columns c0..c1 (wrapping) hold a bright
     value beside a much darker one."""
     block_rows, block_cols = block_max.shape
-    r0 = max(r0, 0)
-    r1 = min(r1, block_rows - 1)
+    r0 = max_of(r0, 0)
+    r1 = min_of(r1, block_rows - 1)
     if c1 - c0 + 1 >= block_cols:
         c0, c1 = 0, block_cols - 1
     peak = -np.inf
@@ -626,8 +627,8 @@ def _blocks_concentrated(block_max, block_min, r0, r1, c0, c1, bright):
     for r in range(r0, r1 + 1):
         for k in range(c0, c1 + 1):
             col = k % block_cols
-            peak = max(peak, block_max[r, col])
-            low = min(low, block_min[r, col])
+            peak = max_of(peak, block_max[r, col])
+            low = min_of(low, block_min[r, col])
     return peak > bright and low < CONTRAST * peak
 
 
@@ -637,9 +638,9 @@ def _range_concentrated(block_max, block_min, x0, x1, y0, y1, bright):
     hold a bright value beside a much darker one.  Every ``_is_concentrated`` box inside
     the range reads blocks (and ``block_flag``'s 3 x 3 neighbourhoods) within it, so
     ``False`` here means ``False`` for each of them."""
-    return _blocks_concentrated(block_max, block_min, int(math.floor(y0 / BLOCK)) - 1,
-                                int(math.floor(y1 / BLOCK)) + 1, int(math.floor(x0 / BLOCK)) - 1,
-                                int(math.floor(x1 / BLOCK)) + 1, bright)
+    return _blocks_concentrated(block_max, block_min, int_of(math.floor(y0 / BLOCK)) - 1,
+                                int_of(math.floor(y1 / BLOCK)) + 1, int_of(math.floor(x0 / BLOCK)) - 1,
+                                int_of(math.floor(x1 / BLOCK)) + 1, bright)
 
 
 # inlined: a function of its own costs 0.6 s of first-run compilation
@@ -650,15 +651,15 @@ def _ring_concentrated(block_max, block_min, y0, y1, bright):
     value beside a much darker one."""
     margin = (y1 - y0) + 1.0
     # np.int64(0): a literal 0 would compile _blocks_concentrated again, for Literal[int](0)
-    return _blocks_concentrated(block_max, block_min, int(math.floor((y0 - margin) / BLOCK)),
-                                int(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
+    return _blocks_concentrated(block_max, block_min, int_of(math.floor((y0 - margin) / BLOCK)),
+                                int_of(math.floor((y1 + margin) / BLOCK)), np.int64(0), block_max.shape[1] - 1, bright)
 
 
 @numba.njit(cache=True, inline="always")
 def _within_heights(y0, y1, height, ratio):
     """Whether the centre of a box of rows [y0, y1] lies within ``ratio`` of its heights of a pole."""
     y_centre = 0.5 * (y0 + y1)
-    return min(y_centre, height - y_centre) < ratio * (y1 - y0)
+    return min_of(y_centre, height - y_centre) < ratio * (y1 - y0)
 
 
 @numba.njit(cache=True, inline="always")
@@ -681,10 +682,12 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
     y_centre = 0.5 * (y0 + y1)
     if half_width <= BLOCK and half_height <= BLOCK:
         # the box lies within the 3 x 3 blocks around its centre's block
-        return block_flag[min(int(y_centre) // BLOCK, block_rows - 1), min(int(x_centre) // BLOCK, block_cols - 1)]
-    return _blocks_concentrated(block_max, block_min, int(math.floor((y0 - 1.0) / BLOCK)),
-                                int(math.floor((y1 + 1.0) / BLOCK)), int(math.floor((x_centre - half_width) / BLOCK)),
-                                int(math.floor((x_centre + half_width) / BLOCK)), bright)
+        return block_flag[min_of(int_of(y_centre) // BLOCK, block_rows - 1),
+                          min_of(int_of(x_centre) // BLOCK, block_cols - 1)]
+    return _blocks_concentrated(block_max, block_min, int_of(math.floor((y0 - 1.0) / BLOCK)),
+                                int_of(math.floor((y1 + 1.0) / BLOCK)),
+                                int_of(math.floor((x_centre - half_width) / BLOCK)),
+                                int_of(math.floor((x_centre + half_width) / BLOCK)), bright)
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
@@ -759,12 +762,12 @@ def _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixe
     fourth columns and of its second and third rows, exactly 0 past its end.  The kernel adds
     each share times the difference from the first column (row), so a flat region stays flat
     to the bit and nothing past the box's end is read into it."""
-    weights[face, j, i, 0] = max(min(x1, first + 2.0) - (first + 1.0), 0.0) / width_px
-    weights[face, j, i, 1] = max(min(x1, first + 3.0) - (first + 2.0), 0.0) / width_px
-    weights[face, j, i, 2] = max(x1 - (first + 3.0), 0.0) / width_px
-    row_0 = (min(y1, row + 1.0) - y0) * row_weight[row]
-    row_1 = max(min(y1, row + 2.0) - (row + 1.0), 0.0) * row_weight[row + 1]
-    row_2 = max(y1 - (row + 2.0), 0.0) * row_weight[row + 2]
+    weights[face, j, i, 0] = max_of(min_of(x1, first + 2.0) - (first + 1.0), 0.0) / width_px
+    weights[face, j, i, 1] = max_of(min_of(x1, first + 3.0) - (first + 2.0), 0.0) / width_px
+    weights[face, j, i, 2] = max_of(x1 - (first + 3.0), 0.0) / width_px
+    row_0 = (min_of(y1, row + 1.0) - y0) * row_weight[row]
+    row_1 = max_of(min_of(y1, row + 2.0) - (row + 1.0), 0.0) * row_weight[row + 1]
+    row_2 = max_of(y1 - (row + 2.0), 0.0) * row_weight[row + 2]
     total = row_0 + row_1 + row_2
     weights[face, j, i, 3] = np.float32(row_1 / total)
     weights[face, j, i, 4] = np.float32(row_2 / total)
@@ -800,28 +803,28 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
         reach_x1 = -np.inf
         reach_y0 = np.inf
         reach_y1 = -np.inf
-        for j in range(j_start, min(rows, j_start + TILE)):
-            for i in range(i_start, min(size, i_start + TILE)):
+        for j in range(j_start, min_of(rows, j_start + TILE)):
+            for i in range(i_start, min_of(size, i_start + TILE)):
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 if _ringed(y0, y1, height):
                     # the rings the refinement's test reads for it (``_ring_concentrated``)
                     margin = (y1 - y0) + 1.0
-                    reach_x0 = min(reach_x0, -1.0)
-                    reach_x1 = max(reach_x1, width + 1.0)
-                    reach_y0 = min(reach_y0, y0 - margin)
-                    reach_y1 = max(reach_y1, y1 + margin)
+                    reach_x0 = min_of(reach_x0, -1.0)
+                    reach_x1 = max_of(reach_x1, width + 1.0)
+                    reach_y0 = min_of(reach_y0, y0 - margin)
+                    reach_y1 = max_of(reach_y1, y1 + margin)
                 # grown as the refinement grows a pole face's texel's box (on every face: no face
                 # axes here, and a tile passing the test only has its texels tested one by one)
                 grown_x = 0.5 * POLE_FACE_GROWTH * width_px + 1.0
                 grown_y = 0.5 * POLE_FACE_GROWTH * (y1 - y0) + 1.0
-                reach_x0 = min(reach_x0, x_centre - grown_x)
-                reach_x1 = max(reach_x1, x_centre + grown_x)
-                reach_y0 = min(reach_y0, 0.5 * (y0 + y1) - grown_y)
-                reach_y1 = max(reach_y1, 0.5 * (y0 + y1) + grown_y)
+                reach_x0 = min_of(reach_x0, x_centre - grown_x)
+                reach_x1 = max_of(reach_x1, x_centre + grown_x)
+                reach_y0 = min_of(reach_y0, 0.5 * (y0 + y1) - grown_y)
+                reach_y1 = max_of(reach_y1, 0.5 * (y0 + y1) + grown_y)
                 x0 = x_centre - 0.5 * width_px
                 x1 = x0 + width_px
-                first = int(math.floor(x0))
-                row = min(int(y0), height - 1)
+                first = int_of(math.floor(x0))
+                row = min_of(int_of(y0), height - 1)
                 if split or first < 0 or x1 - first > 4.0 or y1 - row > 3.0:
                     pixels[face, j, i] = GENERAL_PIXEL
                     continue
@@ -837,8 +840,8 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
                     continue
                 # the box's overlap with the 3 x 2 pixels from (row, first); zero past its end
                 _plan_columns(x0, x1, first, width_px, weights, face, j, i)
-                row_0 = (min(y1, row + 1.0) - y0) * row_weight[row]
-                row_1 = max(y1 - (row + 1.0), 0.0) * row_weight[row + 1]
+                row_0 = (min_of(y1, row + 1.0) - y0) * row_weight[row]
+                row_1 = max_of(y1 - (row + 1.0), 0.0) * row_weight[row + 1]
                 pixels[face, j, i] = row * width + first
                 weights[face, j, i, 2] = row_1 / (row_0 + row_1)
         reach[face, tile, 0] = reach_x0
@@ -863,7 +866,7 @@ def _mean_share(f0, f1, inverse, column):
     """Mean, over a strip whose edge runs linearly from x = f0 to x = f1, of the share of
     pixel column ``column`` left of the edge; ``inverse`` is ``_edge_inverse(f0, f1)``."""
     if inverse == 0.0:
-        return min(max(0.5 * (f0 + f1) - column, 0.0), 1.0)
+        return min_of(max_of(0.5 * (f0 + f1) - column, 0.0), 1.0)
     return (_ramp_integral(f1, column) - _ramp_integral(f0, column)) * inverse
 
 
@@ -895,8 +898,8 @@ def _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, widt
     by = (dy * along_v - axis_v[face, 1] * r2) * y_scale
     reach_y = 0.5 * (abs(ay) + abs(by))
     # the footprint's half-size in rows of arc (a pixel's width is sin(theta) rows of arc)
-    extent = max(reach_y, 0.5 * (abs(ax) + abs(bx)) * rho / math.sqrt(r2))
-    ok = min(y_c, height - y_c) >= FLAT_POLE_RATIO * 2.0 * extent
+    extent = max_of(reach_y, 0.5 * (abs(ax) + abs(bx)) * rho / math.sqrt(r2))
+    ok = min_of(y_c, height - y_c) >= FLAT_POLE_RATIO * 2.0 * extent
     # the row direction's parameter: the edge with the larger row extent (never zero off a pole)
     if abs(ay) < abs(by):
         ax, ay, bx, by = bx, by, ax, ay
@@ -921,7 +924,7 @@ def _footprint_quad(major, axis_u, axis_v, face, a, b, half, u_sign, height, wid
     square (columns unwrapped to lie around ``x_c``)."""
     x0 = y0 = x1 = y1 = x2 = y2 = x3 = y3 = 0.0
     near_corner = abs(a) + half > QUAD_CORNER and abs(b) + half > QUAD_CORNER
-    if min(y_c, height - y_c) >= QUAD_POLE_RATIO * 2.0 * reach_y and not near_corner:
+    if min_of(y_c, height - y_c) >= QUAD_POLE_RATIO * 2.0 * reach_y and not near_corner:
         return False, (x0, y0, x1, y1, x2, y2, x3, y3)
     phi_c, _ = _azimuth_and_row(major, axis_u, axis_v, face, a, b, height)
     x_scale = u_sign * width / (2.0 * math.pi)
@@ -955,28 +958,28 @@ def _phi_step(step):
 @numba.njit(cache=True, inline="always")
 def _sorted_rows(y0, y1, y2, y3):
     """Four rows in ascending order."""
-    low_a, high_a = min(y0, y1), max(y0, y1)
-    low_b, high_b = min(y2, y3), max(y2, y3)
-    first, last = min(low_a, low_b), max(high_a, high_b)
-    middle_low, middle_high = max(low_a, low_b), min(high_a, high_b)
-    return first, min(middle_low, middle_high), max(middle_low, middle_high), last
+    low_a, high_a = min_of(y0, y1), max_of(y0, y1)
+    low_b, high_b = min_of(y2, y3), max_of(y2, y3)
+    first, last = min_of(low_a, low_b), max_of(high_a, high_b)
+    middle_low, middle_high = max_of(low_a, low_b), min_of(high_a, high_b)
+    return first, min_of(middle_low, middle_high), max_of(middle_low, middle_high), last
 
 
 @numba.njit(cache=True, inline="always")
 def _quad_section(y, corners):
     """The x interval of the convex quadrilateral ``corners`` at row ``y`` (clamped into it)."""
-    y = min(max(y, min(corners[1], corners[3], corners[5], corners[7])),
-            max(corners[1], corners[3], corners[5], corners[7]))
+    y = min_of(max_of(y, min_of(corners[1], corners[3], corners[5], corners[7])),
+            max_of(corners[1], corners[3], corners[5], corners[7]))
     left, right = np.inf, -np.inf
     for edge in range(4):
         xa, ya = corners[2 * edge], corners[2 * edge + 1]
         xb, yb = corners[(2 * edge + 2) % 8], corners[(2 * edge + 3) % 8]
         if ya == yb:
             if y == ya:
-                left, right = min(left, xa, xb), max(right, xa, xb)
+                left, right = min_of(left, xa, xb), max_of(right, xa, xb)
         elif (y - ya) * (y - yb) <= 0.0:
             x = xa + (y - ya) * (xb - xa) / (yb - ya)
-            left, right = min(left, x), max(right, x)
+            left, right = min_of(left, x), max_of(right, x)
     return left, right
 
 
@@ -1020,21 +1023,21 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
         else:
             left_3, right_3 = left, right
     total = 0.0
-    for row in range(int(math.floor(top)), int(math.floor(bottom)) + 1):
-        y_low = max(float(row), top)
-        y_high = min(row + 1.0, bottom)
+    for row in range(int_of(math.floor(top)), int_of(math.floor(bottom)) + 1):
+        y_low = max_of(float(row), top)
+        y_high = min_of(row + 1.0, bottom)
         if y_high <= y_low:
             continue
         for piece in range(3):
             # the row's pieces between the corners' rows
             if piece == 0:
-                ya, yb = y_low, min(y_high, upper)
+                ya, yb = y_low, min_of(y_high, upper)
                 y_from, y_to, from_left, to_left, from_right, to_right = top, upper, left_0, left_1, right_0, right_1
             elif piece == 1:
-                ya, yb = max(y_low, upper), min(y_high, lower)
+                ya, yb = max_of(y_low, upper), min_of(y_high, lower)
                 y_from, y_to, from_left, to_left, from_right, to_right = upper, lower, left_1, left_2, right_1, right_2
             else:
-                ya, yb = max(y_low, lower), y_high
+                ya, yb = max_of(y_low, lower), y_high
                 y_from, y_to, from_left, to_left, from_right, to_right = lower, bottom, left_2, left_3, right_2, right_3
             if yb <= ya:
                 continue
@@ -1050,11 +1053,11 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
             piece_w = (yb - ya) * row_weight[row]
             # columns wholly between the two edges are covered all the way down the piece:
             # from the first at or right of both left ends to the last left of both right starts
-            left_end = max(left0, left1)
-            right_start = min(right0, right1)
-            covered_0 = int(math.ceil(left_end))
-            covered_1 = int(math.floor(right_start))
-            for col in range(int(math.floor(min(left0, left1))), int(math.floor(max(right0, right1))) + 1):
+            left_end = max_of(left0, left1)
+            right_start = min_of(right0, right1)
+            covered_0 = int_of(math.ceil(left_end))
+            covered_1 = int_of(math.floor(right_start))
+            for col in range(int_of(math.floor(min_of(left0, left1))), int_of(math.floor(max_of(right0, right1))) + 1):
                 if covered_0 <= col < covered_1:
                     weight = piece_w
                 else:
@@ -1109,8 +1112,8 @@ def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_
                    y_c + 0.5 * ay - 0.5 * by, x_c + 0.5 * ax + 0.5 * bx, y_c + 0.5 * ay + 0.5 * by,
                    x_c - 0.5 * ax + 0.5 * bx, y_c - 0.5 * ay + 0.5 * by)
     if window_mode:
-        row_0 = int(math.floor(min(corners[1], corners[3], corners[5], corners[7])))
-        column_0 = int(math.floor(min(corners[0], corners[2], corners[4], corners[6])))
+        row_0 = int_of(math.floor(min_of(corners[1], corners[3], corners[5], corners[7])))
+        column_0 = int_of(math.floor(min_of(corners[0], corners[2], corners[4], corners[6])))
         if row_0 < 0 or row_0 + FOOTPRINT_WINDOW > height or column_0 < 0 or column_0 + FOOTPRINT_WINDOW > width:
             return np.int64(FOOTPRINT_GENERAL), 0.0
         total = _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
@@ -1139,8 +1142,8 @@ def _footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u
     (``_add_entry``), the pixels' weights and the total are appended to it as well.
     """
     # np.int64: a literal would make each mode a specialisation of its own
-    code, _ = _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc,
-                             entries, np.int64(0))
+    code, _ = _call_footprint_sum((pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, acc,
+                                   entries, np.int64(0)))
     return code == 1
 
 
@@ -1154,8 +1157,8 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
     ``_footprint_mean`` and FOOTPRINT_POLE where it is near a pole (``_footprint_mean`` fails
     there)."""
     # an empty slice of the window: no weight list, and no array of another type to compile for
-    record, total = _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c,
-                                   window, window[:0], np.int64(1))
+    record, total = _call_footprint_sum((pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c,
+                                         window, window[:0], np.int64(1)))
     if record < np.int64(FOOTPRINT_GENERAL):
         for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
             weights[k] = np.float32(window[k] / total)
@@ -1248,7 +1251,7 @@ def _pole_split(rows, reduction, concentrated):
     """Sub-texels a side and the boxes' smallest extent for a texel reaching within POLE_ROWS
     of a pole, split in the first pass (finer where its rings of rows hold a concentration)."""
     sub_rows = POLE_SUB_ROWS if concentrated else POLE_SMOOTH_SUB_ROWS
-    k = min(max(int(math.ceil(rows * reduction / sub_rows)), 2), MAX_SUBTEXELS)
+    k = min_of(max_of(int_of(math.ceil(rows * reduction / sub_rows)), 2), MAX_SUBTEXELS)
     return k, (1e-6 if rows >= REFINE_MIN_ROWS else 1.0)
 
 
@@ -1259,7 +1262,7 @@ def _parallelogram_split(half):
     a texel within that size (one too near a pole for its parallelogram: sub-texel boxes)."""
     if half <= REFINED_FOOTPRINT_MAX_HALF:
         return MAX_REFINED_FOOTPRINT_SPLIT + 1
-    return int(math.ceil(half / REFINED_FOOTPRINT_MAX_HALF - 1e-9))
+    return int_of(math.ceil(half / REFINED_FOOTPRINT_MAX_HALF - 1e-9))
 
 
 @numba.njit(cache=True, inline="always")
@@ -1267,8 +1270,8 @@ def _refine_split(refine, reduction, rows, ringed):
     """Sub-texels a side of a refined texel that no parallelogram stands in for (``rows`` are
     the shrunk panorama's: sub-texels keep their height in the input's rows).  Near a pole
     (``ringed``, ``_ringed``) at most RING_SUB_ROWS tall."""
-    per_row = max(refine, 1.0 / RING_SUB_ROWS) if ringed else refine
-    return min(max(int(math.ceil(per_row * reduction * rows)), 2), MAX_SUBTEXELS)
+    per_row = max_of(refine, 1.0 / RING_SUB_ROWS) if ringed else refine
+    return min_of(max_of(int_of(math.ceil(per_row * reduction * rows)), 2), MAX_SUBTEXELS)
 
 
 @numba.njit(cache=True, inline="always")
@@ -1281,8 +1284,8 @@ def _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, 
     if listing:
         entries[0] = 0.0
     k, minimum = _pole_split(rows, reduction, concentrated)
-    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
-                 scratch, entries)
+    _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift, minimum, acc,
+                       scratch, entries))
     return not listing or entries[0] > 0.0
 
 
@@ -1305,13 +1308,13 @@ def _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0,
         return not listing or entries[0] > 0.0
     if listing:
         entries[0] = 0.0
-    if _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
-                             np.int64(2), np.int64(MAX_FOOTPRINT_SPLIT), acc, scratch, entries):
+    if _call_split_footprint_mean((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
+                                   np.int64(2), np.int64(MAX_FOOTPRINT_SPLIT), acc, scratch, entries)):
         return not listing or entries[0] > 0.0
     if listing:
         entries[0] = 0.0
-    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                 _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch, entries)
+    _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                       _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch, entries))
     return not listing or entries[0] > 0.0
 
 
@@ -1418,8 +1421,8 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
     pole is read from the pole tables where they hold it (``pole_tables``: the same bytes)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
-    j_stop = min(size, j_start + TILE)
-    i_stop = min(size, i_start + TILE)
+    j_stop = min_of(size, j_start + TILE)
+    i_stop = min_of(size, i_start + TILE)
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
         for i in range(i_start, i_stop):
@@ -1475,8 +1478,8 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j - row0, i, u_shift, width)
             x0 = x_centre - 0.5 * width_px
             x1 = x0 + width_px
-            first = int(math.floor(x0))
-            last = int(math.floor(x1))
+            first = int_of(math.floor(x0))
+            last = int_of(math.floor(x1))
             pole_split = split and _near_pole(major, face, a0, b0, half, reach)
             if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
                     pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
@@ -1486,15 +1489,15 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 exact[j - j_start, i - i_start] = True
             elif pole_split:
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
-                if not _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                  j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc):
+                if not _call_pole_mean((pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
+                                        j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc)):
                     _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                                      _texel_rows(a0, b0, half, height), reduction, concentrated, u_shift, acc, scratch,
                                      no_entries)
             elif split:
-                k = min(int(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
-                _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
-                             1.0, acc, scratch, no_entries)
+                k = min_of(int_of(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
+                _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
+                                   1.0, acc, scratch, no_entries))
             elif channels == 3 and first >= 0 and last < width:
                 # the common case, inline: no wrap, so each row is a partial first pixel,
                 # whole pixels and a partial last pixel (the same weights in every row)
@@ -1508,9 +1511,9 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 green = 0.0
                 blue = 0.0
                 total = 0.0
-                row = min(int(y0), height - 1)
+                row = min_of(int_of(y0), height - 1)
                 while row < height and row < y1:
-                    row_w = (min(y1, row + 1.0) - max(y0, float(row))) * row_weight[row]
+                    row_w = (min_of(y1, row + 1.0) - max_of(y0, float(row))) * row_weight[row]
                     row_red = w_first * pano[row, first, 0]
                     row_green = w_first * pano[row, first, 1]
                     row_blue = w_first * pano[row, first, 2]
@@ -1586,9 +1589,9 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             flat = not split and half <= FOOTPRINT_MAX_HALF
             # (the slot looked up here first: most refined texels have none, and a call passes
             # every array as words on the stack)
-            if flat and _tabulated(pole_slots, face, j - row0, i) and _pole_mean(
+            if flat and _tabulated(pole_slots, face, j - row0, i) and _call_pole_mean((
                     pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face, j - row0, i,
-                    np.int64(POLE_REFINED), acc):
+                    np.int64(POLE_REFINED), acc)):
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
                 continue
@@ -1627,12 +1630,12 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 # otherwise sub-texel boxes (refine * rows a side: a thousand and more at a face of 64)
                 k = _parallelogram_split(half)
                 if k > MAX_REFINED_FOOTPRINT_SPLIT or _within_heights(y0, y1, height, FLAT_POLE_RATIO) or not (
-                        _split_footprint_mean(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                                              u_sign, u_shift, k, max(k, MAX_FOOTPRINT_SPLIT), acc, scratch,
-                                              no_entries)):
-                    _split_texel(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
-                                 _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch,
-                                 no_entries)
+                        _call_split_footprint_mean((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                                    u_sign, u_shift, k, max_of(k, MAX_FOOTPRINT_SPLIT), acc, scratch,
+                                                    no_entries))):
+                    _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
+                                       _refine_split(refine, reduction, rows, ringed), u_shift, 1e-6, acc, scratch,
+                                       no_entries))
             for c in range(channels):
                 out[face, j, i, c] = acc[c]
 
@@ -1665,8 +1668,8 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
                 scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
                 u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out)):
             raise TypeError("_area: _area_tile's entry point is for other argument types")
-        j_stop = min(size, j_start + TILE)
-        i_stop = min(size, i_start + TILE)
+        j_stop = min_of(size, j_start + TILE)
+        i_stop = min_of(size, i_start + TILE)
         if refine <= 0 or not _range_concentrated(block_max, block_min, reach_table[face, tile, 0],
                                                   reach_table[face, tile, 1], reach_table[face, tile, 2],
                                                   reach_table[face, tile, 3], bright):
@@ -1721,7 +1724,10 @@ def _area_entries(arguments) -> tuple:
               whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
     tile_entry = entry_point(_area_tile, tile)
     _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry)))
-    entries = _AREA_ENTRIES[kind] = (tile_entry, entry_point(_refine_tile, refine))
+    refine_entry = entry_point(_refine_tile, refine)
+    # last: on a first run the other process compiles these meanwhile
+    link_area_helpers()
+    entries = _AREA_ENTRIES[kind] = (tile_entry, refine_entry)
     return entries
 
 
@@ -1730,7 +1736,7 @@ def _table_room(pixels, weights, needed):
     """``pixels`` and ``weights`` with room for ``needed`` entries (doubled when short)."""
     if needed <= pixels.shape[0]:
         return pixels, weights
-    grown = max(2 * pixels.shape[0], needed)
+    grown = max_of(2 * pixels.shape[0], needed)
     more_pixels = np.empty(grown, np.int32)
     more_weights = np.empty(grown, np.float64)
     # element by element: a slice assignment compiles numba's shape-error formatting (2 s)
@@ -1805,7 +1811,7 @@ def _pole_weights(pano, row_weight, preset, major, axis_u, axis_v, scale, offset
                                                               kind == POLE_CONCENTRATED, u_shift, acc, scratch,
                                                               entries)):
                         continue
-                    count = int(entries[0])
+                    count = int_of(entries[0])
                     end = offsets[slot]
                     pixels, weights = _table_room(pixels, weights, end + count)
                     for k in range(count):
@@ -1852,7 +1858,7 @@ def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
             block_max[br, bc] = -np.inf
             block_min[br, bc] = np.inf
             block_sum[br, bc] = 0.0
-        for row in range(br * BLOCK, min(height, (br + 1) * BLOCK)):
+        for row in range(br * BLOCK, min_of(height, (br + 1) * BLOCK)):
             # magnitude, so signed data (directions, vectors) never looks like a sun
             if channels == 3:
                 for col in range(width):
@@ -1868,10 +1874,10 @@ def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
                 peak = block_max[br, bc]
                 low = block_min[br, bc]
                 total = block_sum[br, bc]
-                for col in range(bc * BLOCK, min(width, (bc + 1) * BLOCK)):
+                for col in range(bc * BLOCK, min_of(width, (bc + 1) * BLOCK)):
                     value = magnitude[col]
-                    peak = max(peak, value)
-                    low = min(low, value)
+                    peak = max_of(peak, value)
+                    low = min_of(low, value)
                     total += value
                 block_max[br, bc] = peak
                 block_min[br, bc] = low
@@ -1886,11 +1892,11 @@ def _block_flags(start, stop, block_max, block_min, bright, flags):
         for c in range(block_cols):
             peak = -np.inf
             low = np.inf
-            for dr in range(max(r - 1, 0), min(r + 2, block_rows)):
+            for dr in range(max_of(r - 1, 0), min_of(r + 2, block_rows)):
                 for dc in range(c - 1, c + 2):
                     col = dc % block_cols
-                    peak = max(peak, block_max[dr, col])
-                    low = min(low, block_min[dr, col])
+                    peak = max_of(peak, block_max[dr, col])
+                    low = min_of(low, block_min[dr, col])
             flags[r, c] = peak > bright and low < CONTRAST * peak
 
 
@@ -1953,22 +1959,20 @@ def compile_block_statistics_ahead() -> None:
     _block_flags(0, 1, blocks[0], blocks[1], 1.0, np.zeros((1, 1), np.bool_))
 
 
-#: The area filter's per-texel helpers, in the order a cold bake meets them (the pole
-#: tables' builder, which a first bake does without, at the end), with the signatures the
-#: kernels call them with (a test holds these to what a bake compiles): the
+#: The area filter's per-texel helpers and its refinement, with the signatures the kernels
+#: call them with (a test holds these to what a bake compiles; the helpers the tile kernels
+#: call through cells, ``_call_footprint_sum`` and the others, take these as theirs): the
 #: process compiling ahead (``texbake.warmup``) compiles them while the bake compiles the
-#: tables and the first pass, so that the bake loads them from numba's cache.
+#: tables, the first pass and its task loop, so that the bake loads them from numba's cache.
 _ARRAY_3 = "float32[:, :, ::1]"
 _VECTOR = "float64[::1]"
 _BASES = "float64[:, ::1], float64[:, ::1], float64[:, ::1]"
 _BLOCKS = "float64[:, ::1], float64[:, ::1]"
 AREA_AHEAD = (
-    # three of the first pass's, in the order the bake types them within _area_tile (the
-    # concentration test's block scan before the split texels: the bake, with its block
-    # statistics taken numpy's way, reached the scan first and compiled it too), then the
-    # refinement's, then the pole tables' reader: the bake, typing _area_tile, reaches that one
-    # while this process is on the refinement, and compiles it (0.3 s); then the refinement is
-    # about ready when the bake gets to it, and the bake waits for it (warmup._sharing_compiles)
+    # the helpers first and the refinement after (it inlines the concentration test): the bake
+    # meets the refinement after the task loop and links the helpers last (``_area_entries``),
+    # by when this process has about done (a default cube's two processes end within 0.2 s);
+    # the pole tables' reader too, which the bake links with the others
     ("_footprint_sum", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                        f"float64, {_VECTOR}, {_VECTOR}, int64)"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float64, float64, float64, float64)"),
@@ -1987,6 +1991,24 @@ AREA_AHEAD = (
     ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
                       f"float64, float64, float64, float64, int64, uint32[:, :, ::1])"),
 )
+
+
+# the per-texel helpers several kernels call, through cells (``_jit.linked``): each compiled
+# once, not again inside every caller, and a caller's compile does not wait for them
+_call_footprint_sum = linked("texbake_footprint_sum", dict(AREA_AHEAD)["_footprint_sum"],
+                             numba.types.Tuple((numba.int64, numba.float64)))
+_call_split_texel = linked("texbake_split_texel", dict(AREA_AHEAD)["_split_texel"], numba.types.none)
+_call_split_footprint_mean = linked("texbake_split_footprint_mean", dict(AREA_AHEAD)["_split_footprint_mean"],
+                                    numba.types.boolean)
+_call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], numba.types.boolean)
+
+
+def link_area_helpers() -> None:
+    """Compile the area filter's linked helpers (or load them from numba's cache) and fill
+    their cells: before any kernel that calls them runs (``_area``, ``_pole_weights``)."""
+    for caller, helper in ((_call_footprint_sum, _footprint_sum), (_call_split_texel, _split_texel),
+                           (_call_split_footprint_mean, _split_footprint_mean), (_call_pole_mean, _pole_mean)):
+        link(caller, helper)
 
 
 def compile_area_ahead(builder: bool = True) -> None:
@@ -2291,6 +2313,7 @@ def pole_tables(pano: np.ndarray, boxes: np.ndarray, box_key, row0: int, u_shift
 
     def build():
         slots = np.full((faces, rows, size), POLE_NONE, np.uint32)
+        link_area_helpers()
         offsets, pixels, weights = _pole_weights(pano, row_weight, int(preset_id), *bases, float(scale),
                                                  float(offset), float(half), boxes, float(u_shift), float(u_sign),
                                                  float(refine), float(reduction), int(row0), slots)
@@ -2451,6 +2474,10 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         return out
     factor = reduction_factor(height, width, size)
     pano32 = reduced_panorama(pano32, factor)
+    # the per-texel helpers are compiled for writable arrays, one signature each (``_jit.linked``)
+    if not pano32.flags.writeable:
+        pano32 = pano32.copy()
+    major64, axis_u64, axis_v64 = (m if m.flags.writeable else m.copy() for m in (major64, axis_u64, axis_v64))
     height, width, channels = pano32.shape
     row_weight = _row_bands(height)
     block_shape = (-(-height // BLOCK), -(-width // BLOCK))

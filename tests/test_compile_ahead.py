@@ -380,7 +380,7 @@ def test_the_second_process_takes_the_area_helpers_whenever_the_bake_compiles_th
     bake, ahead, moved = kernels.compile_lanes(cube, area=True)
     assert moved and max(bake, ahead) < max(kernels.COMPILE_SECONDS["resample"],
                                             sum(kernels.COMPILE_SECONDS[m] for m in cube if m != "resample"))
-    assert bake + ahead == sum(kernels.COMPILE_SECONDS[m] for m in cube)
+    assert bake + ahead == pytest.approx(sum(kernels.COMPILE_SECONDS[m] for m in cube))
     demo = cube + ["ggx", "brdf", "noise", "gradient"]
     assert kernels.compile_lanes(demo, area=True)[2]
     assert not kernels.compile_lanes(["resample", "mips"], area=False)[2]

@@ -21,11 +21,11 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
 
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
 #: events of one bake's variants, numba's own overloads included).  Re-measured on the AMD host
-#: (2026-12-24, both processes' events, rounded up): "resample" for a default cube, 3.3 s in
-#: the bake and 3.0 s in the second process; "sphere", "ggx" (the adaptive chain), "brdf",
-#: "noise" (Perlin) and "gradient" in the demo scene.  "mips", "halves" and "bc6h" are the
-#: Intel host's rough figures.
-COMPILE_SECONDS = {"resample": 6, "mips": 1, "sphere": 0.2, "ggx": 3, "brdf": 0.5, "noise": 1, "gradient": 0.5,
+#: (2026-12-24, after the linked helpers, both processes' events, rounded up): "resample" for a
+#: default cube, 2.7 s in the bake and 2.9 s in the second process; "ggx" (the adaptive chain,
+#: 1.2 s and 1.3 s), "sphere", "brdf", "noise" (Perlin) and "gradient" in the demo scene.
+#: "mips", "halves" and "bc6h" are the Intel host's rough figures.
+COMPILE_SECONDS = {"resample": 5.6, "mips": 1, "sphere": 0.2, "ggx": 2.5, "brdf": 0.5, "noise": 1, "gradient": 0.5,
                    "bc6h": 9, "halves": 1}
 #: "resample" for cubes without the area filter: its tap tables and gather (0.8 s, AMD host).
 TAP_FILTER_SECONDS = 1
@@ -36,7 +36,7 @@ SHARED_CORE_SLOWDOWN = 0.3
 #: The part of "resample"'s figure that is the area filter's per-texel helpers
 #: (``resample.AREA_AHEAD``, their compile events in the second process, AMD host), which the
 #: second process can take over.
-AREA_HELPER_SECONDS = 3.0
+AREA_HELPER_SECONDS = 2.9
 #: Modules whose kernels a first run's bake replaces by numpy's way to the same bits while
 #: the second process compiles them (``_jit.compiled_elsewhere``): the half floats, and the
 #: mips of cubes up to ``mips.NUMPY_HALVING_VALUES``.

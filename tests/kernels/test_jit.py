@@ -197,3 +197,27 @@ def test_min_max_and_int_of_numbers_are_the_builtins():
         assert [type(value) for value in got] == [type(value) for value in expected]
         assert np.array(got, np.float64).tobytes() == np.array(expected, np.float64).tobytes(), args
     assert ours.nopython_signatures[0].return_type == builtins.nopython_signatures[0].return_type
+
+
+def test_argument_kinds_tell_numba_types_apart_as_typeof_does():
+    """``ready_here`` remembers a compiled kernel by its arguments' kinds: two values share a
+    kind only when numba gives them the same type, and two arrays of one type share a kind (a
+    Python int and an int64 do not: a second lookup, not a wrong answer)."""
+    import numba
+    import numpy as np
+
+    from texbake.kernels._jit import argument_kind
+
+    grid = np.zeros((4, 6), np.float32)
+    readonly = grid.copy()
+    readonly.flags.writeable = False
+    values = [grid, grid.copy(), grid.T, grid[:, ::2], grid.astype(np.float64), readonly, grid[0],
+              np.zeros(3, np.float32), np.zeros((2, 3, 1), np.float32), 1, 2, 1.5, np.float32(1.5), True, np.uint64(3),
+              np.int64(3)]
+    for first in values:
+        for second in values:
+            same_type = numba.typeof(first) == numba.typeof(second)
+            same_kind = argument_kind(first) == argument_kind(second)
+            assert same_type or not same_kind, (first, second)
+            if isinstance(first, np.ndarray) and isinstance(second, np.ndarray) and first.ndim > 1:
+                assert same_kind == same_type, (first, second)

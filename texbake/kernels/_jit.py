@@ -38,6 +38,7 @@ import zlib
 
 import numba
 import numba.np.linalg as _linalg
+import numpy as np
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
@@ -152,12 +153,36 @@ NUMPY_WAY_BUDGET = 1 << 25
 _NUMPY_WAY_SPENT: dict = {}
 
 
+def argument_kind(value) -> tuple:
+    """What of a kernel's argument its numba type is made of: cheaper to ask than
+    ``numba.typeof`` (a few microseconds an array), and the same for values of the same type."""
+    if not isinstance(value, np.ndarray):
+        return type(value)
+    flags = value.flags
+    return value.dtype.num, value.ndim, flags.c_contiguous, flags.f_contiguous, flags.writeable, flags.aligned
+
+
+#: (kernel, its arguments' kinds) that ``ready_here`` found compiled: their answer stays yes.
+_READY: set = set()
+
+
+def _ready(kernel, args) -> bool:
+    key = (kernel, tuple(argument_kind(a) for a in args))
+    if key in _READY:
+        return True
+    # numba.typeof of two or three arrays took 16-19 us, 2% of a bake at W/8, every bake
+    if compiled_or_cached(kernel, [numba.typeof(a) for a in args]):
+        _READY.add(key)
+        return True
+    return False
+
+
 def ready_here(kernel, *args, values: int | None = None) -> bool:
     """Whether ``kernel(*args)`` should run rather than its numpy way: compiled here or in the
     cache; or else no other process compiling it (``compiled_elsewhere``) and the input not
     small (more than ``NUMPY_WAY_VALUES`` ``values``, or past ``NUMPY_WAY_BUDGET`` in all)."""
     if kernel in _NUMPY_WAY_KERNELS:
-        return compiled_or_cached(kernel, [numba.typeof(a) for a in args])
+        return _ready(kernel, args)
     alone = not _ELSEWHERE[0]
     if alone:
         if values is None or values > NUMPY_WAY_VALUES:
@@ -165,7 +190,7 @@ def ready_here(kernel, *args, values: int | None = None) -> bool:
         spent = _NUMPY_WAY_SPENT.get(kernel, 0) + values
         if spent > NUMPY_WAY_BUDGET:
             return True
-    if compiled_or_cached(kernel, [numba.typeof(a) for a in args]):
+    if _ready(kernel, args):
         return True
     if alone:
         _NUMPY_WAY_SPENT[kernel] = spent

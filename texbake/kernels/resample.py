@@ -88,8 +88,8 @@ import math
 
 import numpy as np
 
-from ._jit import (BORROWS_ARRAYS, call_compiled, compiled_or_cached, entry_point, int_of, link, linked, max_of, min_of,
-                   numba, prefetch, ready_here)
+from ._jit import (BORROWS_ARRAYS, argument_kind, call_compiled, compiled_or_cached, entry_point, int_of, link, linked,
+                   max_of, min_of, numba, prefetch, ready_here)
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv
@@ -1687,20 +1687,12 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
 _AREA_ENTRIES = {}
 
 
-def _array_kind(array) -> tuple:
-    """What of an argument its numba type is made of (cheaper to ask than ``numba.typeof``)."""
-    if not isinstance(array, np.ndarray):
-        return type(array)
-    flags = array.flags
-    return array.dtype.num, array.ndim, flags.c_contiguous, flags.f_contiguous, flags.writeable, flags.aligned
-
-
 def _area_entries(arguments) -> tuple:
     """``_area_tile``'s and ``_refine_tile``'s entry points (``call_compiled``) for ``_area``
     called with ``arguments`` (all but its task range and those two), the kernels compiled
     or loaded from numba's cache on first need, and ``_area`` itself in between: on a first
     run the refinement is the one another process may still be compiling (``warmup``)."""
-    kind = tuple(_array_kind(argument) for argument in arguments)
+    kind = tuple(argument_kind(argument) for argument in arguments)
     entries = _AREA_ENTRIES.get(kind)
     if entries is not None:
         return entries

@@ -439,32 +439,50 @@ def _perlin_point(x, y, z, px, py, pz, seed, gx_t, gy_t, gz_t):
     return total
 
 
+@numba.njit(cache=True, inline="always")
+def _octave_position(points, i, f, periods, offsets, shifts, o):
+    """Point ``i`` in octave ``o``'s lattice (frequency ``f``), reduced modulo the period before
+    anything else: exact for representable sums."""
+    px = float(periods[o, 0])
+    py = float(periods[o, 1])
+    pz = float(periods[o, 2])
+    x = points[i, 0] * f
+    y = points[i, 1] * f
+    z = points[i, 2] * f
+    x = x - px * math.floor(x / px) + offsets[o, 0] + shifts[o, 0]
+    y = y - py * math.floor(y / py) + offsets[o, 1] + shifts[o, 1]
+    z = z - pz * math.floor(z / pz) + offsets[o, 2] + shifts[o, 2]
+    return x, y, z
+
+
+# a kernel per basis: one for both compiled the simplex point (inlined) into a Perlin scene's
+# preview as well
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _points(start, stop, points, kind, periods, offsets, shifts, seeds, amplitudes, lacunarity, fractal, scale,
-            gx_t, gy_t, gz_t, out):
-    octaves = periods.shape[0]
+def _perlin_points(start, stop, points, periods, offsets, shifts, seeds, amplitudes, lacunarity, fractal, gx_t, gy_t,
+                   gz_t, out):
     for i in range(start, stop):
         acc = 0.0
-        for o in range(octaves):
-            f = float(lacunarity) ** o
+        for o in range(periods.shape[0]):
+            x, y, z = _octave_position(points, i, float(lacunarity) ** o, periods, offsets, shifts, o)
+            value = _perlin_point(x, y, z, periods[o, 0], periods[o, 1], periods[o, 2], seeds[o], gx_t, gy_t, gz_t)
+            acc += amplitudes[o] * _shape(value, fractal)
+        out[i] = acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _simplex_points(start, stop, points, periods, offsets, shifts, seeds, amplitudes, lacunarity, fractal, scale,
+                    gx_t, gy_t, gz_t, out):
+    for i in range(start, stop):
+        acc = 0.0
+        for o in range(periods.shape[0]):
+            x, y, z = _octave_position(points, i, float(lacunarity) ** o, periods, offsets, shifts, o)
             px = float(periods[o, 0])
             py = float(periods[o, 1])
             pz = float(periods[o, 2])
-            # reduce modulo the period before anything else: exact for representable sums
-            x = points[i, 0] * f
-            y = points[i, 1] * f
-            z = points[i, 2] * f
-            x = x - px * math.floor(x / px) + offsets[o, 0] + shifts[o, 0]
-            y = y - py * math.floor(y / py) + offsets[o, 1] + shifts[o, 1]
-            z = z - pz * math.floor(z / pz) + offsets[o, 2] + shifts[o, 2]
-            if kind == 0:
-                value = _perlin_point(x, y, z, periods[o, 0], periods[o, 1], periods[o, 2], seeds[o],
-                                      gx_t, gy_t, gz_t)
-            else:
-                x = x - px * math.floor(x / px)
-                y = y - py * math.floor(y / py)
-                z = z - pz * math.floor(z / pz)
-                value = scale * _simplex_point(x, y, z, px, py, pz, seeds[o], gx_t, gy_t, gz_t)
+            x = x - px * math.floor(x / px)
+            y = y - py * math.floor(y / py)
+            z = z - pz * math.floor(z / pz)
+            value = scale * _simplex_point(x, y, z, px, py, pz, seeds[o], gx_t, gy_t, gz_t)
             acc += amplitudes[o] * _shape(value, fractal)
         out[i] = acc
 
@@ -578,10 +596,14 @@ def noise_at(kind: str, points: np.ndarray, plan: OctavePlan, lacunarity: int, f
     octaves = plan.periods.shape[0] if fractal != "none" else 1
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.empty(pts.shape[0], dtype=np.float64)
-    run_tasks(_points, pts.shape[0], pts, 0 if kind == "perlin" else 1, np.ascontiguousarray(plan.periods[:octaves]),
-              np.ascontiguousarray(plan.offsets[:octaves]), np.ascontiguousarray(plan.shifts[:octaves]),
-              np.ascontiguousarray(plan.seeds[:octaves]), np.ascontiguousarray(plan.amplitudes[:octaves]),
-              int(lacunarity), FRACTALS[fractal], SIMPLEX_SCALE, GX, GY, GZ, out)
+    octave_tables = tuple(np.ascontiguousarray(table[:octaves]) for table in
+                          (plan.periods, plan.offsets, plan.shifts, plan.seeds, plan.amplitudes))
+    if kind == "perlin":
+        run_tasks(_perlin_points, pts.shape[0], pts, *octave_tables, int(lacunarity), FRACTALS[fractal], GX, GY, GZ,
+                  out)
+    else:
+        run_tasks(_simplex_points, pts.shape[0], pts, *octave_tables, int(lacunarity), FRACTALS[fractal], SIMPLEX_SCALE,
+                  GX, GY, GZ, out)
     return out
 
 

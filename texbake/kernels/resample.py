@@ -2477,7 +2477,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     block_min = np.empty(block_shape, np.float64)
     block_sum = np.empty(block_shape, np.float64)
     if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum, values=pano32.size):
-        run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum)
+        # block rows cost the same: a range a thread (eight took 0.26 ms against 0.22 at 1024 x 512)
+        run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum, ranges_per_thread=1)
     else:
         _numpy_block_extremes(pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail

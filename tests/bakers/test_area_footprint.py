@@ -645,3 +645,45 @@ def test_tall_rgb_footprints_in_registers_give_the_channel_loops_bytes():
     three, four = bake(rgb), bake(rgba)
     resample._TABLES.clear()
     np.testing.assert_array_equal(three, four[..., :3])
+
+
+def test_a_bake_holds_its_footprint_tables_and_a_concurrent_one_keeps_none():
+    """Two bakes of one face size at once in one process (a library user's threads): the second
+    gets no tables to write into while the first holds them, and both give the bytes of a bake
+    alone."""
+    import threading
+
+    key = ("test-band", 128)
+    resample._TABLES.clear()
+    held = resample.footprint_tables(key, 0.0, (6, 128, 128))
+    assert held[0].shape == (6, 128, 128)
+    assert resample.footprint_tables(key, 0.0, (6, 128, 128))[0].shape[0] == 0
+    resample.release_footprint_tables(key, 0.0)
+    again = resample.footprint_tables(key, 0.0, (6, 128, 128))
+    assert again[0] is held[0]
+    resample.release_footprint_tables(key, 0.0)
+    resample._TABLES.clear()
+
+    from texbake.bench import real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    pano = np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1)
+    pano[100:103, 300:303] = 5e4
+
+    def bake():
+        return cube.bake(cube.CubeSpec(input="x", size=128, mips=False).validate(), pano).levels[0]
+
+    alone = bake()
+    resample._TABLES.clear()
+    results = [None] * 4
+    threads = [threading.Thread(target=lambda k=k: results.__setitem__(k, bake())) for k in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    resample._TABLES.clear()
+    for result in results:
+        np.testing.assert_array_equal(result, alone)
+    assert not resample._FOOTPRINTS_HELD

@@ -85,6 +85,7 @@ Filters
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -2228,18 +2229,44 @@ def footprint_tables(box_key, u_shift: float, shape):
 
     Notes
     -----
-    The kernel writes into them, so two bakes of one face size must not run at once in one
-    process (the tables in memory are not shared that way elsewhere either).
+    The kernel writes into them: a bake holds them until ``release_footprint_tables``, and
+    another bake of the band in the process meanwhile (threads of a library user) gets none
+    and makes its windows anew, to the same bytes.
     """
     faces, rows, size = (int(n) for n in shape)
     if not keeps_area_tables(size):
         return _NO_FOOTPRINTS
+    key = _footprint_key(box_key, u_shift)
+    with _FOOTPRINTS_LOCK:
+        if key in _FOOTPRINTS_HELD:
+            return _NO_FOOTPRINTS
+        _FOOTPRINTS_HELD.add(key)
 
     def build():
         return (np.full((faces, rows, size), FOOTPRINT_UNKNOWN, np.uint32),
                 np.zeros((faces, rows, size, FOOTPRINT_WINDOW * FOOTPRINT_WINDOW), np.float32))
 
-    return _cached(("footprints",) + tuple(box_key) + (float(u_shift),), build, persist=False)
+    try:
+        return _cached(key, build, persist=False)
+    except BaseException:
+        release_footprint_tables(box_key, u_shift)
+        raise
+
+
+#: The footprint tables a bake is filling (``footprint_tables``), and the lock over that set.
+_FOOTPRINTS_HELD: set = set()
+_FOOTPRINTS_LOCK = threading.Lock()
+
+
+def _footprint_key(box_key, u_shift: float) -> tuple:
+    return ("footprints",) + tuple(box_key) + (float(u_shift),)
+
+
+def release_footprint_tables(box_key, u_shift: float) -> None:
+    """Let the next bake of the band fill the footprint tables ``footprint_tables`` gave this
+    one (nothing where it gave none)."""
+    with _FOOTPRINTS_LOCK:
+        _FOOTPRINTS_HELD.discard(_footprint_key(box_key, u_shift))
 
 
 _NO_POLE_WEIGHTS = (np.empty((0, 0, 0), np.uint32), np.zeros(1, np.int64), np.empty(0, np.int32),
@@ -2519,16 +2546,20 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, shift, row_weight)
             footprints, footprint_weights = (footprint_tables(box_key, shift, boxes.shape[:3]) if refine > 0
                                              else _NO_FOOTPRINTS)
-            poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset, half,
-                                u_sign, refine, factor)
-            # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
-            # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
-            # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
-            arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
-                         float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
-                         footprint_weights, *poles, float(shift), float(u_sign), float(refine), float(factor), bright,
-                         int(row0), out[faces[0]:faces[1]])
-            run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), *arguments,
-                      *_area_entries(arguments))
+            try:
+                poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset,
+                                    half, u_sign, refine, factor)
+                # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
+                # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
+                # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
+                arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
+                             float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
+                             footprint_weights, *poles, float(shift), float(u_sign), float(refine), float(factor),
+                             bright, int(row0), out[faces[0]:faces[1]])
+                run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), *arguments,
+                          *_area_entries(arguments))
+            finally:
+                if footprints.shape[0] > 0:
+                    release_footprint_tables(box_key, shift)
             del boxes, pixels, weights, reach, footprints, footprint_weights, poles, arguments
     return out

@@ -19,7 +19,7 @@ and a first run's two processes compile callers and helpers side by side.
 
 ``min_of``, ``max_of`` and ``int_of`` are the builtins ``min``, ``max`` and ``int`` of numbers,
 lowered in place as numba lowers them: the builtins are overloads that numba compiles as a
-function of their own for every combination of argument types (about 80 of them, 0.85 s of the
+function of their own for every combination of argument types (32 of them, 0.8 s of the
 demo scene's first bake, and again in each of a first run's two processes).
 
 ``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the

@@ -137,13 +137,14 @@ def sharp_panorama(height, width):
     return pano.astype(np.float32)
 
 
-def _bake_faces(pano, size, filter_name, preset="openexr", out=None):
+def _bake_faces(pano, size, filter_name, preset="openexr", out=None, refine=None):
     from texbake import conventions
     from texbake.kernels import resample, sphere
 
+    options = {} if refine is None else {"refine": refine}
     return resample.resample_faces(pano, size, sphere.PRESET_IDS[preset], np.eye(3), conventions.FACE_MAJOR,
                                    conventions.FACE_U, conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size,
-                                   filter_name, out=out)
+                                   filter_name, out=out, **options)
 
 
 def cube_reference(pano, size, supersample, preset="openexr"):
@@ -194,6 +195,8 @@ def bench_cube(quick: bool) -> dict:
                              "seconds": median_time(e2c, 3 if quick else 5),
                              "rel_rms": weighted_relative_rms(faces, ref_cmft, omega),
                              "rel_max": relative_max(faces, ref_cmft)})
+    if not quick:
+        rows.extend(_real_sky_accuracy({label: sizes[label] for label in ("W/8", "W/4")}, supersample))
     # storage formats: quantisation error of the area-filtered cube, and bytes
     pano = sharp_panorama(height, width)
     faces = _bake_faces(pano, sizes["W/4"], "area")
@@ -210,6 +213,30 @@ def bench_cube(quick: bool) -> dict:
     memory = [] if quick else bench_cube_memory()
     return {"accuracy": rows, "formats": format_rows, "speed": speed, "memory": memory,
             "peers": {"py360convert": py360_missing or "installed"}}
+
+
+def _real_sky_accuracy(sizes: dict, supersample: int) -> list:
+    """What the area filter's refinement buys on the real photographs (1024 x 512) and what it
+    costs: bilinear, area, and area with the refinement off, each against the converged
+    reference, their times interleaved."""
+    from texbake.kernels import sphere
+
+    rows = []
+    for name, sky in real_skies().items():
+        pano = _upsampled(sky, 1024)
+        for label, size in sizes.items():
+            reference = cube_reference(pano, size, supersample)
+            omega = sphere.texel_solid_angles(size)[None, :, :, None]
+            bakes = {"texbake bilinear": lambda: _bake_faces(pano, size, "bilinear"),
+                     "texbake area": lambda: _bake_faces(pano, size, "area"),
+                     "texbake area, refinement off": lambda: _bake_faces(pano, size, "area", refine=0.0)}
+            seconds = interleaved_medians(bakes, 7)
+            for method, bake in bakes.items():
+                faces = bake()
+                rows.append({"panorama": name, "size": f"{size} ({label})", "method": method,
+                             "seconds": seconds[method], "rel_rms": weighted_relative_rms(faces, reference, omega),
+                             "rel_max": relative_max(faces, reference)})
+    return rows
 
 
 def _to_cmft(pano):

@@ -302,6 +302,21 @@ def _bases():
             conventions.FACE_V.astype(np.float64))
 
 
+def sub_parallelogram_mean(pano, row_weight, face, a, b, half, k):
+    """The texel's mean over k x k sub-texels, each its footprint clipped against the pixels in
+    plain Python (``clipped_mean``), weighted by its solid angle."""
+    height, width = pano.shape[:2]
+    step = 2 * half / k
+    means, weights = [], []
+    for sj in range(k):
+        for si in range(k):
+            sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
+            _, corners = footprint(face, sa, sb, step / 2, height, width)
+            means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
+            weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
+    return np.average(means, axis=0, weights=weights)
+
+
 @pytest.mark.parametrize("a, b, k", [(0.3, 0.05, 2), (0.0, 0.3, 2), (0.1, 0.2, 3), (-0.12, 0.15, 4)])
 def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k):
     """A refined texel too near the pole for one parallelogram (+Y face, 1.7-row texels): the
@@ -325,16 +340,7 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
     assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *bases, 2, a, b, half,
                                           u_sign, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, np.empty(3), scratch, entries)
     np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
-    step = 2 * half / k
-    means, weights = [], []
-    for sj in range(k):
-        for si in range(k):
-            sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
-            _, corners = footprint(2, sa, sb, step / 2, height, width)
-            means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
-            weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
-    expected = np.average(means, axis=0, weights=weights)
-    np.testing.assert_allclose(acc, expected, rtol=1e-6)
+    np.testing.assert_allclose(acc, sub_parallelogram_mean(pano, row_weight, 2, a, b, half, k), rtol=1e-6)
     if k > 2:  # the coarser split would not do: a sub-texel of it is too near the pole
         coarse = k - 1
         step = 2 * half / coarse
@@ -527,15 +533,7 @@ def test_split_footprint_mean_from_a_finer_first_split():
     acc, scratch = np.empty(3), np.empty(3)
     assert split_footprint_mean(pano, row_weight, sphere.PRESET_IDS["openexr"], *_bases(), 0, a, b, half, u_sign,
                                 0.0, k, k, acc, scratch, NO_LIST)
-    step = 2 * half / k
-    means, weights = [], []
-    for sj in range(k):
-        for si in range(k):
-            sa, sb = a - half + (si + 0.5) * step, b - half + (sj + 0.5) * step
-            _, corners = footprint(0, sa, sb, step / 2, height, width)
-            means.append(clipped_mean(pano.astype(np.float64), row_weight, corners))
-            weights.append(step * step / (1 + sa * sa + sb * sb) ** 1.5)
-    np.testing.assert_allclose(acc, np.average(means, axis=0, weights=weights), rtol=1e-6)
+    np.testing.assert_allclose(acc, sub_parallelogram_mean(pano, row_weight, 0, a, b, half, k), rtol=1e-6)
 
 
 @pytest.mark.parametrize("where", ["corner", "seam", "mid"])

@@ -195,8 +195,8 @@ def bench_cube(quick: bool) -> dict:
                              "seconds": median_time(e2c, 3 if quick else 5),
                              "rel_rms": weighted_relative_rms(faces, ref_cmft, omega),
                              "rel_max": relative_max(faces, ref_cmft)})
-    if not quick:
-        rows.extend(_real_sky_accuracy({label: sizes[label] for label in ("W/8", "W/4")}, supersample))
+    real_seconds = {} if quick else _real_sky_seconds()
+    rows.extend(_real_sky_accuracy(real_seconds, supersample))
     # storage formats: quantisation error of the area-filtered cube, and bytes
     pano = sharp_panorama(height, width)
     faces = _bake_faces(pano, sizes["W/4"], "area")
@@ -209,33 +209,50 @@ def bench_cube(quick: bool) -> dict:
         payload, _ = encode_ktx2(Texture("cube", [faces]), name)
         format_rows.append({"format": name, "rel_rms": weighted_relative_rms(back, faces, omega),
                             "rel_max": relative_max(back, faces), "bytes": len(payload)})
-    speed = [] if quick else bench_cube_speed()
+    speed = [] if quick else bench_cube_speed(real_seconds)
     memory = [] if quick else bench_cube_memory()
     return {"accuracy": rows, "formats": format_rows, "speed": speed, "memory": memory,
             "peers": {"py360convert": py360_missing or "installed"}}
 
 
-def _real_sky_accuracy(sizes: dict, supersample: int) -> list:
-    """What the area filter's refinement buys on the real photographs (1024 x 512) and what it
-    costs: bilinear, area, and area with the refinement off, each against the converged
-    reference, their times interleaved."""
+#: The real photographs' face sizes (1024 x 512 panoramas) the cube section times and checks.
+REAL_SKY_SIZES = {"W/4": 256, "W/8": 128}
+#: What the cube section bakes each real photograph with at those sizes.
+REAL_SKY_METHODS = {"texbake bilinear": {"filter_name": "bilinear"}, "texbake area": {"filter_name": "area"},
+                    "texbake area, refinement off": {"filter_name": "area", "refine": 0.0}}
+
+
+def _real_sky_seconds() -> dict:
+    """Median seconds of each ``REAL_SKY_METHODS`` bake of each real photograph (upsampled to
+    1024 x 512) at each ``REAL_SKY_SIZES`` size, the methods interleaved: one timing for the
+    area-against-bilinear rows and the refinement's accuracy rows both."""
+    seconds = {}
+    for name, sky in real_skies().items():
+        pano = _upsampled(sky, 1024)
+        for label, size in REAL_SKY_SIZES.items():
+            bakes = {method: (lambda options=options: _bake_faces(pano, size, **options))
+                     for method, options in REAL_SKY_METHODS.items()}
+            seconds[name, label] = interleaved_medians(bakes, 7)
+    return seconds
+
+
+def _real_sky_accuracy(real_seconds: dict, supersample: int) -> list:
+    """What the area filter's refinement buys on the real photographs and what it costs:
+    bilinear, area, and area with the refinement off, each against the converged reference,
+    with their times from ``real_seconds`` (``_real_sky_seconds``)."""
     from texbake.kernels import sphere
 
     rows = []
-    for name, sky in real_skies().items():
-        pano = _upsampled(sky, 1024)
-        for label, size in sizes.items():
-            reference = cube_reference(pano, size, supersample)
-            omega = sphere.texel_solid_angles(size)[None, :, :, None]
-            bakes = {"texbake bilinear": lambda: _bake_faces(pano, size, "bilinear"),
-                     "texbake area": lambda: _bake_faces(pano, size, "area"),
-                     "texbake area, refinement off": lambda: _bake_faces(pano, size, "area", refine=0.0)}
-            seconds = interleaved_medians(bakes, 7)
-            for method, bake in bakes.items():
-                faces = bake()
-                rows.append({"panorama": name, "size": f"{size} ({label})", "method": method,
-                             "seconds": seconds[method], "rel_rms": weighted_relative_rms(faces, reference, omega),
-                             "rel_max": relative_max(faces, reference)})
+    skies = real_skies()
+    for (name, label), seconds in real_seconds.items():
+        pano, size = _upsampled(skies[name], 1024), REAL_SKY_SIZES[label]
+        reference = cube_reference(pano, size, supersample)
+        omega = sphere.texel_solid_angles(size)[None, :, :, None]
+        for method, options in REAL_SKY_METHODS.items():
+            faces = _bake_faces(pano, size, **options)
+            rows.append({"panorama": name, "size": f"{size} ({label})", "method": method,
+                         "seconds": seconds[method], "rel_rms": weighted_relative_rms(faces, reference, omega),
+                         "rel_max": relative_max(faces, reference)})
     return rows
 
 
@@ -245,8 +262,9 @@ def _to_cmft(pano):
     return np.ascontiguousarray(pano[:, ::-1])
 
 
-def bench_cube_speed() -> list:
-    """4096 x 2048 RGB float -> 6 x 1024^2, texbake vs py360convert, plus the whole CLI."""
+def bench_cube_speed(real_seconds: dict | None = None) -> list:
+    """4096 x 2048 RGB float -> 6 x 1024^2, texbake vs py360convert, plus the whole CLI;
+    ``real_seconds`` (``_real_sky_seconds``, timed when not given) for the real photographs."""
     from texbake.kernels import resample
 
     rng = np.random.default_rng(1)
@@ -307,7 +325,7 @@ def bench_cube_speed() -> list:
         else:
             rows.append({"case": "py360convert e2c bilinear with OpenCV", "seconds": None,
                          "note": "opencv-python-headless not installed (pip install -e '.[bench]')"})
-    rows.extend(_area_on_real_skies())
+    rows.extend(_area_on_real_skies(_real_sky_seconds() if real_seconds is None else real_seconds))
     rows.extend(_cli_cube_process(pano))
     rows.extend(_cli_cube_against_py360(pano))
     rows.extend(_first_runs())
@@ -379,16 +397,14 @@ def _py360_e2c(py360, pano, size, opencv: bool):
         utils.cv2 = found
 
 
-def _area_on_real_skies() -> list:
-    """Area against bilinear on the real HDR photographs (1024 x 512) at W/4 and W/8, interleaved."""
+def _area_on_real_skies(real_seconds: dict) -> list:
+    """Area against bilinear on the real HDR photographs (1024 x 512) at W/4 and W/8, from
+    ``real_seconds`` (``_real_sky_seconds``: interleaved)."""
     rows = []
-    for name, pano in real_skies().items():
-        pano = _upsampled(pano, 1024)
-        for label, size in (("W/4", 256), ("W/8", 128)):
-            cases = {f: (lambda f=f: _bake_faces(pano, size, f)) for f in ("bilinear", "area")}
-            seconds = interleaved_medians(cases, 7)
-            rows.append({"case": f"texbake area, {name} 1024x512 -> {size} ({label})", "seconds": seconds["area"],
-                         "vs_bilinear": seconds["area"] / seconds["bilinear"]})
+    for (name, label), seconds in real_seconds.items():
+        rows.append({"case": f"texbake area, {name} 1024x512 -> {REAL_SKY_SIZES[label]} ({label})",
+                     "seconds": seconds["texbake area"],
+                     "vs_bilinear": seconds["texbake area"] / seconds["texbake bilinear"]})
     # cost follows the output: the same sky at 8x the resolution, to the same faces
     for name, pano in list(real_skies().items())[:1]:
         small, large = _upsampled(pano, 1024), _upsampled(pano, 8192)

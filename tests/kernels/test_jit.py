@@ -221,3 +221,54 @@ def test_argument_kinds_tell_numba_types_apart_as_typeof_does():
             assert same_type or not same_kind, (first, second)
             if isinstance(first, np.ndarray) and isinstance(second, np.ndarray) and first.ndim > 1:
                 assert same_kind == same_type, (first, second)
+
+
+def _twice_plus_one(x):
+    return 2.0 * x + 1.0
+
+
+def _compiled_with_three_inlined_sites(module: str):
+    """A kernel calling a helper marked ``inline="always"`` three times, the helper's module
+    named ``module``; its value at 2 and how often numba built an untyped IR meanwhile."""
+    import numba
+    from numba.core.compiler import DefaultPassBuilder
+
+    helper_function = _function_copy(_twice_plus_one)
+    helper_function.__module__ = module
+    helper = numba.njit(inline="always")(helper_function)
+
+    def three_sites(x):
+        return helper(x) + helper(x + 1.0) + helper(x * 3.0)
+
+    built = []
+    untyped = DefaultPassBuilder.define_untyped_pipeline
+
+    def counted(*args, **kwargs):
+        built.append(1)
+        return untyped(*args, **kwargs)
+
+    DefaultPassBuilder.define_untyped_pipeline = counted
+    try:
+        value = numba.njit(three_sites)(2.0)
+    finally:
+        DefaultPassBuilder.define_untyped_pipeline = untyped
+    return value, len(built)
+
+
+def _function_copy(function):
+    """A new function object with ``function``'s code and globals (its own ``__module__``)."""
+    import types
+
+    return types.FunctionType(function.__code__, function.__globals__, function.__name__)
+
+
+def test_a_texbake_helpers_inlined_ir_is_built_once_and_inlines_the_same():
+    """numba builds an inlined helper's IR at every call site; a texbake helper's is built once
+    and copied in at each (``_remember_inlined_frontends``), with the same result."""
+    import texbake.kernels._jit  # noqa: F401  (installs it)
+
+    elsewhere_value, elsewhere_builds = _compiled_with_three_inlined_sites("elsewhere")
+    texbake_value, texbake_builds = _compiled_with_three_inlined_sites("texbake.kernels.inline_probe")
+    assert elsewhere_value == texbake_value == 5.0 + 7.0 + 13.0
+    # the caller's own pipeline and the helper's: once, against once a site
+    assert elsewhere_builds - texbake_builds == 2

@@ -22,6 +22,13 @@ lowered in place as numba lowers them: the builtins are overloads that numba com
 function of their own for every combination of argument types (32 of them, 0.8 s of the
 demo scene's first bake, and again in each of a first run's two processes).
 
+numba inlines a helper marked ``inline="always"`` by building its IR from the bytecode up
+(and inlining the helpers it calls) at every call site, then copying that IR in.  texbake's
+helpers' IR is built once a process and copied at each site instead: numba copies it before
+changing anything, so the callers are the same (the same bytes from every kernel).  Inlining
+took 1.27-1.34 s of the 10-11 s a default cube compiles on one process, 0.89-0.92 s so (three
+runs each, alternating); most of what is left is numba copying the IR in, twice a site.
+
 ``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the
 kernel owns: without numba's reference counting a call passes its arrays without an atomic
 increment and decrement each (atomics the two threads contend for: 15-25% of the area
@@ -62,6 +69,40 @@ if "numba.np.arraymath" not in sys.modules:
         import numba.np.arraymath  # noqa: F401
     finally:
         _linalg.ensure_blas = _probe
+
+
+def _remember_inlined_frontends() -> None:
+    """Give numba's inliner the IR of a texbake helper it has already built (see the module's
+    docstring); other packages' functions go through numba's own path."""
+    try:
+        from numba.core.inline_closurecall import InlineWorker
+    except ImportError:
+        return
+    untyped = getattr(InlineWorker, "run_untyped_passes", None)
+    if untyped is None or getattr(untyped, "remembers_texbake", False):
+        return
+    package = __name__.rsplit(".", 1)[0] + "."
+    built = {}
+
+    def run_untyped_passes(self, func, enable_ssa=False):
+        # in SSA form it is for an overload's typed inlining, which changes the IR it is given
+        if enable_ssa or not getattr(func, "__module__", "").startswith(package):
+            return untyped(self, func, enable_ssa)
+        # what the untyped passes read besides the function (loop lifting, parfors)
+        key = (func, bool(self.flags.enable_looplift), repr(self.flags.auto_parallel))
+        found = built.get(key)
+        if found is None:
+            found = built[key] = untyped(self, func, enable_ssa)
+        else:
+            # as numba's path leaves the caller's flags
+            self.flags.enable_ssa = False
+        return found
+
+    run_untyped_passes.remembers_texbake = True
+    InlineWorker.run_untyped_passes = run_untyped_passes
+
+
+_remember_inlined_frontends()
 
 
 def compiled_or_cached(dispatcher, argument_types) -> bool:

@@ -265,8 +265,12 @@ def _function_copy(function):
 def test_a_texbake_helpers_inlined_ir_is_built_once_and_inlines_the_same():
     """numba builds an inlined helper's IR at every call site; a texbake helper's is built once
     and copied in at each (``_remember_inlined_frontends``), with the same result."""
-    import texbake.kernels._jit  # noqa: F401  (installs it)
+    import importlib
 
+    from numba.core.inline_closurecall import InlineWorker
+
+    importlib.import_module("texbake.kernels._jit")  # installs it
+    assert InlineWorker.run_untyped_passes.remembers_texbake
     elsewhere_value, elsewhere_builds = _compiled_with_three_inlined_sites("elsewhere")
     texbake_value, texbake_builds = _compiled_with_three_inlined_sites("texbake.kernels.inline_probe")
     assert elsewhere_value == texbake_value == 5.0 + 7.0 + 13.0

@@ -223,8 +223,22 @@ def test_argument_kinds_tell_numba_types_apart_as_typeof_does():
                 assert same_kind == same_type, (first, second)
 
 
-def _twice_plus_one(x):
-    return 2.0 * x + 1.0
+def _clipped_sum(x):
+    # branches and a loop: blocks that share the helper's variables
+    total = 0.0
+    for k in range(3):
+        if x > k:
+            total += x - k
+        else:
+            total -= 1.0
+    return total
+
+
+def _function_copy(function):
+    """A new function object with ``function``'s code and globals (its own ``__module__``)."""
+    import types
+
+    return types.FunctionType(function.__code__, function.__globals__, function.__name__)
 
 
 def _compiled_with_three_inlined_sites(module: str):
@@ -233,12 +247,12 @@ def _compiled_with_three_inlined_sites(module: str):
     import numba
     from numba.core.compiler import DefaultPassBuilder
 
-    helper_function = _function_copy(_twice_plus_one)
+    helper_function = _function_copy(_clipped_sum)
     helper_function.__module__ = module
     helper = numba.njit(inline="always")(helper_function)
 
     def three_sites(x):
-        return helper(x) + helper(x + 1.0) + helper(x * 3.0)
+        return helper(x) + 10.0 * helper(x - 2.0) + 100.0 * helper(x * 3.0)
 
     built = []
     untyped = DefaultPassBuilder.define_untyped_pipeline
@@ -255,24 +269,20 @@ def _compiled_with_three_inlined_sites(module: str):
     return value, len(built)
 
 
-def _function_copy(function):
-    """A new function object with ``function``'s code and globals (its own ``__module__``)."""
-    import types
-
-    return types.FunctionType(function.__code__, function.__globals__, function.__name__)
-
-
 def test_a_texbake_helpers_inlined_ir_is_built_once_and_inlines_the_same():
     """numba builds an inlined helper's IR at every call site; a texbake helper's is built once
-    and copied in at each (``_remember_inlined_frontends``), with the same result."""
+    and copied in at each, its blocks with one memo (``_remember_inlined_frontends``), with the
+    same result."""
     import importlib
 
     from numba.core.inline_closurecall import InlineWorker
 
     importlib.import_module("texbake.kernels._jit")  # installs it
     assert InlineWorker.run_untyped_passes.remembers_texbake
+    assert InlineWorker.inline_ir.__name__ == "inline_ir_sharing_copies"
     elsewhere_value, elsewhere_builds = _compiled_with_three_inlined_sites("elsewhere")
     texbake_value, texbake_builds = _compiled_with_three_inlined_sites("texbake.kernels.inline_probe")
-    assert elsewhere_value == texbake_value == 5.0 + 7.0 + 13.0
+    expected = _clipped_sum(2.0) + 10.0 * _clipped_sum(0.0) + 100.0 * _clipped_sum(6.0)
+    assert elsewhere_value == texbake_value == expected == 2.0 - 30.0 + 1500.0
     # the caller's own pipeline and the helper's: once, against once a site
     assert elsewhere_builds - texbake_builds == 2

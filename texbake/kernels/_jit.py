@@ -24,10 +24,12 @@ demo scene's first bake, and again in each of a first run's two processes).
 
 numba inlines a helper marked ``inline="always"`` by building its IR from the bytecode up
 (and inlining the helpers it calls) at every call site, then copying that IR in.  texbake's
-helpers' IR is built once a process and copied at each site instead: numba copies it before
-changing anything, so the callers are the same (the same bytes from every kernel).  Inlining
-took 1.27-1.34 s of the 10-11 s a default cube compiles on one process, 0.89-0.92 s so (three
-runs each, alternating); most of what is left is numba copying the IR in, twice a site.
+helpers' IR is built once a process and copied at each site instead (numba copies it before
+changing anything), and copied with one memo for all its blocks, so that they share one copy
+of the scope that lists every variable, as the helper's blocks do, where numba copied that
+scope once a block.  The callers are the same (the same bytes from every kernel).  Inlining
+took 1.17-1.39 s of the 9-11 s a default cube compiles on one process, 0.74-0.75 s so (0.89-0.92
+s with the IR built once but copied block by block; runs alternating, two to three of each).
 
 ``BORROWS_ARRAYS`` is for helpers called per texel from a kernel's loop with arrays the
 kernel owns: without numba's reference counting a call passes its arrays without an atomic
@@ -39,6 +41,7 @@ paired); tests call one through a jitted shim.
 """
 
 import contextlib
+import copy
 import ctypes
 import sys
 import zlib
@@ -100,6 +103,37 @@ def _remember_inlined_frontends() -> None:
 
     run_untyped_passes.remembers_texbake = True
     InlineWorker.run_untyped_passes = run_untyped_passes
+
+    import numba.core.inline_closurecall as inliner
+
+    inline_ir = InlineWorker.inline_ir
+
+    def inline_ir_sharing_copies(self, caller_ir, block, i, callee_ir, *args, **kwargs):
+        function = getattr(callee_ir.func_id, "func", None)
+        if not getattr(function, "__module__", "").startswith(package) or inliner.copy is not copy:
+            return inline_ir(self, caller_ir, block, i, callee_ir, *args, **kwargs)
+        # numba copies the callee's blocks one by one, each with the scope of every variable:
+        # copied with one memo, they share one copy of the scope, as the callee's blocks do.
+        # (The module's ``copy`` is swapped under numba's compiler lock, which every compile holds.)
+        inliner.copy = _MemoSharingCopy()
+        try:
+            return inline_ir(self, caller_ir, block, i, callee_ir, *args, **kwargs)
+        finally:
+            inliner.copy = copy
+
+    InlineWorker.inline_ir = inline_ir_sharing_copies
+
+
+class _MemoSharingCopy:
+    """The ``copy`` module as numba's inliner uses it, with one memo for all its deep copies."""
+
+    copy = staticmethod(copy.copy)
+
+    def __init__(self):
+        self.memo = {}
+
+    def deepcopy(self, value, memo=None):
+        return copy.deepcopy(value, self.memo if memo is None else memo)
 
 
 _remember_inlined_frontends()

@@ -707,6 +707,19 @@ def test_a_cube_cached_with_one_filter_leaves_the_other_cold(tmp_path):
     assert check.stdout.split("\n")[0] == expected, check.stdout + check.stderr
 
 
+def test_the_cache_folders_are_numbas_own_and_found_without_importing_numba(tmp_path):
+    """``numba_cache_folder`` works out numba's folder for a kernel module as numba does, so
+    that a first run's cold check (and so its second process) comes before numba's import."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    code = ("import sys\nfrom texbake.bakers.cube import CubeSpec\nfrom texbake.kernels import assets_cold_modules\n"
+            "assets_cold_modules([('cube', CubeSpec(input='x'))])\nprint('numba' in sys.modules)\n"
+            "from texbake.kernels import halves, numba_cache_folder, resample\n"
+            "print(all(numba_cache_folder(k.py_func.__code__.co_filename) == k._cache._cache_path"
+            " for k in (halves._to_float_bits, resample._area, resample._footprint_sum)))")
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert check.stdout.split() == ["False", "True"], check.stdout + check.stderr
+
+
 def test_the_kernels_that_say_an_asset_is_cached_are_kernels_of_their_module():
     """A name that no longer exists would leave its module cold for ever (a second process
     and a notice at every run)."""

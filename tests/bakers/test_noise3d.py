@@ -11,6 +11,7 @@ from texbake.bakers import noise3d
 from texbake.errors import ConfigError
 from texbake.formats import ktx2
 from texbake.kernels import noise as N
+from texbake.kernels import ranges
 
 KINDS = ("perlin", "simplex")
 FRACTALS = ("none", "fbm", "turbulence", "ridged")
@@ -113,7 +114,7 @@ def test_perlin_is_zero_on_the_lattice():
     assert (N.noise_at("perlin", points, plan(s), 2, "none") == 0).all()
 
 
-@pytest.mark.parametrize("kind,bound", [("perlin", N.PERLIN_BOUND), ("simplex", N.SIMPLEX_BOUND)])
+@pytest.mark.parametrize("kind,bound", [("perlin", ranges.PERLIN_BOUND), ("simplex", ranges.SIMPLEX_BOUND)])
 def test_range_over_ten_million_points_and_huge_offsets(kind, bound, rng):
     for offset in (0, (1 << 31) - 1, (1 << 62) + 3):
         s = spec(noise=kind, fractal="none", period=7, offset=offset, seed=offset)

@@ -200,7 +200,7 @@ def plan_for(spec: Noise3DSpec):
 
 def noise_bound(spec: Noise3DSpec) -> float:
     """Analytic bound of |value| of the fractal (see the module docstring)."""
-    from ..kernels.noise import PERLIN_BOUND, SIMPLEX_BOUND
+    from ..kernels.ranges import PERLIN_BOUND, SIMPLEX_BOUND
 
     basis = PERLIN_BOUND if spec.noise == "perlin" else SIMPLEX_BOUND
     octaves = spec.octaves if spec.fractal != "none" else 1

@@ -119,8 +119,17 @@ def assets_cold_modules(assets) -> tuple:
     return needed, cold_modules(needed, entries)
 
 
-def _probe():
-    """Stands in for a kernel when asking numba's cache locators where a module's cache is."""
+def numba_cache_folder(source: str) -> str:
+    """The folder numba caches the kernels of the module file ``source`` in, worked out as
+    numba's ``UserProvidedCacheLocator`` does (``NUMBA_CACHE_DIR``, which this package sets,
+    then the module's folder name and the SHA-1 of its absolute path): without importing numba,
+    so that a first run can start its second process before its own 0.2-0.3 s import of numba
+    (tested against numba's locator)."""
+    import hashlib
+
+    folder = os.path.dirname(os.path.abspath(source))
+    return os.path.join(os.environ["NUMBA_CACHE_DIR"],
+                        f"{os.path.split(folder)[-1]}_{hashlib.sha1(folder.encode()).hexdigest()}")
 
 
 def cold_modules(names, entries=None) -> list:
@@ -143,23 +152,12 @@ def cold_modules(names, entries=None) -> list:
     """
     from pathlib import Path
 
-    folder = Path(__file__).resolve().parent
+    # as numba names a kernel's file (its code's file name, made absolute, not resolved)
+    folder = os.path.dirname(os.path.abspath(__file__))
     cold = []
     for name in names:
-        source = folder / f"{name}.py"
-        try:
-            from numba.core import caching
-
-            locator = None
-            for kind in ("UserProvidedCacheLocator", "_UserProvidedCacheLocator", "InTreeCacheLocator",
-                         "_InTreeCacheLocator"):
-                if hasattr(caching, kind):
-                    locator = getattr(caching, kind).from_function(_probe, str(source))
-                    if locator is not None:
-                        break
-            cache = Path(locator.get_cache_path())
-        except Exception:  # numba's layout changed: say nothing rather than guess
-            continue
+        source = Path(folder) / f"{name}.py"
+        cache = Path(numba_cache_folder(str(source)))
         stamp = source.stat().st_mtime
 
         def cached(pattern):

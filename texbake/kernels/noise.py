@@ -25,7 +25,7 @@ Fractals: octave o has frequency ``L^o`` (integer lacunarity, so its period
 from the seed so lattice zeros of different octaves do not line up.
 ``fbm``: sum a n; ``turbulence``: sum a |n|; ``ridged``: sum a (1 - |n|)^2.
 
-Ranges: single-octave Perlin |n| <= 1.03635 (the exact maximum for edge
+Ranges (``ranges``): single-octave Perlin |n| <= 1.03635 (the exact maximum for edge
 gradients); simplex is scaled so |n| <= 1 (bound computed over the cell, see
 ``SIMPLEX_SCALE``).  Fractal sums are bounded by that times sum(a^o).
 """
@@ -39,14 +39,12 @@ import numpy as np
 from ._jit import max_of, numba
 from ._tasks import run_tasks
 
-PERLIN_BOUND = 1.03635
 #: Simplex: 1 / sup over x of sum_k max(0, 0.5 - |x_k|^2)^3 (|x_k,a| + |x_k,b|), the
 #: largest value any edge-gradient assignment can reach.  The supremum 0.0319901538594
 #: (at x = (0.2031, 1.7031, 1.25)) was found by :func:`simplex_bound` plus a local
 #: optimiser; tests re-check it.
 SIMPLEX_ENVELOPE_MAX = 0.0319901538594
 SIMPLEX_SCALE = 1.0 / SIMPLEX_ENVELOPE_MAX
-SIMPLEX_BOUND = 1.0
 #: Largest per-octave simplex gradient table (int8 entries): periods up to about 128.
 SIMPLEX_TABLE_ENTRIES = 1 << 24
 FRACTALS = {"none": 0, "fbm": 1, "turbulence": 2, "ridged": 3}

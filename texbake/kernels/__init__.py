@@ -124,7 +124,18 @@ def numba_cache_folder(source: str) -> str:
     numba's ``UserProvidedCacheLocator`` does (``NUMBA_CACHE_DIR``, which this package sets,
     then the module's folder name and the SHA-1 of its absolute path): without importing numba,
     so that a first run can start its second process before its own 0.2-0.3 s import of numba
-    (tested against numba's locator)."""
+    (tested against numba's locator).
+
+    Parameters
+    ----------
+    source : str
+        The module's file, as its functions' code names it.
+
+    Returns
+    -------
+    str
+        The folder (it may not exist yet).
+    """
     import hashlib
 
     folder = os.path.dirname(os.path.abspath(source))

@@ -501,6 +501,35 @@ def test_the_bake_waits_for_a_kernel_the_second_process_is_compiling(tmp_path):
     assert "load_overload" not in vars(dispatcher._cache)  # put back as it was
 
 
+def test_the_bake_waits_for_a_kernel_the_second_process_is_saving_but_not_for_ever(tmp_path):
+    """Named as being saved (its compile ended, numba is writing its cache file), a kernel is
+    looked for in the cache until it is there, for SAVE_WAIT_SECONDS at most."""
+    import threading
+
+    from numba import types as nb
+
+    from texbake import warmup
+
+    dispatcher, module = _stand_in_module()
+    status = tmp_path / warmup.COMPILING_FILE
+    status.write_text(warmup.SAVING_PREFIX + warmup._specialisation(dispatcher, (nb.int64,)))
+    helper = type("Helper", (), {"poll": lambda self: None})()
+
+    def save():
+        time.sleep(0.2)
+        dispatcher._cache.held[(nb.int64,)] = "saved there"
+
+    with warmup._sharing_compiles(helper, status, [module]):
+        started = time.monotonic()
+        threading.Thread(target=save).start()
+        assert dispatcher._cache.load_overload((nb.int64,), None) == "saved there"
+        assert 0.2 <= time.monotonic() - started < warmup.SAVE_WAIT_SECONDS
+        status.write_text(warmup.SAVING_PREFIX + warmup._specialisation(dispatcher, (nb.float64,)))
+        started = time.monotonic()
+        assert dispatcher._cache.load_overload((nb.float64,), None) is None  # a save that never came
+        assert warmup.SAVE_WAIT_SECONDS <= time.monotonic() - started < warmup.SAVE_WAIT_SECONDS + 0.5
+
+
 def test_the_bake_does_not_wait_for_a_second_process_that_ended(tmp_path):
     from numba import types as nb
 
@@ -610,7 +639,8 @@ def test_the_second_process_names_what_it_is_compiling_while_it_compiles(tmp_pat
     assert [[line.split("(")[0].rsplit(".", 1)[-1] for line in names] for names in seen] == [
         ["outer"], ["outer", "inner"]]
     assert all(line.endswith("(int64,)") for names in seen for line in names)
-    assert status.read_text() == ""
+    # the last to end as being saved, until the next compile starts
+    assert status.read_text() == warmup.SAVING_PREFIX + warmup._specialisation(outer, (numba.int64,))
 
 
 def test_a_stopped_helper_removes_the_cache_temporary_it_is_writing(tmp_path):

@@ -55,6 +55,9 @@ BAKE_COMPILING_FILE = "compiling-bake"
 SHARED_WAIT_SECONDS = 30.0
 #: How long after that the bake looks for the kernel's file in numba's cache.
 SAVE_WAIT_SECONDS = 1.0
+#: How the compiling file names a specialisation whose compile has ended and whose cache file
+#: numba is writing (it writes it just after the compile's event ends).
+SAVING_PREFIX = "saving "
 
 
 def _cases(folder: Path) -> list:
@@ -320,26 +323,42 @@ def _named_in(status: Path, name: str) -> bool:
         return False
 
 
+def _compiling_or_saving(status: Path, name: str) -> bool:
+    """Whether the other process's ``_announce_compiles`` file names ``name`` as compiling or
+    as being saved."""
+    try:
+        lines = status.read_text().split("\n")
+    except OSError:
+        return False
+    return name in lines or SAVING_PREFIX + name in lines
+
+
 def _announce_compiles(path: Path):
     """Keep ``path`` naming the specialisations this process is compiling, one a line (callers
-    first), for ``_sharing_compiles`` in the other process; returns the numba event listener."""
+    first), for ``_sharing_compiles`` in the other process, and after them, until the next
+    compile event, the one that ended last, as being saved (``SAVING_PREFIX``): numba writes a
+    kernel's cache file just after its compile event ends, and a bake that looked it up between
+    the two compiled it again (the BRDF table's kernel in the demo scene, 0.4 s at the end of a
+    first run).  Returns the numba event listener."""
     from numba.core import event
 
     compiling = []
+    saving = []
 
     def write():
         with contextlib.suppress(OSError):
             temporary = path.with_name(path.name + ".new")
-            temporary.write_text("\n".join(compiling))
+            temporary.write_text("\n".join(compiling + [SAVING_PREFIX + name for name in saving]))
             os.replace(temporary, path)
 
     class Announcer(event.Listener):
         def on_start(self, ev):
+            saving.clear()
             compiling.append(_specialisation(ev.data["dispatcher"], ev.data["args"]))
             write()
 
         def on_end(self, ev):
-            compiling.pop()
+            saving[:] = [compiling.pop()]
             write()
 
     announcer = Announcer()
@@ -441,7 +460,7 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
             def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
                 loaded = original(sig, target_context)
                 name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
-                if name is not None and _named_in(status, name):
+                if name is not None and _compiling_or_saving(status, name):
                     deadline = time.monotonic() + SHARED_WAIT_SECONDS
                     while helper.poll() is None and _named_in(status, name) and time.monotonic() < deadline:
                         if while_waiting is None or not outside_compiles() or not while_waiting.run_one():
@@ -615,7 +634,7 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
 
         with contextlib.suppress(Exception):
             bake_on_chain = bool(ggx.compile_chain_ahead(None if bake_status is None else (
-                lambda kernel, types: _named_in(bake_status, _specialisation(kernel, types)))))
+                lambda kernel, types: _compiling_or_saving(bake_status, _specialisation(kernel, types)))))
     cubes = [entry for entry in assets if entry["type"] == "cube"]
     others = [entry for entry in assets if entry["type"] != "cube"][::-1]
     # with the bake on the chain's first kernels, a tiny cube would wait for them (0.3 s in the

@@ -1490,8 +1490,10 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 exact[j - j_start, i - i_start] = True
             elif pole_split:
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
-                if not _call_pole_mean((pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face,
-                                        j - row0, i, POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc)):
+                # (the reader is linked only where there are tables: ``link_pole_reader``)
+                if not (_tabulated(pole_slots, face, j - row0, i) and _call_pole_mean((
+                        pole_slots, pole_offsets, pole_pixels, pole_weights, pano_flat, channels, face, j - row0, i,
+                        POLE_CONCENTRATED if concentrated else POLE_SMOOTH, acc))):
                     _pole_split_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half,
                                      _texel_rows(a0, b0, half, height), reduction, concentrated, u_shift, acc, scratch,
                                      no_entries)
@@ -1719,7 +1721,7 @@ def _area_entries(arguments) -> tuple:
     _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry)))
     refine_entry = entry_point(_refine_tile, refine)
     # last: on a first run the other process compiles these meanwhile
-    link_area_helpers()
+    link_area_helpers(pole_reader=False)
     entries = _AREA_ENTRIES[kind] = (tile_entry, refine_entry)
     return entries
 
@@ -1965,7 +1967,7 @@ AREA_AHEAD = (
     # the helpers first and the refinement after (it inlines the concentration test): the bake
     # meets the refinement after the task loop and links the helpers last (``_area_entries``),
     # by when this process has about done (a default cube's two processes end within 0.2 s);
-    # the pole tables' reader too, which the bake links with the others
+    # then the pole tables' reader and builder, which a first bake does without
     ("_footprint_sum", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                        f"float64, {_VECTOR}, {_VECTOR}, int64)"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float64, float64, float64, float64)"),
@@ -1980,7 +1982,7 @@ AREA_AHEAD = (
                      f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
     ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
                    f"int64, int64, {_VECTOR})"),
-    # last: a first run does without it (``_pole_builder_ready``)
+    # last: a first run does without it too (``_pole_builder_ready``)
     ("_pole_weights", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, float64, float64, float64, float32[:, :, :, ::1], "
                       f"float64, float64, float64, float64, int64, uint32[:, :, ::1])"),
 )
@@ -1996,12 +1998,33 @@ _call_split_footprint_mean = linked("texbake_split_footprint_mean", dict(AREA_AH
 _call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], numba.types.boolean)
 
 
-def link_area_helpers() -> None:
+def link_area_helpers(pole_reader: bool = True) -> None:
     """Compile the area filter's linked helpers (or load them from numba's cache) and fill
-    their cells: before any kernel that calls them runs (``_area``, ``_pole_weights``)."""
+    their cells: before any kernel that calls them runs (``_area``, ``_pole_weights``).
+
+    Parameters
+    ----------
+    pole_reader : bool
+        The pole tables' reader too (``link_pole_reader``).
+    """
     for caller, helper in ((_call_footprint_sum, _footprint_sum), (_call_split_texel, _split_texel),
-                           (_call_split_footprint_mean, _split_footprint_mean), (_call_pole_mean, _pole_mean)):
+                           (_call_split_footprint_mean, _split_footprint_mean)):
         link(caller, helper)
+    if pole_reader:
+        link_pole_reader()
+
+
+_POLE_READER_LINKED = [False]
+
+
+def link_pole_reader() -> None:
+    """Fill the pole tables' reader's cell (``_pole_mean``), compiled or loaded from numba's
+    cache: before a bake reads pole tables.  The kernels call it only for a tabulated texel,
+    so a bake without tables, as every first bake of a size is, neither needs nor compiles it
+    (0.2-0.3 s of a first run's second process, which the bake waited for at its end)."""
+    if not _POLE_READER_LINKED[0]:
+        link(_call_pole_mean, _pole_mean)
+        _POLE_READER_LINKED[0] = True
 
 
 def compile_area_ahead(builder: bool = True) -> None:
@@ -2011,14 +2034,25 @@ def compile_area_ahead(builder: bool = True) -> None:
     Parameters
     ----------
     builder : bool
-        Also the pole tables' builder (last), which no first bake needs.
+        Also the pole tables' reader and builder (last), which no first bake needs: it has no
+        pole tables.
     """
     from numba.core import sigutils
 
-    for name, signature in AREA_AHEAD if builder else AREA_AHEAD[:-1]:
+    for name, signature in AREA_AHEAD if builder else AREA_AHEAD[:-2]:
         # numba's cache index is keyed by the signature as given: a tuple of types, as a call's
         argument_types, _ = sigutils.normalize_signature(signature)
         globals()[name].compile(tuple(argument_types))
+
+
+
+def compile_pole_reader_ahead() -> None:
+    """Compile the pole tables' reader (``_pole_mean``) into numba's cache, or load it from
+    there: for later processes, whose second bakes of a face size read pole tables."""
+    from numba.core import sigutils
+
+    argument_types, _ = sigutils.normalize_signature(dict(AREA_AHEAD)["_pole_mean"])
+    _pole_mean.compile(tuple(argument_types))
 
 
 _TABLES = {}
@@ -2549,6 +2583,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             try:
                 poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset,
                                     half, u_sign, refine, factor)
+                if poles[0].shape[0] > 0:
+                    link_pole_reader()
                 # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
                 # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
                 # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)

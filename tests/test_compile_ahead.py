@@ -749,6 +749,18 @@ def test_the_cache_folders_are_numbas_own_and_found_without_importing_numba(tmp_
             " for k in (halves._to_float_bits, resample._area, resample._footprint_sum)))")
     check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert check.stdout.split() == ["False", "True"], check.stdout + check.stderr
+    # set empty, numba caches beside the sources: a copy of the package, so that nothing is
+    # written into the source tree
+    import shutil
+
+    import texbake
+
+    shutil.copytree(Path(texbake.__file__).parent, tmp_path / "copy" / "texbake",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, NUMBA_CACHE_DIR="", PYTHONPATH=str(tmp_path / "copy"))
+    check = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120,
+                           cwd=tmp_path)
+    assert check.stdout.split() == ["False", "True"], check.stdout + check.stderr
 
 
 def test_the_kernels_that_say_an_asset_is_cached_are_kernels_of_their_module():

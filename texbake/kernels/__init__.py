@@ -138,6 +138,11 @@ def numba_cache_folder(source: str) -> str:
     """
     import hashlib
 
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        # set empty by the user: numba caches beside the sources (its InTreeCacheLocator; where
+        # that is not writable it goes on to a user-wide folder, which this does not follow: the
+        # run would then say it compiles, and start a second process that finds it all cached)
+        return os.path.join(os.path.dirname(source), "__pycache__")
     folder = os.path.dirname(os.path.abspath(source))
     return os.path.join(os.environ["NUMBA_CACHE_DIR"],
                         f"{os.path.split(folder)[-1]}_{hashlib.sha1(folder.encode()).hexdigest()}")

@@ -2045,7 +2045,6 @@ def compile_area_ahead(builder: bool = True) -> None:
         globals()[name].compile(tuple(argument_types))
 
 
-
 def compile_pole_reader_ahead() -> None:
     """Compile the pole tables' reader (``_pole_mean``) into numba's cache, or load it from
     there: for later processes, whose second bakes of a face size read pole tables."""

@@ -249,12 +249,8 @@ def test_footprint_window_declines_what_it_cannot_hold():
     assert record(4, 0.1, -0.3, 1.0 / 48) < resample.FOOTPRINT_GENERAL
 
 
-@pytest.mark.parametrize("size", [128, 256])
-def test_kept_footprints_change_no_byte(monkeypatch, size):
-    """A real sky with a sun: the first bake fills the footprint windows, the second reads
-    them; both equal a bake that keeps none, on one thread and on two."""
-    import numba
-
+def _real_sky_with_a_sun():
+    """The second real photograph at 2048 x 1024 (pixels repeated) with a 3 x 3 sun of 5e4."""
     from texbake.bench import real_skies
 
     skies = real_skies()
@@ -262,6 +258,16 @@ def test_kept_footprints_change_no_byte(monkeypatch, size):
         pytest.skip("needs data/real (a source checkout)")
     pano = np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1)
     pano[100:103, 300:303] = 5e4
+    return pano
+
+
+@pytest.mark.parametrize("size", [128, 256])
+def test_kept_footprints_change_no_byte(monkeypatch, size):
+    """A real sky with a sun: the first bake fills the footprint windows, the second reads
+    them; both equal a bake that keeps none, on one thread and on two."""
+    import numba
+
+    pano = _real_sky_with_a_sun()
 
     def bake():
         return cube.bake(cube.CubeSpec(input="x", size=size, mips=False).validate(), pano).levels[0]
@@ -662,13 +668,7 @@ def test_a_bake_holds_its_footprint_tables_and_a_concurrent_one_keeps_none():
     resample.release_footprint_tables(key, 0.0)
     resample._TABLES.clear()
 
-    from texbake.bench import real_skies
-
-    skies = real_skies()
-    if not skies:
-        pytest.skip("needs data/real (a source checkout)")
-    pano = np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1)
-    pano[100:103, 300:303] = 5e4
+    pano = _real_sky_with_a_sun()
 
     def bake():
         return cube.bake(cube.CubeSpec(input="x", size=128, mips=False).validate(), pano).levels[0]

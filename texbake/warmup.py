@@ -315,22 +315,14 @@ def _specialisation(dispatcher, argument_types) -> str:
     return f"{function.__module__}.{function.__qualname__}{tuple(argument_types)}"
 
 
-def _named_in(status: Path, name: str) -> bool:
-    """Whether the other process's ``_announce_compiles`` file names ``name``."""
-    try:
-        return name in status.read_text().split("\n")
-    except OSError:
-        return False
-
-
-def _compiling_or_saving(status: Path, name: str) -> bool:
-    """Whether the other process's ``_announce_compiles`` file names ``name`` as compiling or
-    as being saved."""
+def _named_in(status: Path, name: str, saving: bool = False) -> bool:
+    """Whether the other process's ``_announce_compiles`` file names ``name`` as compiling
+    (or, with ``saving``, as being saved)."""
     try:
         lines = status.read_text().split("\n")
     except OSError:
         return False
-    return name in lines or SAVING_PREFIX + name in lines
+    return name in lines or (saving and SAVING_PREFIX + name in lines)
 
 
 def _announce_compiles(path: Path):
@@ -460,7 +452,7 @@ def _sharing_compiles(helper, status: Path, modules, while_waiting: _WhileWaitin
             def load_overload(sig, target_context, original=original, dispatcher=dispatcher):
                 loaded = original(sig, target_context)
                 name = _specialisation(dispatcher, normalize_signature(sig)[0]) if loaded is None else None
-                if name is not None and _compiling_or_saving(status, name):
+                if name is not None and _named_in(status, name, saving=True):
                     deadline = time.monotonic() + SHARED_WAIT_SECONDS
                     while helper.poll() is None and _named_in(status, name) and time.monotonic() < deadline:
                         if while_waiting is None or not outside_compiles() or not while_waiting.run_one():
@@ -625,8 +617,8 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
     if area_helpers:
         # first: the bake meets them once it has compiled the filter's tables and first pass
         with contextlib.suppress(Exception):
-            # (not the pole tables' builder: the process would still be compiling it as the bake
-            # runs its kernels, on the core they would use)
+            # (not the pole tables' reader and builder: the process would still be compiling them
+            # as the bake runs its kernels, on the core they would use)
             resample.compile_area_ahead(builder=False)
     bake_on_chain = False
     if any(_adaptive_chain(entry) for entry in assets):
@@ -634,7 +626,7 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
 
         with contextlib.suppress(Exception):
             bake_on_chain = bool(ggx.compile_chain_ahead(None if bake_status is None else (
-                lambda kernel, types: _compiling_or_saving(bake_status, _specialisation(kernel, types)))))
+                lambda kernel, types: _named_in(bake_status, _specialisation(kernel, types), saving=True))))
     cubes = [entry for entry in assets if entry["type"] == "cube"]
     others = [entry for entry in assets if entry["type"] != "cube"][::-1]
     # with the bake on the chain's first kernels, a tiny cube would wait for them (0.3 s in the
@@ -656,8 +648,8 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
     if area_helpers:
         with contextlib.suppress(Exception):
             resample.compile_block_statistics_ahead()
-            # and the pole tables' reader, which a first bake does without (``resample.link_pole_reader``)
-            resample.compile_pole_reader_ahead()
+            # and the pole tables' reader, which a first bake does without
+            resample.link_pole_reader()
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:

@@ -2014,17 +2014,13 @@ def link_area_helpers(pole_reader: bool = True) -> None:
         link_pole_reader()
 
 
-_POLE_READER_LINKED = [False]
-
-
 def link_pole_reader() -> None:
     """Fill the pole tables' reader's cell (``_pole_mean``), compiled or loaded from numba's
-    cache: before a bake reads pole tables.  The kernels call it only for a tabulated texel,
-    so a bake without tables, as every first bake of a size is, neither needs nor compiles it
-    (0.2-0.3 s of a first run's second process, which the bake waited for at its end)."""
-    if not _POLE_READER_LINKED[0]:
-        link(_call_pole_mean, _pole_mean)
-        _POLE_READER_LINKED[0] = True
+    cache (once: ``link`` leaves a filled cell alone): before a bake reads pole tables.  The
+    kernels call it only for a tabulated texel, so a bake without tables, as every first bake of
+    a size is, neither needs nor compiles it (0.2-0.3 s of a first run's second process, which
+    the bake waited for at its end).  The second process compiles it last, for later runs."""
+    link(_call_pole_mean, _pole_mean)
 
 
 def compile_area_ahead(builder: bool = True) -> None:
@@ -2043,15 +2039,6 @@ def compile_area_ahead(builder: bool = True) -> None:
         # numba's cache index is keyed by the signature as given: a tuple of types, as a call's
         argument_types, _ = sigutils.normalize_signature(signature)
         globals()[name].compile(tuple(argument_types))
-
-
-def compile_pole_reader_ahead() -> None:
-    """Compile the pole tables' reader (``_pole_mean``) into numba's cache, or load it from
-    there: for later processes, whose second bakes of a face size read pole tables."""
-    from numba.core import sigutils
-
-    argument_types, _ = sigutils.normalize_signature(dict(AREA_AHEAD)["_pole_mean"])
-    _pole_mean.compile(tuple(argument_types))
 
 
 _TABLES = {}

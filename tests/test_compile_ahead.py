@@ -135,14 +135,15 @@ class Listener(event.Listener):
         pass
 event.register("numba:compile", Listener())
 cube.bake(cube.CubeSpec(input="x", size=8).validate(), demo.sky(32, 64))
-assert not {"_pole_weights", "_pole_mean"} & compiled and "_area" in compiled, sorted(compiled)
+assert not {"_pole_weights", "_pole_mean", "_prefetch_footprint"} & compiled and "_area" in compiled, sorted(compiled)
 """
 
 
 def test_a_first_bake_does_without_the_pole_tables_builder(tmp_path):
     """It would add about 2 s to a first run for tables that only later bakes of the size use
     (the bytes are the same without them: tests/bakers/test_area_pole_tables.py); their reader,
-    which only a bake with tables calls, is not compiled either."""
+    which only a bake with tables calls, is not compiled either, nor the prefetch only big
+    panoramas call."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     result = subprocess.run([sys.executable, "-c", FIRST_BAKE], capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -651,6 +651,34 @@ def test_tall_rgb_footprints_in_registers_give_the_channel_loops_bytes():
     np.testing.assert_array_equal(three, four[..., :3])
 
 
+@pytest.mark.parametrize("width, size", [(1024, 128), (1024, 64), (2048, 64)])
+def test_asking_for_the_texels_below_changes_no_byte(monkeypatch, width, size):
+    """Big panoramas' first pass prefetches each texel's pixels a texel row ahead (planned
+    texels inline, the others through ``_prefetch_footprint``): forced on a small sky with a sun
+    (planned, inline-box, pole and eight-row texels), it gives the bytes without, and the helper
+    is compiled with the signature its cell declares."""
+    from numba.core import sigutils
+
+    from texbake.bench import _upsampled, real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    pano = _upsampled(list(skies.values())[0], width)
+    pano[width // 8:width // 8 + 3, width // 3:width // 3 + 3] = 1e5
+
+    def bake():
+        return cube.bake(cube.CubeSpec(input="x", size=size, mips=False).validate(), pano).levels[0]
+
+    assert pano.size < resample.PREFETCH_MIN_VALUES
+    plain = bake()
+    monkeypatch.setattr(resample, "PREFETCH_MIN_VALUES", 0)
+    asked = bake()
+    np.testing.assert_array_equal(plain, asked)
+    assert resample._prefetch_footprint.signatures == [
+        tuple(sigutils.normalize_signature(resample.PREFETCH_SIGNATURE)[0])]
+
+
 def test_a_bake_holds_its_footprint_tables_and_a_concurrent_one_keeps_none():
     """Two bakes of one face size at once in one process (a library user's threads): the second
     gets no tables to write into while the first holds them, and both give the bytes of a bake

@@ -102,6 +102,15 @@ TILE = 32
 #: its loads waited on memory, and the two threads took 25.7 ms for 4096x2048 -> 1024 faces
 #: without, 16.6 ms with 8 rows (18.4 with 2, 20.0 with 16), the same bytes.
 PREFETCH_ROWS = 8
+#: Panoramas of at least this many float32 values (beyond the 32 MiB last-level cache here) have
+#: the area filter's first pass ask for each texel's pixels a texel row ahead: their loads waited
+#: on memory (the real skies, medians of 3 alternating runs, two threads: 8192x4096 -> 256
+#: 142 -> 121 ms and 165 -> 139 ms, -> 1024 with stored tables 150 -> 121 and 184 -> 152 ms,
+#: 4096x2048 -> 512 36 -> 31 ms; the same bytes); from the caches the prefetches only cost (8%
+#: of a 1024-wide sky's bake to 128 faces on one thread).
+PREFETCH_MIN_VALUES = 8 << 20
+#: Widest box, in pixels, whose rows are asked for; wider ones lie near a pole.
+PREFETCH_MAX_COLUMNS = 64.0
 #: Texels taller than this many panorama rows are split into sub-texels.
 SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
@@ -1413,20 +1422,53 @@ def _listed_channel(pole_pixels, pole_weights, flat, channels, c, begin, end):
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
+def _prefetch_footprint(flat, boxes, face, band_row, i, u_shift, height, width, channels):
+    """Ask for the cache lines of texel ``(band_row, i)``'s box (``_jit.prefetch``), each row's
+    first, middle and last: a line is 16 float32, a 10-pixel row's three, and the CPU's own
+    prefetcher follows on in wider ones.  A tile's next texel row comes a tile's width of texels
+    later, time enough for memory.  Called through a cell (``link_prefetch``): compiled by the
+    first bake of a panorama that large, not in every first run (0.12 s inside ``_area_tile``)."""
+    x_centre, y0, y1, width_px, _ = _decode_box(boxes, face, band_row, i, u_shift, width)
+    first = int_of(x_centre - 0.5 * width_px) - 1
+    last = int_of(x_centre + 0.5 * width_px) + 1
+    if width_px > PREFETCH_MAX_COLUMNS or first < 0 or last >= width:
+        return
+    end = np.uint64((last - first) * channels)
+    for row in range(int_of(y0), min_of(int_of(y1) + 1, height)):
+        start = np.uint64(row * width + first) * np.uint64(channels)
+        prefetch(flat, start)
+        prefetch(flat, start + end // np.uint64(2))
+        prefetch(flat, start + end)
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
                offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights, u_shift,
-               u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out):
+               u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, exact, out):
     """First pass over one tile; marks in ``exact`` the texels that need no refinement.
 
     Rows ``j`` are the face's; the tables hold a band of them from ``row0``.  A texel split at a
-    pole is read from the pole tables where they hold it (``pole_tables``: the same bytes)."""
+    pole is read from the pole tables where they hold it (``pole_tables``: the same bytes).  With
+    ``ahead`` 1 the pixels of the texel below are asked for (``_prefetch_footprint``)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
     j_stop = min_of(size, j_start + TILE)
     i_stop = min_of(size, i_start + TILE)
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
+        below = ahead == 1 and j + 1 < j_stop
         for i in range(i_start, i_stop):
+            if below:
+                # a planned texel's rows here, another's box through the cell (an inlined box
+                # took 0.12 s more to compile, and a call costs as much as a planned texel)
+                pixel = pixels[face, j + 1 - row0, i]
+                if pixel == GENERAL_PIXEL:
+                    _call_prefetch_footprint((pano_flat, boxes, face, j + 1 - row0, i, u_shift, height, width,
+                                              channels))
+                else:
+                    top = np.uint64(pixel & ~WIDE_PLAN) * np.uint64(channels)
+                    prefetch(pano_flat, top)
+                    prefetch(pano_flat, top + np.uint64((width + 3) * channels))
             pixel = pixels[face, j - row0, i]
             if pixel != GENERAL_PIXEL and pixel >= WIDE_PLAN:
                 top = np.uint64(pixel ^ WIDE_PLAN) * np.uint64(channels)
@@ -1646,7 +1688,8 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
-          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, row0, out, tile_entry, refine_entry):
+          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out, tile_entry,
+          refine_entry):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1669,7 +1712,7 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         if not call_compiled(tile_entry[0], tile_entry[1], (
                 pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
                 scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
-                u_shift, u_sign, reduction, reach, face, row0, j_start, i_start, acc, scratch, exact, out)):
+                u_shift, u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, exact, out)):
             raise TypeError("_area: _area_tile's entry point is for other argument types")
         j_stop = min_of(size, j_start + TILE)
         i_stop = min_of(size, i_start + TILE)
@@ -1700,7 +1743,7 @@ def _area_entries(arguments) -> tuple:
     if entries is not None:
         return entries
     (pano, row_weight, block_max, block_min, block_flag, _, _, major, axis_u, axis_v, _, _, _, boxes, pixels, weights,
-     _, footprints, footprint_weights, *poles, _, _, _, _, _, _, out) = arguments
+     _, footprints, footprint_weights, *poles, _, _, _, _, _, _, _, out) = arguments
     typeof = numba.typeof
     real, whole = numba.float64, numba.int64
     channels = pano.shape[2]
@@ -1712,8 +1755,8 @@ def _area_entries(arguments) -> tuple:
     bases_t = tuple(typeof(a) for a in (major, axis_u, axis_v))
     poles_t = tuple(typeof(a) for a in poles)
     tile = (pano_t, pano_flat, row_t, max_t, min_t, real, whole, whole, *bases_t, real, real, real, typeof(boxes),
-            typeof(pixels), typeof(weights), *poles_t, real, real, real, real, whole, whole, whole, whole, acc, acc,
-            exact, typeof(out))
+            typeof(pixels), typeof(weights), *poles_t, real, real, real, real, whole, whole, whole, whole, whole, acc,
+            acc, exact, typeof(out))
     refine = (pano_t, pano_flat, row_t, max_t, min_t, flag_t, whole, *bases_t, real, real, real, typeof(boxes),
               typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
               whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
@@ -1996,6 +2039,10 @@ _call_split_texel = linked("texbake_split_texel", dict(AREA_AHEAD)["_split_texel
 _call_split_footprint_mean = linked("texbake_split_footprint_mean", dict(AREA_AHEAD)["_split_footprint_mean"],
                                     numba.types.boolean)
 _call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], numba.types.boolean)
+#: ``_prefetch_footprint``'s arguments (not in AREA_AHEAD: a first run of a small panorama never
+#: calls it, so the process compiling ahead leaves it to ``texbake warmup`` and the first big bake).
+PREFETCH_SIGNATURE = "(float32[::1], float32[:, :, :, ::1], int64, int64, int64, float64, int64, int64, int64)"
+_call_prefetch_footprint = linked("texbake_prefetch_footprint", PREFETCH_SIGNATURE, numba.types.none)
 
 
 def link_area_helpers(pole_reader: bool = True) -> None:
@@ -2023,6 +2070,12 @@ def link_pole_reader() -> None:
     link(_call_pole_mean, _pole_mean)
 
 
+def link_prefetch() -> None:
+    """Fill the cell of the first pass's prefetch (``_prefetch_footprint``), compiled or loaded
+    from numba's cache: before a bake of a panorama of PREFETCH_MIN_VALUES or more."""
+    link(_call_prefetch_footprint, _prefetch_footprint)
+
+
 def compile_area_ahead(builder: bool = True) -> None:
     """Compile the area filter's per-texel helpers (``AREA_AHEAD``) into numba's cache, or
     load them from it.
@@ -2031,7 +2084,7 @@ def compile_area_ahead(builder: bool = True) -> None:
     ----------
     builder : bool
         Also the pole tables' reader and builder (last), which no first bake needs: it has no
-        pole tables.
+        pole tables; and the prefetch of big panoramas (``link_prefetch``).
     """
     from numba.core import sigutils
 
@@ -2039,6 +2092,8 @@ def compile_area_ahead(builder: bool = True) -> None:
         # numba's cache index is keyed by the signature as given: a tuple of types, as a call's
         argument_types, _ = sigutils.normalize_signature(signature)
         globals()[name].compile(tuple(argument_types))
+    if builder:
+        link_prefetch()
 
 
 _TABLES = {}
@@ -2571,13 +2626,16 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                                     half, u_sign, refine, factor)
                 if poles[0].shape[0] > 0:
                     link_pole_reader()
+                ahead = int(pano32.size >= PREFETCH_MIN_VALUES)
+                if ahead:
+                    link_prefetch()
                 # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
                 # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
                 # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
                 arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
                              float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
                              footprint_weights, *poles, float(shift), float(u_sign), float(refine), float(factor),
-                             bright, int(row0), out[faces[0]:faces[1]])
+                             bright, ahead, int(row0), out[faces[0]:faces[1]])
                 run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), *arguments,
                           *_area_entries(arguments))
             finally:

@@ -132,7 +132,8 @@ def test_default_store_settings(tmp_path, monkeypatch):
 
 
 def test_kernel_tables_come_back_identical(tmp_path, monkeypatch):
-    """Box tables and plans saved by one bake and loaded by the next are the built ones.
+    """Tap and box tables saved by one bake and loaded by the next are the built ones (the
+    area plans are built again from the loaded boxes: the same bytes).
 
     The pole tables' builder counts as ready from the first bake: a first run leaves it
     uncompiled and builds those tables on the second ask, so on a cold numba cache the second

@@ -1,4 +1,4 @@
-"""Precomputed kernel tables (cube tap records, area boxes and plans) kept on disk between runs.
+"""Precomputed kernel tables (cube tap records, area boxes, pole weight lists) kept on disk between runs.
 
 Every CLI call is a new process; without this it rebuilds the tables its first bake of a
 face size needs (0.15-0.3 s at 1024 faces, more than the gather they serve).  The store lives

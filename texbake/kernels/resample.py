@@ -2234,7 +2234,8 @@ def box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, ha
 
 
 def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray):
-    """The area filter's fast path for one yaw, cached with the box table it comes from.
+    """The area filter's fast path for one yaw, kept in memory with the box table it comes from
+    (not in the table store: ``_cached``'s ``persist``).
 
     Most texels' boxes lie within 3 x 2 pixels without wrapping; for those the plan
     holds the top-left pixel index and the box's weights (the first two columns'
@@ -2267,7 +2268,9 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
                   reach)
         return pixels, weights, reach
 
-    return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size))
+    # not in the table store: it comes from the boxes in a fifth of their time, and writing it
+    # took longer than building it (2048 faces: 576 MB, 0.88 s with fsync, against 0.14 s)
+    return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size), persist=False)
 
 
 _NO_FOOTPRINTS = (np.empty((0, 0, 0), np.uint32),

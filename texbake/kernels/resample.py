@@ -1426,8 +1426,9 @@ def _prefetch_footprint(flat, boxes, face, band_row, i, u_shift, height, width, 
     """Ask for the cache lines of texel ``(band_row, i)``'s box (``_jit.prefetch``), each row's
     first, middle and last: a line is 16 float32, a 10-pixel row's three, and the CPU's own
     prefetcher follows on in wider ones.  A tile's next texel row comes a tile's width of texels
-    later, time enough for memory.  Called through a cell (``link_prefetch``): compiled by the
-    first bake of a panorama that large, not in every first run (0.12 s inside ``_area_tile``)."""
+    later, time enough for memory.  Called through a cell (``link_prefetch``): inlined, it made
+    every first run compile 0.12 s more of ``_area_tile``; now the first bake of a panorama that
+    large compiles it (or the second process of a first run, last, or ``texbake warmup``)."""
     x_centre, y0, y1, width_px, _ = _decode_box(boxes, face, band_row, i, u_shift, width)
     first = int_of(x_centre - 0.5 * width_px) - 1
     last = int_of(x_centre + 0.5 * width_px) + 1
@@ -2039,8 +2040,8 @@ _call_split_texel = linked("texbake_split_texel", dict(AREA_AHEAD)["_split_texel
 _call_split_footprint_mean = linked("texbake_split_footprint_mean", dict(AREA_AHEAD)["_split_footprint_mean"],
                                     numba.types.boolean)
 _call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], numba.types.boolean)
-#: ``_prefetch_footprint``'s arguments (not in AREA_AHEAD: a first run of a small panorama never
-#: calls it, so the process compiling ahead leaves it to ``texbake warmup`` and the first big bake).
+#: ``_prefetch_footprint``'s arguments.  Not in AREA_AHEAD, whose helpers every first bake calls:
+#: the process compiling ahead compiles it last, with the pole tables' reader, for later runs.
 PREFETCH_SIGNATURE = "(float32[::1], float32[:, :, :, ::1], int64, int64, int64, float64, int64, int64, int64)"
 _call_prefetch_footprint = linked("texbake_prefetch_footprint", PREFETCH_SIGNATURE, numba.types.none)
 
@@ -2606,6 +2607,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         return solid_angles[0]
 
     u_sign = _u_sign(preset_id)
+    ahead = int(pano32.size >= PREFETCH_MIN_VALUES)
+    if ahead:
+        link_prefetch()
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
     # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
     # the faces they make
@@ -2629,9 +2633,6 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                                     half, u_sign, refine, factor)
                 if poles[0].shape[0] > 0:
                     link_pole_reader()
-                ahead = int(pano32.size >= PREFETCH_MIN_VALUES)
-                if ahead:
-                    link_prefetch()
                 # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
                 # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
                 # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)

@@ -162,6 +162,45 @@ def test_kernel_tables_come_back_identical(tmp_path, monkeypatch):
         resample._TABLES.clear()
 
 
+def _stored_kinds(folder) -> list:
+    """The first element of each stored table's key ("box", "plan", ...), from the files' headers."""
+    import json
+    import struct
+
+    from texbake.formats import tables
+
+    kinds = []
+    for path in sorted(folder.glob("*.tbl")):
+        with open(path, "rb") as handle:
+            handle.read(len(tables.MAGIC))
+            (length,) = struct.unpack("<Q", handle.read(8))
+            key = json.loads(handle.read(length).decode())["key"]
+        kinds.append(key.split("(", 2)[2].split(",")[0].strip("'"))
+    return kinds
+
+
+def test_the_area_plans_stay_out_of_the_store(tmp_path):
+    """Writing a plan cost a first run more than building it from the boxes (0.88 s against
+    0.14 s at 2048 faces) and loading it saved later runs nothing measurable: the boxes are
+    saved, the plans never, however often the size is baked."""
+    from texbake import conventions
+    from texbake.kernels import sphere
+
+    pano = np.random.default_rng(7).random((64, 128, 3)).astype(np.float32)
+    args = (pano, 16, sphere.PRESET_IDS["openexr"], np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / 16, 1.0 / 16 - 1.0, 1.0 / 16, "area")
+    try:
+        resample.set_table_store(TableStore(tmp_path, "salt"))
+        for _ in range(2):
+            resample._TABLES.clear()
+            resample.resample_faces(*args)
+        kinds = _stored_kinds(tmp_path)
+        assert "box" in kinds and "plan" not in kinds, kinds
+    finally:
+        resample.set_table_store(None)
+        resample._TABLES.clear()
+
+
 def test_second_process_loads_the_tables(tmp_path):
     """Two real ``texbake cube`` runs: the first builds and saves, the second loads; same bytes."""
     import OpenEXR

@@ -538,7 +538,9 @@ def _first_runs(rounds: int = 2) -> list:
 def _cli_cube_against_py360(pano) -> list:
     """Whole processes, interleaved: ``texbake cube`` 4096x2048 -> 1024 bilinear without mips
     (tables loaded from the store, and built), a py360convert script (OpenCV when installed:
-    its fastest path) doing the same, and three panoramas in one call against three scripts."""
+    its fastest path) doing the same, and three panoramas in one call against three scripts;
+    then the default cube (area, mips) with its tables from the store and as its size's first
+    run, into an empty store."""
     folder = Path(tempfile.mkdtemp(prefix="texbake-bench-"))
     try:
         sources = [folder / f"pano{k}.exr" for k in range(3)]
@@ -563,8 +565,19 @@ def _cli_cube_against_py360(pano) -> list:
                        for k, src in enumerate(sources)]
             cases[f"{peer}: a script reading the EXR with OpenImageIO, writing float16 .npy"] = scripts[:1]
             cases[f"{peer}: three script processes"] = scripts
-        functions = {name: (lambda runs=runs: [subprocess.run(c, check=True, capture_output=True, env=e)
-                                               for c, e in runs])
+        default = [sys.executable, "-m", "texbake.cli", "cube", str(sources[0]), "-o", str(folder / "default.ktx2")]
+        fresh = folder / "fresh-tables"
+        first_of_size = "texbake cube, same, the size's first run (an empty table store)"
+        cases["texbake cube -> 1024 (defaults: area, mips, rgba16f; tables from the store)"] = [(default, env)]
+        cases[first_of_size] = [(default, dict(env, TEXBAKE_TABLE_CACHE=str(fresh)))]
+
+        def run(runs, empty=None):
+            if empty is not None:
+                shutil.rmtree(empty, ignore_errors=True)
+            for command, environment in runs:
+                subprocess.run(command, check=True, capture_output=True, env=environment)
+
+        functions = {name: (lambda runs=runs, empty=(fresh if name == first_of_size else None): run(runs, empty))
                      for name, runs in cases.items()}
         medians = interleaved_medians(functions, 5)
         names = list(medians)

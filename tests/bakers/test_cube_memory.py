@@ -25,8 +25,11 @@ def _sunny_panorama(height, width, seed=0):
 @pytest.mark.parametrize("storage", ["ktx", "openexr"])
 @pytest.mark.parametrize("height, size, yaw", [(128, 72, 20.0), (256, 40, 0.0), (1024, 136, 47.0)])
 def test_banded_tables_make_the_same_faces_as_whole_ones(monkeypatch, storage, height, size, yaw):
-    """All six faces in one band, one band a face, and bands of 32 rows (the last one shorter:
-    72 = 32 + 32 + 8), bit for bit, with refinement, tall texels (1024 rows to 136 faces) and a yaw."""
+    """One band a face and bands of 32 rows (the last one shorter: 72 = 32 + 32 + 8), bit for bit,
+    with refinement, tall texels (1024 rows to 136 faces) and a yaw; and all six faces in one band
+    alike, bit for bit on the faces banded bakes make from their own boxes, and on the side faces
+    they make from another's (``side_face_turns``) to within the float32 rounding of the boxes'
+    longitudes (a ten-thousandth of a pixel)."""
     pano = _sunny_panorama(height, 2 * height)
     if storage == "ktx":
         axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
@@ -47,7 +50,54 @@ def test_banded_tables_make_the_same_faces_as_whole_ones(monkeypatch, storage, h
     assert resample.band_rows(size) == resample.TILE
     banded = resample.resample_faces(*args)
     resample._TABLES.clear()
-    assert np.array_equal(whole, per_face) and np.array_equal(whole, banded)
+    assert np.array_equal(per_face, banded)
+    turns = resample.side_face_turns(conventions.FACE_MAJOR, *axes, sphere.PRESET_IDS["openexr"])
+    own = [face for face, (source, _) in enumerate(turns) if source == face]
+    assert own == [0, 2, 3]
+    assert np.array_equal(whole[own], per_face[own])
+    np.testing.assert_allclose(per_face, whole, rtol=1e-4, atol=1e-4 * float(np.abs(whole).max()))
+
+
+@pytest.mark.parametrize("storage", ["ktx", "openexr"])
+@pytest.mark.parametrize("preset", conventions.LATLONG_PRESETS)
+def test_side_faces_are_a_quarter_turn_of_the_first_in_longitude(storage, preset):
+    """The turn ``side_face_turns`` names for a side face moves every direction of its source
+    face onto it with the latitude unchanged and the longitude moved by the turn's u shift,
+    by the presets' own mapping (``conventions``), not the kernels'."""
+    axes = (conventions.FACE_U, conventions.FACE_V) if storage == "ktx" else (conventions.EXR_FACE_U,
+                                                                             conventions.EXR_FACE_V)
+    turns = resample.side_face_turns(conventions.FACE_MAJOR, *axes, sphere.PRESET_IDS[preset])
+    assert [source for source, _ in turns] == [0, 0, 2, 3, 0, 0]
+    to_uv = getattr(conventions, f"{preset}_dir_to_uv")
+    a, b = np.meshgrid(np.linspace(-0.99, 0.99, 9), np.linspace(-0.99, 0.99, 9))
+
+    def uv(face):
+        d = (conventions.FACE_MAJOR[face][:, None, None] + a * axes[0][face][:, None, None]
+             + b * axes[1][face][:, None, None])
+        return to_uv(*d)
+
+    for face, (source, shift) in enumerate(turns):
+        assert shift in (0.0, 0.25, 0.5, 0.75) and (shift == 0.0) == (source == face)
+        (u_face, v_face), (u_source, v_source) = uv(face), uv(source)
+        np.testing.assert_allclose(v_face, v_source, atol=1e-12)
+        moved = (u_source + shift - u_face + 0.5) % 1.0 - 0.5
+        np.testing.assert_allclose(moved, 0.0, atol=1e-12)
+
+
+def test_banded_bakes_build_the_boxes_of_three_faces(monkeypatch):
+    """The four side faces share one face's boxes, so a banded bake builds (and stores) half of
+    them: at 2048 faces 192 MB of boxes a size instead of 384 MB."""
+    pano = _sunny_panorama(64, 128)
+    size = 16
+    args = (pano, size, sphere.PRESET_IDS["openexr"], np.eye(3), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    monkeypatch.setattr(resample, "MAX_KEPT_AREA_TABLE_BYTES", 0)
+    monkeypatch.setattr(resample, "BAND_TABLE_BYTES", 1 << 40)
+    resample._TABLES.clear()
+    before = resample.TABLE_COUNTS["built"]
+    resample.resample_faces(*args)
+    assert resample.TABLE_COUNTS["built"] - before == 3
+    resample._TABLES.clear()
 
 
 def test_band_rows_are_whole_tiles_of_about_the_band_budget():

@@ -2500,12 +2500,81 @@ def reduced_panorama(pano: np.ndarray, factor: int) -> np.ndarray:
     return out
 
 
+#: Quarter turns about +Y, as exact integer matrices: ``_QUARTER_TURNS[k] @ d`` turns d by k * 90 degrees.
+_QUARTER_TURNS = tuple(np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], np.float64)
+                       for c, s in ((1, 0), (0, 1), (-1, 0), (0, -1)))
+
+
+def side_face_turns(major: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, preset_id: int) -> list:
+    """For each face, the face it is a quarter turn of about +Y (the first such) and the u shift
+    of that turn; ``(face, 0.0)`` for a face that is no other's turn (the poles').
+
+    The turned face's basis is the other's, turned, exactly (axes of 0 and +-1), so its texels'
+    directions are the other's with their x and z exchanged or negated: the same latitude, rows
+    and widths, and longitude moved by the turn, which the area filter takes like a yaw.
+
+    Parameters
+    ----------
+    major, axis_u, axis_v : numpy.ndarray
+        ``(6, 3)`` float64 face bases.
+    preset_id : int
+        The lat-long preset (the sign of the u shift).
+
+    Returns
+    -------
+    list of tuple
+        ``(source face, u shift in [0, 1))`` for each face.
+    """
+    turns = []
+    for face in range(6):
+        found = (face, 0.0)
+        for source in range(face):
+            for k in range(1, 4):
+                turn = _QUARTER_TURNS[k]
+                if all(np.array_equal(turn @ basis[source], basis[face]) for basis in (major, axis_u, axis_v)):
+                    shift = yaw_u_shift(turn, preset_id)
+                    if shift is not None:
+                        # a quarter of a turn, exactly (the probe's atan2 lands within an ulp)
+                        found = (source, (round(shift * 4.0) % 4) / 4.0)
+                    break
+            if found[0] != face:
+                break
+        turns.append(found)
+    return turns
+
+
 def _u_sign(preset_id: int) -> float:
     """The sign of du / dphi under a preset, phi = atan2(x, z) the azimuth about +Y."""
     u_east = latlong_u(preset_id, 0.01, 0.0, 1.0)
     u_centre = latlong_u(preset_id, 0.0, 0.0, 1.0)
     step = u_east - u_centre
     return 1.0 if step - math.floor(step + 0.5) > 0.0 else -1.0
+
+
+def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, preset_id, bases, scale, offset, half,
+               boxes, box_key, row0, u_shift, u_sign, refine, factor, bright, ahead, out) -> None:
+    """The area filter's bake of one band of ``boxes`` (faces ``bases``, rows from ``row0``) at
+    ``u_shift`` into ``out``: its plan, footprint windows and pole tables, then the kernel."""
+    pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, u_shift, row_weight)
+    footprints, footprint_weights = (footprint_tables(box_key, u_shift, boxes.shape[:3]) if refine > 0
+                                     else _NO_FOOTPRINTS)
+    try:
+        poles = pole_tables(pano32, boxes, box_key, row0, u_shift, row_weight, bases, preset_id, scale, offset, half,
+                            u_sign, refine, factor)
+        if poles[0].shape[0] > 0:
+            link_pole_reader()
+        # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
+        # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
+        # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
+        arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
+                     float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
+                     footprint_weights, *poles, float(u_shift), float(u_sign), float(refine), float(factor),
+                     bright, ahead, int(row0), out)
+        rows = boxes.shape[1]
+        run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments))
+    finally:
+        if footprints.shape[0] > 0:
+            release_footprint_tables(box_key, u_shift)
 
 
 def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.ndarray, major: np.ndarray,
@@ -2612,12 +2681,17 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         link_prefetch()
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
     # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
-    # the faces they make
+    # the faces they make, so the side faces that are one face turned about +Y are baked from
+    # its band of boxes as that face at their yaw plus the turn (``side_face_turns``)
     if keeps_area_tables(size):
-        groups, step = [(0, 6)], size
+        groups, step = [((0, 6), [(0, shift)])], size
     else:
-        groups, step = [(face, face + 1) for face in range(6)], band_rows(size)
-    for faces in groups:
+        groups = {}
+        for face, (source, turn) in enumerate(side_face_turns(major64, axis_u64, axis_v64, preset_id)):
+            turned = shift + turn
+            groups.setdefault(source, []).append((face, turned - math.floor(turned)))
+        groups, step = [((source, source + 1), members) for source, members in groups.items()], band_rows(size)
+    for faces, members in groups:
         bases = tuple(m[faces[0]:faces[1]] for m in (major64, axis_u64, axis_v64))
         for row0 in range(0, size, step):
             rows = min(step, size - row0)
@@ -2625,25 +2699,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
             boxes = box_tables(size, preset_id, pano32.shape, layout_key, *band, *bases, scale, offset, half,
                                texel_solid_angles)
             box_key = box_table_key(size, preset_id, pano32.shape, layout_key, *band, half)
-            pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, shift, row_weight)
-            footprints, footprint_weights = (footprint_tables(box_key, shift, boxes.shape[:3]) if refine > 0
-                                             else _NO_FOOTPRINTS)
-            try:
-                poles = pole_tables(pano32, boxes, box_key, row0, shift, row_weight, bases, preset_id, scale, offset,
-                                    half, u_sign, refine, factor)
-                if poles[0].shape[0] > 0:
-                    link_pole_reader()
-                # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
-                # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
-                # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
-                arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
-                             float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
-                             footprint_weights, *poles, float(shift), float(u_sign), float(refine), float(factor),
-                             bright, ahead, int(row0), out[faces[0]:faces[1]])
-                run_tasks(_area, (faces[1] - faces[0]) * -(-rows // TILE) * -(-size // TILE), *arguments,
-                          *_area_entries(arguments))
-            finally:
-                if footprints.shape[0] > 0:
-                    release_footprint_tables(box_key, shift)
-            del boxes, pixels, weights, reach, footprints, footprint_weights, poles, arguments
+            for first_face, band_shift in members:
+                _area_band(pano32, row_weight, block_max, block_min, block_flag, size, preset_id, bases, scale,
+                           offset, half, boxes, box_key, row0, band_shift, u_sign, refine, factor, bright, ahead,
+                           out[first_face:first_face + faces[1] - faces[0]])
+            del boxes
     return out

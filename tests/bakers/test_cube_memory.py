@@ -84,6 +84,36 @@ def test_side_faces_are_a_quarter_turn_of_the_first_in_longitude(storage, preset
         np.testing.assert_allclose(moved, 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("storage", ["ktx", "openexr"])
+@pytest.mark.parametrize("preset", conventions.LATLONG_PRESETS)
+@pytest.mark.parametrize("size", [8, 9, 72])
+def test_box_tables_mirror_half_of_each_face_onto_the_other(storage, preset, size):
+    """Each texel's box is centred on the u of its centre's direction (by the presets' own mapping
+    in ``conventions``, to float32), the half right of a face's middle column made as the mirror
+    image of the left (``_box_tables``): the same rows and width as its mirror texel."""
+    if storage == "ktx":
+        axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
+    else:
+        axes, coordinates = (conventions.EXR_FACE_U, conventions.EXR_FACE_V), conventions.exr_face_coordinates(size)
+    scale, offset, half = coordinates
+    height, width = 64, 128
+    omega = np.empty((size, size))
+    resample.sphere_texel_solid_angles(0, size, size, scale, offset, half, omega)
+    resample._TABLES.clear()
+    boxes = resample.box_tables(size, sphere.PRESET_IDS[preset], (height, width, 3), ("test", storage), (0, 6), 0,
+                                size, conventions.FACE_MAJOR, *axes, scale, offset, half, lambda: omega)
+    resample._TABLES.clear()
+    grid = np.arange(size) * scale + offset
+    b, a = np.meshgrid(grid, grid, indexing="ij")
+    directions = (conventions.FACE_MAJOR[:, None, None, :] + a[None, :, :, None] * axes[0][:, None, None, :]
+                  + b[None, :, :, None] * axes[1][:, None, None, :])
+    u, _ = getattr(conventions, f"{preset}_dir_to_uv")(*np.moveaxis(directions, -1, 0))
+    off_poles = np.abs(a) + np.abs(b) > 1e-9  # (a pole face's centre has no longitude)
+    du = np.abs(boxes[..., 0] - u) % 1.0
+    assert np.minimum(du, 1.0 - du)[:, off_poles].max() <= 1e-6
+    assert np.array_equal(boxes[:, :, ::-1, 1:], boxes[:, :, :, 1:])
+
+
 def test_banded_bakes_build_the_boxes_of_three_faces(monkeypatch):
     """The four side faces share one face's boxes, so a banded bake builds (and stores) half of
     them: at 2048 faces 192 MB of boxes a size instead of 384 MB."""

@@ -529,18 +529,39 @@ def _near_pole(major, face, a, b, half, reach):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
-    """Boxes of rows row0 to row0 + out.shape[1] of each face."""
+    """Boxes of rows row0 to row0 + out.shape[1] of each face.
+
+    On a grid symmetric about the face's middle column, a texel right of it is the mirror image
+    of one left of it across the plane of the face's major and v axes, a meridian plane (the axes
+    are 0 and +-1): the same height above the equator and distance from the axis, so the same rows
+    and width, and the u of that texel reflected about the plane's.  Half the trigonometry, and
+    the same float32 records but where a value computed afresh would round the other way."""
     reach = _pole_reach(height)
     rows = out.shape[1]
+    mirrored = abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+    row_boxes = np.empty((size, 4))
     for task in range(start, stop):
         face = task // rows
         band_row = task - face * rows
         j = row0 + band_row
         b = j * scale + offset
+        # a direction in the mirror plane, off the axis (major is a pole's on the pole faces)
+        u_plane, _ = latlong_uv(preset, major[face, 0] + 0.5 * axis_v[face, 0], major[face, 1] + 0.5 * axis_v[face, 1],
+                                major[face, 2] + 0.5 * axis_v[face, 2])
         for i in range(size):
             a = i * scale + offset
-            u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half, omega[j, i],
-                                       1.0)
+            mirror = size - 1 - i
+            if mirrored and mirror < i:
+                u = 2.0 * u_plane - row_boxes[mirror, 0]
+                u -= math.floor(u)
+                y0, y1, width_px = row_boxes[mirror, 1], row_boxes[mirror, 2], row_boxes[mirror, 3]
+            else:
+                u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half,
+                                           omega[j, i], 1.0)
+                row_boxes[i, 0] = u
+                row_boxes[i, 1] = y0
+                row_boxes[i, 2] = y1
+                row_boxes[i, 3] = width_px
             out[face, band_row, i, 0] = u
             out[face, band_row, i, 1] = y0
             out[face, band_row, i, 2] = y1

@@ -527,6 +527,13 @@ def _near_pole(major, face, a, b, half, reach):
     return major[face, 1] != 0.0 and math.sqrt(a * a + b * b) - 1.5 * half < reach
 
 
+@numba.njit(cache=True, inline="always")
+def mirrored_grid(size, scale, offset):
+    """Whether face-plane coordinates ``i * scale + offset`` of ``size`` texels are symmetric
+    about the middle column (``_box_tables`` mirrors them): the GL and OpenEXR grids."""
+    return abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
     """Boxes of rows row0 to row0 + out.shape[1] of each face.
@@ -538,7 +545,7 @@ def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v,
     the same float32 records but where a value computed afresh would round the other way."""
     reach = _pole_reach(height)
     rows = out.shape[1]
-    mirrored = abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+    mirrored = mirrored_grid(size, scale, offset)
     row_boxes = np.empty((size, 4))
     for task in range(start, stop):
         face = task // rows
@@ -2691,9 +2698,17 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
 
     def texel_solid_angles():
         if not solid_angles:
-            solid_angles.append(np.empty((size, size), np.float64))
-            run_tasks(sphere_texel_solid_angles, size, int(size), float(scale), float(offset), float(half),
-                      solid_angles[0])
+            # only the columns ``_box_tables`` reads: on a mirrored grid, those up to the middle
+            # (NaN past it, where it reads none); the predicate's Python function, not compiled
+            columns = (size + 1) // 2 if mirrored_grid.py_func(size, scale, offset) else size
+            computed = np.empty((size, columns), np.float64)
+            run_tasks(sphere_texel_solid_angles, size, int(columns), float(scale), float(offset), float(half),
+                      computed)
+            if columns < size:
+                whole = np.full((size, size), np.nan)
+                whole[:, :columns] = computed
+                computed = whole
+            solid_angles.append(computed)
         return solid_angles[0]
 
     u_sign = _u_sign(preset_id)

@@ -90,7 +90,7 @@ def test_side_faces_are_a_quarter_turn_of_the_first_in_longitude(storage, preset
 def test_box_tables_mirror_half_of_each_face_onto_the_other(storage, preset, size):
     """Each texel's box is centred on the u of its centre's direction (by the presets' own mapping
     in ``conventions``, to float32), the half right of a face's middle column made as the mirror
-    image of the left (``_box_tables``): the same rows and width as its mirror texel."""
+    image of the left (``box_tables``): the same rows and width as its mirror texel."""
     if storage == "ktx":
         axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
     else:

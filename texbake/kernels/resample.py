@@ -527,48 +527,23 @@ def _near_pole(major, face, a, b, half, reach):
     return major[face, 1] != 0.0 and math.sqrt(a * a + b * b) - 1.5 * half < reach
 
 
-@numba.njit(cache=True, inline="always")
-def mirrored_grid(size, scale, offset):
-    """Whether face-plane coordinates ``i * scale + offset`` of ``size`` texels are symmetric
-    about the middle column (``_box_tables`` mirrors them): the GL and OpenEXR grids."""
-    return abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
-
-
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0, out):
-    """Boxes of rows row0 to row0 + out.shape[1] of each face.
-
-    On a grid symmetric about the face's middle column, a texel right of it is the mirror image
-    of one left of it across the plane of the face's major and v axes, a meridian plane (the axes
-    are 0 and +-1): the same height above the equator and distance from the axis, so the same rows
-    and width, and the u of that texel reflected about the plane's.  Half the trigonometry, and
-    the same float32 records but where a value computed afresh would round the other way."""
+def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0,
+                columns, u_exact, out):
+    """Boxes of the first ``columns`` texels of rows row0 to row0 + out.shape[1] of each face,
+    and their u in float64 in ``u_exact`` (for ``box_tables`` to mirror)."""
     reach = _pole_reach(height)
     rows = out.shape[1]
-    mirrored = mirrored_grid(size, scale, offset)
-    row_boxes = np.empty((size, 4))
     for task in range(start, stop):
         face = task // rows
         band_row = task - face * rows
         j = row0 + band_row
         b = j * scale + offset
-        # a direction in the mirror plane, off the axis (major is a pole's on the pole faces)
-        u_plane, _ = latlong_uv(preset, major[face, 0] + 0.5 * axis_v[face, 0], major[face, 1] + 0.5 * axis_v[face, 1],
-                                major[face, 2] + 0.5 * axis_v[face, 2])
-        for i in range(size):
+        for i in range(columns):
             a = i * scale + offset
-            mirror = size - 1 - i
-            if mirrored and mirror < i:
-                u = 2.0 * u_plane - row_boxes[mirror, 0]
-                u -= math.floor(u)
-                y0, y1, width_px = row_boxes[mirror, 1], row_boxes[mirror, 2], row_boxes[mirror, 3]
-            else:
-                u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half,
-                                           omega[j, i], 1.0)
-                row_boxes[i, 0] = u
-                row_boxes[i, 1] = y0
-                row_boxes[i, 2] = y1
-                row_boxes[i, 3] = width_px
+            u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half, omega[j, i],
+                                       1.0)
+            u_exact[face, band_row, i] = u
             out[face, band_row, i, 0] = u
             out[face, band_row, i, 1] = y0
             out[face, band_row, i, 2] = y1
@@ -2227,6 +2202,13 @@ def band_rows(size: int) -> int:
     return min(size, tile_rows * TILE)
 
 
+def mirrored_grid(size: int, scale: float, offset: float) -> bool:
+    """Whether face-plane coordinates ``i * scale + offset`` of ``size`` texels are symmetric
+    about the middle column, so that ``box_tables`` mirrors half of each face: the GL and OpenEXR
+    grids."""
+    return abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+
+
 def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, row0: int, rows: int, major,
                axis_u, axis_v, scale, offset, half, solid_angles):
     """The area filter's per-texel boxes of rows ``row0`` to ``row0 + rows`` of faces
@@ -2242,10 +2224,27 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
     def build():
         # one packed record per texel keeps the kernel's reads in one stream
         boxes = np.empty((faces[1] - faces[0], rows, size, 4), np.float32)
+        u_exact = np.empty(boxes.shape[:3])
+        columns = (size + 1) // 2 if mirrored_grid(size, scale, offset) else size
         run_tasks(_box_tables, boxes.shape[0] * rows, int(size), int(preset_id), height, width,
                   np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
                   np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half), solid_angles(),
-                  int(row0), boxes)
+                  int(row0), int(columns), u_exact, boxes)
+        if columns < size:
+            # the texels right of the middle column are the mirror images of those left of it,
+            # across the plane of the face's major and v axes, a meridian plane (the axes are 0
+            # and +-1): the same height above the equator and distance from the axis, so the same
+            # rows, width and split, and u reflected about the plane's (that of major + v / 2, off
+            # the axis on the pole faces too), in float64 before it rounds to float32
+            plane_u = np.array([latlong_u(int(preset_id), *(np.asarray(m, np.float64) + 0.5 * np.asarray(v)))
+                                for m, v in zip(major, axis_v)])
+            mirrors = slice(size - 1 - columns, None, -1)
+            # whole 16-byte records, then their u: a tenth of the time of copying three floats of four
+            records = boxes.view(np.dtype((np.void, 16)))
+            records[:, :, columns:] = records[:, :, mirrors]
+            u = 2.0 * plane_u[:, None, None] - u_exact[:, :, mirrors]
+            u -= np.floor(u)
+            boxes[:, :, columns:, 0] = u
         return (boxes,)
 
     return _cached(box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, half), build,
@@ -2699,8 +2698,8 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     def texel_solid_angles():
         if not solid_angles:
             # only the columns ``_box_tables`` reads: on a mirrored grid, those up to the middle
-            # (NaN past it, where it reads none); the predicate's Python function, not compiled
-            columns = (size + 1) // 2 if mirrored_grid.py_func(size, scale, offset) else size
+            # (NaN past it, where it reads none)
+            columns = (size + 1) // 2 if mirrored_grid(size, scale, offset) else size
             computed = np.empty((size, columns), np.float64)
             run_tasks(sphere_texel_solid_angles, size, int(columns), float(scale), float(offset), float(half),
                       computed)

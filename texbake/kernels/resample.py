@@ -531,7 +531,7 @@ def _near_pole(major, face, a, b, half, reach):
 def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v, scale, offset, half, omega, row0,
                 columns, u_exact, out):
     """Boxes of the first ``columns`` texels of rows row0 to row0 + out.shape[1] of each face,
-    and their u in float64 in ``u_exact`` (for ``box_tables`` to mirror)."""
+    but their u, which goes in float64 into ``u_exact`` (``box_tables`` rounds and mirrors it)."""
     reach = _pole_reach(height)
     rows = out.shape[1]
     for task in range(start, stop):
@@ -544,7 +544,6 @@ def _box_tables(start, stop, size, preset, height, width, major, axis_u, axis_v,
             u, y0, y1, width_px = _box(preset, height, width, major, axis_u, axis_v, face, a, b, half, omega[j, i],
                                        1.0)
             u_exact[face, band_row, i] = u
-            out[face, band_row, i, 0] = u
             out[face, band_row, i, 1] = y0
             out[face, band_row, i, 2] = y1
             # a negative width marks the texels the kernel splits into sub-texel boxes
@@ -2230,6 +2229,7 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
                   np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
                   np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half), solid_angles(),
                   int(row0), int(columns), u_exact, boxes)
+        boxes[:, :, :columns, 0] = u_exact[:, :, :columns]
         if columns < size:
             # the texels right of the middle column are the mirror images of those left of it,
             # across the plane of the face's major and v axes, a meridian plane (the axes are 0

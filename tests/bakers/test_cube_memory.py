@@ -84,17 +84,21 @@ def test_side_faces_are_a_quarter_turn_of_the_first_in_longitude(storage, preset
         np.testing.assert_allclose(moved, 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("storage", ["ktx", "openexr"])
+@pytest.mark.parametrize("storage", ["ktx", "openexr", "transposed"])
 @pytest.mark.parametrize("preset", conventions.LATLONG_PRESETS)
 @pytest.mark.parametrize("size", [8, 9, 72])
 def test_box_tables_mirror_half_of_each_face_onto_the_other(storage, preset, size):
     """Each texel's box is centred on the u of its centre's direction (by the presets' own mapping
     in ``conventions``, to float32), the half right of a face's middle column made as the mirror
-    image of the left (``box_tables``): the same rows and width as its mirror texel."""
+    image of the left (``box_tables``): the same rows and width as its mirror texel; and faces
+    whose u axis is not horizontal (the GL faces transposed) are not mirrored, but made whole."""
     if storage == "ktx":
         axes, coordinates = (conventions.FACE_U, conventions.FACE_V), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
+    elif storage == "transposed":
+        axes, coordinates = (conventions.FACE_V, conventions.FACE_U), (2.0 / size, 1.0 / size - 1.0, 1.0 / size)
     else:
         axes, coordinates = (conventions.EXR_FACE_U, conventions.EXR_FACE_V), conventions.exr_face_coordinates(size)
+    assert resample.mirrors_faces(size, *coordinates[:2], axes[0]) == (storage != "transposed")
     scale, offset, half = coordinates
     height, width = 64, 128
     omega = np.empty((size, size))
@@ -111,7 +115,8 @@ def test_box_tables_mirror_half_of_each_face_onto_the_other(storage, preset, siz
     off_poles = np.abs(a) + np.abs(b) > 1e-9  # (a pole face's centre has no longitude)
     du = np.abs(boxes[..., 0] - u) % 1.0
     assert np.minimum(du, 1.0 - du)[:, off_poles].max() <= 1e-6
-    assert np.array_equal(boxes[:, :, ::-1, 1:], boxes[:, :, :, 1:])
+    if storage != "transposed":
+        assert np.array_equal(boxes[:, :, ::-1, 1:], boxes[:, :, :, 1:])
 
 
 def test_banded_bakes_build_the_boxes_of_three_faces(monkeypatch):

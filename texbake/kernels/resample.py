@@ -2201,11 +2201,27 @@ def band_rows(size: int) -> int:
     return min(size, tile_rows * TILE)
 
 
-def mirrored_grid(size: int, scale: float, offset: float) -> bool:
-    """Whether face-plane coordinates ``i * scale + offset`` of ``size`` texels are symmetric
-    about the middle column, so that ``box_tables`` mirrors half of each face: the GL and OpenEXR
-    grids."""
-    return abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+def mirrors_faces(size: int, scale: float, offset: float, axis_u: np.ndarray) -> bool:
+    """Whether ``box_tables`` makes half of each face as the mirror image of the other: the
+    face-plane coordinates ``i * scale + offset`` of ``size`` texels are symmetric about the middle
+    column (the GL and OpenEXR grids), and every face's u axis is horizontal, so that the plane of
+    its major and v axes, across which a = 0 mirrors, holds the poles' axis (a meridian plane).
+
+    Parameters
+    ----------
+    size : int
+        Face size N.
+    scale, offset : float
+        The grid, as ``resample_faces`` takes it.
+    axis_u : numpy.ndarray
+        ``(F, 3)`` the faces' u axes.
+
+    Returns
+    -------
+    bool
+    """
+    return (abs((size - 1) * scale + 2.0 * offset) <= 1e-9 * abs(offset)
+            and not np.any(np.asarray(axis_u, np.float64)[:, 1]))
 
 
 def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, row0: int, rows: int, major,
@@ -2224,7 +2240,7 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
         # one packed record per texel keeps the kernel's reads in one stream
         boxes = np.empty((faces[1] - faces[0], rows, size, 4), np.float32)
         u_exact = np.empty(boxes.shape[:3])
-        columns = (size + 1) // 2 if mirrored_grid(size, scale, offset) else size
+        columns = (size + 1) // 2 if mirrors_faces(size, scale, offset, axis_u) else size
         run_tasks(_box_tables, boxes.shape[0] * rows, int(size), int(preset_id), height, width,
                   np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
                   np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half), solid_angles(),
@@ -2232,8 +2248,7 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
         boxes[:, :, :columns, 0] = u_exact[:, :, :columns]
         if columns < size:
             # the texels right of the middle column are the mirror images of those left of it,
-            # across the plane of the face's major and v axes, a meridian plane (the axes are 0
-            # and +-1): the same height above the equator and distance from the axis, so the same
+            # across the plane of the face's major and v axes, a meridian plane: the same height above the equator and distance from the axis, so the same
             # rows, width and split, and u reflected about the plane's (that of major + v / 2, off
             # the axis on the pole faces too), in float64 before it rounds to float32
             plane_u = np.array([latlong_u(int(preset_id), *(np.asarray(m, np.float64) + 0.5 * np.asarray(v)))
@@ -2697,9 +2712,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
 
     def texel_solid_angles():
         if not solid_angles:
-            # only the columns ``_box_tables`` reads: on a mirrored grid, those up to the middle
-            # (NaN past it, where it reads none)
-            columns = (size + 1) // 2 if mirrored_grid(size, scale, offset) else size
+            # only the columns ``_box_tables`` reads: where it mirrors every face, those up to the
+            # middle (NaN past it, where it reads none)
+            columns = (size + 1) // 2 if mirrors_faces(size, scale, offset, axis_u64) else size
             computed = np.empty((size, columns), np.float64)
             run_tasks(sphere_texel_solid_angles, size, int(columns), float(scale), float(offset), float(half),
                       computed)

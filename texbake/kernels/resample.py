@@ -2248,9 +2248,10 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
         boxes[:, :, :columns, 0] = u_exact[:, :, :columns]
         if columns < size:
             # the texels right of the middle column are the mirror images of those left of it,
-            # across the plane of the face's major and v axes, a meridian plane: the same height above the equator and distance from the axis, so the same
-            # rows, width and split, and u reflected about the plane's (that of major + v / 2, off
-            # the axis on the pole faces too), in float64 before it rounds to float32
+            # across the plane of the face's major and v axes, a meridian plane: the same height
+            # above the equator and distance from the axis, so the same rows, width and split, and
+            # u reflected about the plane's (that of major + v / 2, off the axis on the pole faces
+            # too), in float64 before it rounds to float32
             plane_u = np.array([latlong_u(int(preset_id), *(np.asarray(m, np.float64) + 0.5 * np.asarray(v)))
                                 for m, v in zip(major, axis_v)])
             mirrors = slice(size - 1 - columns, None, -1)
@@ -2569,19 +2570,14 @@ def side_face_turns(major: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, p
     """
     turns = []
     for face in range(6):
-        found = (face, 0.0)
-        for source in range(face):
-            for k in range(1, 4):
-                turn = _QUARTER_TURNS[k]
-                if all(np.array_equal(turn @ basis[source], basis[face]) for basis in (major, axis_u, axis_v)):
-                    shift = yaw_u_shift(turn, preset_id)
-                    if shift is not None:
-                        # a quarter of a turn, exactly (the probe's atan2 lands within an ulp)
-                        found = (source, (round(shift * 4.0) % 4) / 4.0)
-                    break
-            if found[0] != face:
-                break
-        turns.append(found)
+        match = next(((source, turn) for source in range(face) for turn in _QUARTER_TURNS[1:]
+                      if all(np.array_equal(turn @ basis[source], basis[face]) for basis in (major, axis_u, axis_v))),
+                     None)
+        if match is None:
+            turns.append((face, 0.0))
+        else:
+            # a quarter of a turn, exactly (the probe's atan2 lands within an ulp)
+            turns.append((match[0], (round(yaw_u_shift(match[1], preset_id) * 4.0) % 4) / 4.0))
     return turns
 
 

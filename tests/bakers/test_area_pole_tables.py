@@ -5,8 +5,9 @@ import numba
 import numpy as np
 import pytest
 
+from texbake import conventions
 from texbake.bakers import cube
-from texbake.kernels import resample
+from texbake.kernels import resample, sphere
 
 from helpers import listed_weights
 
@@ -21,10 +22,16 @@ def _sunny_sky(row):
 
 
 def _bake(pano, size, threads=None):
+    """The default cube's faces; panoramas of other than three channels (which ``cube.bake``
+    makes RGB) straight from ``resample_faces``, with the GL faces."""
     spec = cube.CubeSpec(input="x", size=size, mips=False).validate()
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(threads or before)
+        if pano.shape[2] != 3:
+            return resample.resample_faces(pano, size, sphere.PRESET_IDS["openexr"], np.eye(3),
+                                           conventions.FACE_MAJOR, conventions.FACE_U, conventions.FACE_V,
+                                           2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
         return cube.bake(spec, pano).levels[0]
     finally:
         numba.set_num_threads(before)
@@ -45,11 +52,41 @@ def test_pole_tables_change_no_byte(monkeypatch, row, size):
 
 @pytest.mark.parametrize("channels", [1, 4])
 def test_pole_tables_change_no_byte_beside_rgb(monkeypatch, channels):
-    """RGB is read from the tables in registers; other channel counts by the general loop: the
-    same bytes as the sums, for each."""
+    """Other channel counts than three are baked three at a time (``resample_faces``): the
+    tables give the sums' bytes for each group too."""
     rgb = _sunny_sky(3)
     pano = rgb[..., :1] if channels == 1 else np.concatenate([rgb, rgb[..., 1:2] * 0.5], axis=2)
     _assert_pole_tables_change_no_byte(monkeypatch, np.ascontiguousarray(pano), 128)
+
+
+@pytest.mark.parametrize("size", [64, 128, 512])
+def test_other_channel_counts_bake_as_groups_of_three(size):
+    """The tile kernels read three channels; ``resample_faces`` bakes 1, 2, 4 or 5 in groups of
+    three, the last channel repeated, with the refinement's tests over every channel: a channel
+    that copies another gets its bytes (in another group, or padding its own), a group of zeros
+    leaves the RGB bake's bytes, and a grey panorama bakes to the grey RGB bake's channel (the
+    tests' magnitudes and threshold scale by three alike)."""
+    rgb = _sunny_sky(12)
+    rgb[200:203, 100:103] = 3e4  # a second sun, away from the pole
+    resample._TABLES.clear()
+    resample._POLE_ASKED.clear()
+    plain = _bake(rgb, size)
+    zeros = np.zeros_like(rgb[..., :2])
+    with_zeros = _bake(np.ascontiguousarray(np.concatenate([rgb, zeros], axis=2)), size)
+    np.testing.assert_array_equal(with_zeros[..., :3], plain)
+    assert not with_zeros[..., 3:].any()
+    # channels 3 and 4 copy green and red: their group is (green, red, red)
+    copies = np.ascontiguousarray(np.concatenate([rgb, rgb[..., 1:2], rgb[..., :1]], axis=2))
+    faces = _bake(copies, size)
+    assert faces.shape == (6, size, size, 5)
+    np.testing.assert_array_equal(faces[..., 3], faces[..., 1])
+    np.testing.assert_array_equal(faces[..., 4], faces[..., 0])
+    two = _bake(np.ascontiguousarray(np.repeat(rgb[..., 1:2], 2, axis=2)), size)
+    np.testing.assert_array_equal(two[..., 1], two[..., 0])
+    grey = np.ascontiguousarray(rgb[..., 1:2])
+    np.testing.assert_array_equal(_bake(grey, size)[..., 0], _bake(np.repeat(grey, 3, axis=2), size)[..., 0])
+    resample._TABLES.clear()
+    assert np.isfinite(faces).all()
 
 
 def _assert_pole_tables_change_no_byte(monkeypatch, pano, size):

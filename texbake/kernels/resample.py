@@ -1164,7 +1164,7 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
                       weights):
     """``_footprint_mean``'s weights where the footprint lies within FOOTPRINT_WINDOW x
     FOOTPRINT_WINDOW pixels of one side of the u = 0/1 seam: into ``weights`` (float32, each
-    pixel's share, row by row), for ``_windowed_mean``; ``window`` is float64 scratch of the
+    pixel's share, row by row), for ``_windowed_rgb``; ``window`` is float64 scratch of the
     same size.  Returns the first pixel's index, FOOTPRINT_GENERAL where the footprint needs
     ``_footprint_mean`` and FOOTPRINT_POLE where it is near a pole (``_footprint_mean`` fails
     there)."""
@@ -1178,24 +1178,11 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
 
 
 @numba.njit(cache=True, inline="always")
-def _windowed_mean(flat, top, stride, channels, c, weights, weight_sum):
-    """The window's mean of channel ``c`` from its weights (``_footprint_window``), in float64
-    as ``_footprint_mean``'s: pixels near float32's limit cannot overflow it, and it is never
-    negative where the pixels are not."""
-    total = 0.0
-    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
-        weight = weights[k]
-        if weight != 0.0:
-            total += np.float64(weight) * flat[top + (k // FOOTPRINT_WINDOW) * stride
-                                               + (k % FOOTPRINT_WINDOW) * channels + c]
-    return total / weight_sum
-
-
-@numba.njit(cache=True, inline="always")
 def _windowed_rgb(flat, top, stride, weights, out, face, j, i):
-    """``_windowed_mean`` of red, green and blue in one pass over the window, their sums and the
-    weights' in registers: the same operations in the same order (each sum its own), so the same
-    bytes, but four chains of adds side by side instead of one after another."""
+    """The window's mean of red, green and blue from its weights (``_footprint_window``), over
+    the weights as stored, so a flat window stays flat to the bit; in float64 as
+    ``_footprint_mean``'s, so pixels near float32's limit cannot overflow it, and never negative
+    where the pixels are not.  The three sums and the weights' in registers, side by side."""
     weight_sum = 0.0
     red = green = blue = 0.0
     for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
@@ -1448,7 +1435,8 @@ def _prefetch_footprint(flat, boxes, face, band_row, i, u_shift, height, width, 
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
                offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights, u_shift,
                u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, exact, out):
-    """First pass over one tile; marks in ``exact`` the texels that need no refinement.
+    """First pass over one tile of an RGB panorama; marks in ``exact`` the texels that need no
+    refinement.
 
     Rows ``j`` are the face's; the tables hold a band of them from ``row0``.  A texel split at a
     pole is read from the pole tables where they hold it (``pole_tables``: the same bytes).  With
@@ -1481,18 +1469,11 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 row_1 = weights[face, j - row0, i, 3]
                 row_2 = weights[face, j - row0, i, 4]
                 magnitude = np.float32(0.0)
-                if channels == 3:
-                    for c in range(3):
-                        value = _planned_wide_box(pano_flat, top, np.uint64(width * 3), np.uint64(3), np.uint64(c),
-                                                  column_1, column_2, column_3, row_1, row_2)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
-                else:
-                    for c in range(channels):
-                        value = _planned_wide_box(pano_flat, top, np.uint64(width * channels), np.uint64(channels),
-                                                  np.uint64(c), column_1, column_2, column_3, row_1, row_2)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
+                for c in range(3):
+                    value = _planned_wide_box(pano_flat, top, np.uint64(width * 3), np.uint64(3), np.uint64(c),
+                                              column_1, column_2, column_3, row_1, row_2)
+                    out[face, j, i, c] = value
+                    magnitude += abs(value)
                 if magnitude <= FLOAT32_MAX:
                     continue
             elif pixel != GENERAL_PIXEL:
@@ -1504,19 +1485,12 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 column_2 = np.float32(1.0) - column_0 - column_1
                 lower = weights[face, j - row0, i, 2]
                 magnitude = np.float32(0.0)
-                if channels == 3:
-                    # a literal trip count lets LLVM unroll the common RGB case
-                    for c in range(3):
-                        value = _planned_box(pano_flat, top, bottom, np.uint64(3), np.uint64(c), column_0, column_1,
-                                             column_2, lower)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
-                else:
-                    for c in range(channels):
-                        value = _planned_box(pano_flat, top, bottom, np.uint64(channels), np.uint64(c), column_0,
-                                             column_1, column_2, lower)
-                        out[face, j, i, c] = value
-                        magnitude += abs(value)
+                # a literal trip count lets LLVM unroll it
+                for c in range(3):
+                    value = _planned_box(pano_flat, top, bottom, np.uint64(3), np.uint64(c), column_0, column_1,
+                                         column_2, lower)
+                    out[face, j, i, c] = value
+                    magnitude += abs(value)
                 if magnitude <= FLOAT32_MAX:
                     continue
                 # pixels near float32's limit overflowed the float32 sums: sum this box in float64
@@ -1546,7 +1520,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 k = min_of(int_of(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
                 _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
                                    1.0, acc, scratch, no_entries))
-            elif channels == 3 and first >= 0 and last < width:
+            elif first >= 0 and last < width:
                 # the common case, inline: no wrap, so each row is a partial first pixel,
                 # whole pixels and a partial last pixel (the same weights in every row)
                 if last == first:
@@ -1599,7 +1573,8 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                  offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
                  pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start, j_stop,
                  i_stop, acc, scratch, window, texel_weights, exact, out):
-    """Refinement of one tile's texels next to a bright source, over the first pass's values.
+    """Refinement of one tile's texels next to a bright source, over the first pass's values
+    (an RGB panorama, as ``_area_tile``'s).
 
     ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
     windows of the band's texels between bakes, filled as texels are first refined; empty,
@@ -1656,17 +1631,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                     if kept:
                         footprints[face, j - row0, i] = record
             if record < FOOTPRINT_GENERAL:
-                top = np.int64(record) * channels
-                if channels == 3:
-                    _windowed_rgb(pano_flat, top, width * 3, weights, out, face, j, i)
-                    continue
-                # over the weights as stored, so a flat window stays flat to the bit
-                weight_sum = 0.0
-                for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
-                    weight_sum += weights[k]
-                for c in range(channels):
-                    out[face, j, i, c] = _windowed_mean(pano_flat, top, width * channels, channels, c, weights,
-                                                        weight_sum)
+                _windowed_rgb(pano_flat, np.int64(record) * 3, width * 3, weights, out, face, j, i)
                 continue
             if flat:
                 _refined_sums(pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, u_sign, u_shift,
@@ -2593,6 +2558,9 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
                boxes, box_key, row0, u_shift, u_sign, refine, factor, bright, ahead, out) -> None:
     """The area filter's bake of one band of ``boxes`` (faces ``bases``, rows from ``row0``) at
     ``u_shift`` into ``out``: its plan, footprint windows and pole tables, then the kernel."""
+    if pano32.shape[2] != 3:
+        # the tile kernels read three channels a pixel (``resample_faces`` groups other counts)
+        raise ValueError(f"_area_band: the panorama has {pano32.shape[2]} channels; the tile kernels take 3")
     pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, u_shift, row_weight)
     footprints, footprint_weights = (footprint_tables(box_key, u_shift, boxes.shape[:3]) if refine > 0
                                      else _NO_FOOTPRINTS)
@@ -2639,7 +2607,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     filter_name : {'nearest', 'bilinear', 'area'}
         The filter.
     out : numpy.ndarray, optional
-        C-contiguous ``(6, N, N, C)`` float32 array to fill (every texel is written).
+        C-contiguous ``(6, N, N, C)`` float32 array to fill (every texel is written).  The area
+        filter bakes other channel counts than three as groups of three (the last channel
+        repeated), each in a temporary of the faces' size, its refinement's tests on all channels.
     refine : float
         Area filter: sub-texels per panorama row for texels next to a concentration
         of energy (0 turns the refinement off).
@@ -2722,6 +2692,30 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         return solid_angles[0]
 
     u_sign = _u_sign(preset_id)
+    if channels == 3:
+        _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, size, preset_id, layout_key,
+                    major64, axis_u64, axis_v64, scale, offset, half, shift, u_sign, refine, factor,
+                    texel_solid_angles, out)
+        return out
+    # the tile kernels are compiled for three channels alone (a second copy of their loops for
+    # other counts cost a first run's compile 0.2-0.3 s): other counts go three at a time, the
+    # last channel repeated to fill a group, with the refinement's tests on all of them as above
+    rgb = np.empty((6, size, size, 3), np.float32)
+    for first in range(0, channels, 3):
+        group = [min(c, channels - 1) for c in range(first, first + 3)]
+        _area_faces(np.ascontiguousarray(pano32[..., group]), row_weight, block_max, block_min, block_flag, bright,
+                    size, preset_id, layout_key, major64, axis_u64, axis_v64, scale, offset, half, shift, u_sign,
+                    refine, factor, texel_solid_angles, rgb)
+        count = min(3, channels - first)
+        out[..., first:first + count] = rgb[..., :count]
+    return out
+
+
+def _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, size, preset_id, layout_key, major64,
+                axis_u64, axis_v64, scale, offset, half, shift, u_sign, refine, factor, texel_solid_angles,
+                out) -> None:
+    """The area filter's bake of an RGB panorama (``resample_faces``' statistics of it, or of
+    the panorama it is three channels of) into ``out``, band by band of its tables."""
     ahead = int(pano32.size >= PREFETCH_MIN_VALUES)
     if ahead:
         link_prefetch()
@@ -2750,4 +2744,3 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                            offset, half, boxes, box_key, row0, band_shift, u_sign, refine, factor, bright, ahead,
                            out[first_face:first_face + faces[1] - faces[0]])
             del boxes
-    return out

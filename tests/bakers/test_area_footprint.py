@@ -170,6 +170,14 @@ def test_footprint_mean_is_the_exact_overlap_mean(face, a, b):
                                     face, a, b, half, resample._u_sign(sphere.PRESET_IDS["openexr"]),
                                     float(centre[0]), float(centre[1]), np.empty(3), entries)
     np.testing.assert_allclose(listed_mean(pano, entries), acc, rtol=1e-12)
+    # the sums are RGB's (the tile kernels'): two channels, or RGB with a one-value ``acc``,
+    # decline and write nothing past ``acc``
+    for channels, length in ((2, 2), (3, 1)):
+        guard = np.full(4, 7.0)
+        assert not footprint_mean(np.ascontiguousarray(pano[..., :channels]), row_weight, *_bases(), face, a, b, half,
+                                  resample._u_sign(sphere.PRESET_IDS["openexr"]), float(centre[0]),
+                                  float(centre[1]), guard[:length], NO_LIST)
+        assert (guard[length:] == 7.0).all()
 
 
 @pytest.mark.parametrize("face, a, b, quad", [(4, 0.1, -0.3, False), (0, -0.6, 0.2, False), (2, 0.6, -0.55, True),
@@ -292,8 +300,8 @@ def test_kept_footprints_change_no_byte(monkeypatch, size):
 
 def test_footprint_mean_declines_near_a_pole():
     height, width = 128, 256
-    pano = np.ones((height, width, 1), np.float32)
-    acc = np.zeros(1)
+    pano = np.ones((height, width, 3), np.float32)
+    acc = np.zeros(3)
     # +Y face centre region: a few rows from the pole
     d = conventions.FACE_MAJOR[2] + 0.05 * conventions.FACE_U[2]
     u, v = conventions.openexr_dir_to_uv(*d)
@@ -360,8 +368,8 @@ def test_split_footprint_mean_is_the_exact_mean_over_sub_parallelograms(a, b, k)
 
 def test_split_footprint_mean_declines_at_the_pole():
     """Even four by four sub-texels of a texel on the pole are too near it: sub-texel boxes then."""
-    pano = np.ones((128, 256, 1), np.float32)
-    acc, scratch = np.empty(1), np.empty(1)
+    pano = np.ones((128, 256, 3), np.float32)
+    acc, scratch = np.empty(3), np.empty(3)
     assert not split_footprint_mean(pano, sphere.latlong_row_bands(128), sphere.PRESET_IDS["openexr"],
                                     *_bases(), 2, 0.0, 0.0, 1.0 / 48, -1.0, 0.0, 2, resample.MAX_FOOTPRINT_SPLIT, acc,
                                     scratch, NO_LIST)

@@ -1002,8 +1002,9 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
     pixels, each weighted by its exact overlap and its row's solid angle; returns the total weight.
 
     With a non-empty ``entries`` (a weight list, ``_add_entry``) the pixels' weights are
-    appended to it.  Otherwise, with a negative ``row_0``, the weighted pixels' channels go
-    into ``out``; with another, their weights do instead, pixel (row, column) at ``(row -
+    appended to it.  Otherwise, with a negative ``row_0``, the weighted pixels' red, green and
+    blue go into ``out`` (NaN returned for a panorama of other channels); with another row_0,
+    their weights do instead, pixel (row, column) at ``(row -
     row_0) * FOOTPRINT_WINDOW + column - column_0``, and the return is -1 where a pixel is
     outside that window.  ``out`` is zeroed first.  Between its corners' rows both sides of
     the cross-section move linearly, so a pixel's overlap is the integral of a clamped linear
@@ -1012,9 +1013,12 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
     listing = entries.shape[0] > 0
     window = row_0 >= 0 and not listing
     out[:] = 0.0
-    # RGB sums in registers: through ``out`` each add waits for the last one's store (the
-    # same adds in the same order, so the same bytes)
-    rgb = channels == 3 and not listing and not window
+    # RGB sums in registers: through ``out`` each add waits for the last one's store.  Sums for
+    # three channels alone (the tile kernels' panoramas): a loop for other counts cost 0.35 s of
+    # the helpers' compile; they decline (NaN), as a footprint at a pole does
+    rgb = not listing and not window
+    if rgb and (channels != 3 or out.shape[0] < 3):
+        return math.nan
     red = 0.0
     green = 0.0
     blue = 0.0
@@ -1093,10 +1097,6 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
                     if not (0 <= window_row < FOOTPRINT_WINDOW and 0 <= window_column < FOOTPRINT_WINDOW):
                         return -1.0
                     out[window_row * FOOTPRINT_WINDOW + window_column] += weight
-                else:
-                    wrapped = _wrap_column(col, width)
-                    for c in range(channels):
-                        out[c] += weight * pano[row, wrapped, c]
                 total += weight
     if rgb:
         out[0] = red

@@ -2698,7 +2698,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
                     texel_solid_angles, out)
         return out
     # the tile kernels are compiled for three channels alone (a second copy of their loops for
-    # other counts cost a first run's compile 0.2-0.3 s): other counts go three at a time, the
+    # other counts cost 0.55 s of a first run's compiling): other counts go three at a time, the
     # last channel repeated to fill a group, with the refinement's tests on all of them as above
     rgb = np.empty((6, size, size, 3), np.float32)
     for first in range(0, channels, 3):

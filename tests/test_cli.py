@@ -158,6 +158,37 @@ def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
     assert piped.returncode == 0 and "compiling kernels" not in piped.stderr
 
 
+def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path):
+    """Small inputs take numpy's way to the half floats while their kernels are not cached, so
+    a first run need not compile them; a later, larger input does, and says so once before it
+    (a 2048 x 1024 half EXR and its faces are 6.3M values each); the run after says nothing."""
+    import os
+    import shutil
+
+    import OpenEXR
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
+    for name, width in (("small", 64), ("large", 2048)):
+        sky = np.random.default_rng(width).random((width // 2, width, 3)).astype(np.float16)
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": sky}).write(str(tmp_path / f"{name}.exr"))
+    options = ["--filter", "bilinear", "--no-mips"]
+    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"), *options],
+                                     env)
+    assert code == 0 and "compiling kernels for first use" in first and "large inputs" not in first
+    shutil.copytree(tmp_path / "cache", tmp_path / "piped")
+    large = ["cube", str(tmp_path / "large.exr"), "-o", str(tmp_path / "l.ktx2"), *options]
+    code, second = _run_on_a_terminal(large, env)
+    notice = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
+    assert code == 0 and second.count(notice) == 1 and "for first use" not in second
+    assert second.index(notice) < second.index("texbake: cube 512x512")
+    code, third = _run_on_a_terminal(large, env)
+    assert code == 0 and "compiling kernels" not in third
+    piped = subprocess.run([sys.executable, "-m", "texbake.cli", *large], capture_output=True, text=True,
+                           env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "piped")))
+    assert piped.returncode == 0 and "compiling kernels" not in piped.stderr
+
+
 def test_new_user_defects_stay_fixed(tmp_path):
     import OpenEXR
 

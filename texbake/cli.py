@@ -70,10 +70,11 @@ def _emit(report: dict, as_json: bool) -> None:
 def announce_compile(assets, plan=None) -> None:
     """On a terminal, say before a first-run compile of ``assets`` (``(asset type, Spec)``
     pairs) that it is coming and about how long (``plan``: ``warmup.ahead_plan``'s, whose
-    second process compiles part of it meanwhile)."""
+    second process compiles part of it meanwhile); without one, say so where a large input
+    compiles what numpy's way stands in for on small ones (``kernels.set_compile_notice``)."""
     if not sys.stderr.isatty():
         return
-    from .kernels import assets_cold_modules, first_use_notice
+    from .kernels import LARGE_INPUT_NOTICE, assets_cold_modules, first_use_notice, set_compile_notice
     from .warmup import filters_by_area
 
     if plan is not None:
@@ -83,6 +84,8 @@ def announce_compile(assets, plan=None) -> None:
         notice = first_use_notice(cold, area=any(filters_by_area(*asset[:2]) for asset in assets), cold=cold)
     if notice:
         click.echo(notice, err=True)
+    else:
+        set_compile_notice(lambda: click.echo(LARGE_INPUT_NOTICE, err=True))
 
 
 def first_run(assets):

@@ -19,6 +19,31 @@ if _numba_config is not None and not _numba_config.CACHE_DIR:
     _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
+#: What to call once, just before a kernel with a numpy way to the same bits first compiles in
+#: this process (``set_compile_notice``); None for nothing.
+COMPILE_NOTICE = [None]
+#: That call's line on a terminal: the compile of a run after the first, for an input larger
+#: than those numpy's way takes (the half floats and block statistics of a 4096 x 2048 default
+#: cube's second run: 2.1 s of compile events, 2.0 and 3.8 s longer than its third run, AMD
+#: host, slow phases).
+LARGE_INPUT_NOTICE = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
+
+
+def set_compile_notice(callback) -> None:
+    """Have ``callback()`` called once, just before a kernel with a numpy way to the same bits
+    (the half floats, cube mips, the area filter's block statistics) first compiles in this
+    process.  Those take numpy's way while they are not cached, for inputs up to
+    ``_jit.NUMPY_WAY_VALUES`` values, so a first run's notice cannot say whether a later run
+    compiles them: that depends on the input's size, known only as the bake runs.
+
+    Parameters
+    ----------
+    callback : callable or None
+        Called with no arguments (None: no call).
+    """
+    COMPILE_NOTICE[0] = callback
+
+
 #: Rough first-run compile time per kernel module on the 2-core machine (seconds: compile
 #: events of one bake's variants, numba's own overloads included).  Re-measured on the AMD host
 #: (2026-12-24, after the linked helpers, both processes' events, rounded up): "resample" for a
@@ -235,7 +260,7 @@ def first_use_notice(names, ahead: bool = False, area: bool = False, cold=None) 
     if not [name for name in cold if name not in NUMPY_WAY_MODULES]:
         # those take numpy's way for inputs up to ``_jit.NUMPY_WAY_VALUES`` values while not
         # cached, so they may stay uncompiled: a notice at every run would cry wolf (bigger
-        # inputs compile them, in 1-2 s)
+        # inputs compile them, and say so then: ``set_compile_notice``)
         return None
     seconds = sum(_module_seconds(name, area) for name in cold)
     if ahead:

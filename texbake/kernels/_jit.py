@@ -52,7 +52,8 @@ import numpy as np
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "numpy_way_for",
+__all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "compiling_here",
+           "numpy_way_for",
            "call_compiled", "entry_point", "prefetch",
            "linked", "link", "min_of", "max_of", "int_of"]
 
@@ -252,18 +253,32 @@ def _ready(kernel, args) -> bool:
     return False
 
 
+def compiling_here(kernel, *args) -> None:
+    """Before ``kernel(*args)`` runs where it may not be compiled yet: the compile notice
+    (``kernels.set_compile_notice``), once, if it is neither compiled here nor cached."""
+    from . import COMPILE_NOTICE
+
+    callback = COMPILE_NOTICE[0]
+    if callback is not None and not _ready(kernel, args):
+        COMPILE_NOTICE[0] = None
+        callback()
+
+
 def ready_here(kernel, *args, values: int | None = None) -> bool:
     """Whether ``kernel(*args)`` should run rather than its numpy way: compiled here or in the
     cache; or else no other process compiling it (``compiled_elsewhere``) and the input not
-    small (more than ``NUMPY_WAY_VALUES`` ``values``, or past ``NUMPY_WAY_BUDGET`` in all)."""
+    small (more than ``NUMPY_WAY_VALUES`` ``values``, or past ``NUMPY_WAY_BUDGET`` in all): then
+    it compiles here, after the compile notice (``compiling_here``)."""
     if kernel in _NUMPY_WAY_KERNELS:
         return _ready(kernel, args)
     alone = not _ELSEWHERE[0]
     if alone:
         if values is None or values > NUMPY_WAY_VALUES:
+            compiling_here(kernel, *args)
             return True
         spent = _NUMPY_WAY_SPENT.get(kernel, 0) + values
         if spent > NUMPY_WAY_BUDGET:
+            compiling_here(kernel, *args)
             return True
     if _ready(kernel, args):
         return True

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import numba, ready_here
+from ._jit import compiling_here, numba, ready_here
 from ._tasks import run_tasks
 from ..texture import mip_extent
 from .sphere import texel_solid_angles
@@ -174,7 +174,10 @@ def _compiled_way(kernel, arguments) -> bool:
     """Whether to halve ``arguments[0]`` with ``kernel`` (``run_tasks(kernel, count, *arguments)``)
     rather than with ``_halved``."""
     size = arguments[0].size
-    return size > NUMPY_HALVING_VALUES or ready_here(kernel, 0, 1, *arguments, values=size)
+    if size > NUMPY_HALVING_VALUES:
+        compiling_here(kernel, 0, 1, *arguments)
+        return True
+    return ready_here(kernel, 0, 1, *arguments, values=size)
 
 
 def _halved(child: np.ndarray, omega: np.ndarray) -> np.ndarray:

@@ -2189,6 +2189,12 @@ def mirrors_faces(size: int, scale: float, offset: float, axis_u: np.ndarray) ->
             and not np.any(np.asarray(axis_u, np.float64)[:, 1]))
 
 
+def _box_columns(size: int, scale: float, offset: float, axis_u: np.ndarray) -> int:
+    """How many columns of each face ``_box_tables`` computes: up to the middle one where
+    ``box_tables`` mirrors the rest (``mirrors_faces``), else all."""
+    return (size + 1) // 2 if mirrors_faces(size, scale, offset, axis_u) else size
+
+
 def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, row0: int, rows: int, major,
                axis_u, axis_v, scale, offset, half, solid_angles):
     """The area filter's per-texel boxes of rows ``row0`` to ``row0 + rows`` of faces
@@ -2205,7 +2211,7 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
         # one packed record per texel keeps the kernel's reads in one stream
         boxes = np.empty((faces[1] - faces[0], rows, size, 4), np.float32)
         u_exact = np.empty(boxes.shape[:3])
-        columns = (size + 1) // 2 if mirrors_faces(size, scale, offset, axis_u) else size
+        columns = _box_columns(size, scale, offset, axis_u)
         run_tasks(_box_tables, boxes.shape[0] * rows, int(size), int(preset_id), height, width,
                   np.ascontiguousarray(major, np.float64), np.ascontiguousarray(axis_u, np.float64),
                   np.ascontiguousarray(axis_v, np.float64), float(scale), float(offset), float(half), solid_angles(),
@@ -2680,7 +2686,7 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
         if not solid_angles:
             # only the columns ``_box_tables`` reads: where it mirrors every face, those up to the
             # middle (NaN past it, where it reads none)
-            columns = (size + 1) // 2 if mirrors_faces(size, scale, offset, axis_u64) else size
+            columns = _box_columns(size, scale, offset, axis_u64)
             computed = np.empty((size, columns), np.float64)
             run_tasks(sphere_texel_solid_angles, size, int(columns), float(scale), float(offset), float(half),
                       computed)

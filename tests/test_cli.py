@@ -189,6 +189,34 @@ def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path)
     assert piped.returncode == 0 and "compiling kernels" not in piped.stderr
 
 
+def test_bake_workers_compiling_for_a_large_input_say_so_once_on_a_terminal(tmp_path):
+    """With ``-j 2`` the workers compile, not the process that registered the notice: the first
+    worker about to compile a kernel for a large input says so, the other does not repeat it."""
+    import os
+
+    import OpenEXR
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
+    for name, width in (("small", 64), ("large", 2048)):
+        sky = np.random.default_rng(width).random((width // 2, width, 3)).astype(np.float16)
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": sky}).write(str(tmp_path / f"{name}.exr"))
+    options = ["--filter", "bilinear", "--no-mips"]
+    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"), *options],
+                                     env)
+    assert code == 0 and "compiling kernels for first use" in first
+    (tmp_path / "scene.yaml").write_text(
+        "output: out\nassets:\n"
+        "  east: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false}\n"
+        "  west: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false, yaw: 180}\n"
+        "effects:\n  - {type: envmap, cube: east}\n  - {type: envmap, cube: west}\n")
+    code, baked = _run_on_a_terminal(["bake", "-j", "2", str(tmp_path / "scene.yaml")], env)
+    notice = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
+    assert code == 0 and baked.count(notice) == 1 and "for first use" not in baked, baked
+    assert baked.index(notice) < baked.index("baked ")
+    assert sorted(path.name for path in (tmp_path / "out").glob("*.ktx2")) == ["east.ktx2", "west.ktx2"]
+
+
 def test_new_user_defects_stay_fixed(tmp_path):
     import OpenEXR
 

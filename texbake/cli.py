@@ -67,13 +67,14 @@ def _emit(report: dict, as_json: bool) -> None:
         click.echo(json.dumps(report, indent=2, sort_keys=True, default=str))
 
 
-def announce_compile(assets, plan=None) -> None:
+def announce_compile(assets, plan=None) -> str | None:
     """On a terminal, say before a first-run compile of ``assets`` (``(asset type, Spec)``
     pairs) that it is coming and about how long (``plan``: ``warmup.ahead_plan``'s, whose
     second process compiles part of it meanwhile); without one, say so where a large input
-    compiles what numpy's way stands in for on small ones (``kernels.set_compile_notice``)."""
+    compiles what numpy's way stands in for on small ones (``kernels.set_compile_notice``),
+    and return that line for worker processes to say in this one's stead."""
     if not sys.stderr.isatty():
-        return
+        return None
     from .kernels import LARGE_INPUT_NOTICE, assets_cold_modules, first_use_notice, set_compile_notice
     from .warmup import filters_by_area
 
@@ -84,8 +85,9 @@ def announce_compile(assets, plan=None) -> None:
         notice = first_use_notice(cold, area=any(filters_by_area(*asset[:2]) for asset in assets), cold=cold)
     if notice:
         click.echo(notice, err=True)
-    else:
-        set_compile_notice(lambda: click.echo(LARGE_INPUT_NOTICE, err=True))
+        return None
+    set_compile_notice(lambda: click.echo(LARGE_INPUT_NOTICE, err=True))
+    return LARGE_INPUT_NOTICE
 
 
 def first_run(assets):
@@ -243,6 +245,7 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
     import contextlib
 
     ahead = contextlib.nullcontext()
+    later_notice = None
     if not dry_run and not scheduler:
         if jobs == 1:
             from .scene import plan_scene
@@ -251,7 +254,8 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
             ahead = first_run([(planned.entry.type, planned.spec, planned.entry.file)
                                for planned in plan_scene(loaded, all_assets) if planned.action == "bake"])
         else:
-            announce_compile([(entry.type, entry.spec) for entry in loaded.assets.values()])
+            # -j's workers compile; they say it for a large input (the parent's notice never fires)
+            later_notice = announce_compile([(entry.type, entry.spec) for entry in loaded.assets.values()])
 
     def notify(line):
         click.echo(line, err=True)
@@ -260,7 +264,7 @@ def bake(scene, jobs, dry_run, force, all_assets, quiet, verbose, no_wait, as_js
     with ahead, cluster_executor(scheduler, connect_timeout, dry_run, notify, explain) as running:
         manifest, code = bake_scene(loaded, jobs=jobs, dry_run=dry_run, force=force, all_assets=all_assets,
                                     progress=progress, wait=not no_wait, notify=notify, explain=explain,
-                                    executor=running)
+                                    executor=running, compile_notice=later_notice)
     if dry_run:
         if as_json:
             click.echo(json.dumps(manifest, indent=2, sort_keys=True))

@@ -587,8 +587,27 @@ def output_lock(folder, *, wait: bool = True, notify=None):
         handle.close()
 
 
+def _compile_notice_once(pending, line: str) -> None:
+    """In a ``-j`` worker: print ``line`` on stderr before this process compiles a kernel for a
+    large input (``kernels.set_compile_notice``), unless another worker has (``pending``: a
+    shared flag, 1 until one prints it)."""
+    import sys
+
+    from .kernels import set_compile_notice
+
+    def notice():
+        with pending.get_lock():
+            if not pending.value:
+                return
+            pending.value = 0
+        print(line, file=sys.stderr, flush=True)
+
+    set_compile_notice(notice)
+
+
 def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = False, all_assets: bool = False,
-               progress=None, wait: bool = True, notify=None, explain=None, executor=None) -> tuple:
+               progress=None, wait: bool = True, notify=None, explain=None, executor=None,
+               compile_notice: str | None = None) -> tuple:
     """Bake what a scene's effects need; skip what is up to date; write the manifest.
 
     The run holds the output folder's lock (:func:`output_lock`), removes
@@ -621,6 +640,10 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         takes ``(name, (type, spec, output, displacement, inputs, outputs))`` tasks and
         reports :func:`bake_detached` results in completion order; the files they
         carry are written here (:class:`texbake.executors.dask.DaskExecutor`).
+    compile_notice : str, optional
+        With ``jobs``: a line that the first worker about to compile a kernel for a large
+        input prints on stderr, once among them (``kernels.set_compile_notice``; the CLI's
+        on a terminal).  In this process the caller registers its own.
 
     Returns
     -------
@@ -640,7 +663,7 @@ def bake_scene(scene, *, jobs: int = 1, dry_run: bool = False, force: bool = Fal
         explain(f"texbake: creating output folder {scene.output}")
     with output_lock(scene.output, wait=wait, notify=notify):
         return _bake_plan(scene, plan, jobs=jobs, dry_run=False, force=force, progress=progress, notify=notify,
-                          explain=explain, executor=executor)
+                          explain=explain, executor=executor, compile_notice=compile_notice)
 
 
 def _write_returned(files: dict, digests: dict, inputs) -> None:
@@ -656,7 +679,8 @@ def _write_returned(files: dict, digests: dict, inputs) -> None:
             write_bytes_atomic(path, payload)
 
 
-def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=None, executor=None) -> tuple:
+def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=None, executor=None,
+               compile_notice=None) -> tuple:
     from .formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
     progress = progress or (lambda *args: None)
@@ -756,7 +780,12 @@ def _bake_plan(scene, plan, *, jobs, dry_run, force, progress, notify, explain=N
         elif jobs > 1 and len(todo) > 1:
             from .executors.local import run_tasks
 
-            run_tasks(tasks, _bake_job, jobs=jobs, on_result=on_result)
+            setup = None
+            if compile_notice:
+                import multiprocessing
+
+                setup = (_compile_notice_once, multiprocessing.get_context("spawn").Value("b", 1), compile_notice)
+            run_tasks(tasks, _bake_job, jobs=jobs, on_result=on_result, worker_setup=setup)
         else:
             for name, args in tasks:
                 on_result(name, _bake_job(*args))

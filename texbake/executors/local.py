@@ -31,10 +31,12 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _worker_main(connection, parent_pid: int, threads: int, run_task) -> None:
+def _worker_main(connection, parent_pid: int, threads: int, run_task, setup=None) -> None:
     _die_with_parent(parent_pid)
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; a terminal ^C reaches the group
+    if setup is not None:
+        setup[0](*setup[1:])
     while True:
         try:
             task = connection.recv()
@@ -63,7 +65,7 @@ class _Interrupted(BaseException):
         self.signum = signum
 
 
-def run_tasks(tasks, run_task, *, jobs: int, on_result) -> None:
+def run_tasks(tasks, run_task, *, jobs: int, on_result, worker_setup=None) -> None:
     """Run ``run_task(*args)`` for every ``(key, args)`` in N worker processes.
 
     Parameters
@@ -77,6 +79,9 @@ def run_tasks(tasks, run_task, *, jobs: int, on_result) -> None:
     on_result : callable
         ``on_result(key, result)`` in the parent, in completion order.  A task whose
         worker died gets ``{"ok": False, "error": "worker process died ..."}``.
+    worker_setup : tuple, optional
+        ``(function, *args)``, picklable (args may be the spawn context's shared values):
+        ``function(*args)`` runs in each worker before its first task.
 
     Raises
     ------
@@ -90,7 +95,8 @@ def run_tasks(tasks, run_task, *, jobs: int, on_result) -> None:
 
     def start_worker():
         parent_end, child_end = context.Pipe()
-        process = context.Process(target=_worker_main, args=(child_end, os.getpid(), threads, run_task), daemon=True)
+        process = context.Process(target=_worker_main, args=(child_end, os.getpid(), threads, run_task, worker_setup),
+                                  daemon=True)
         process.start()
         child_end.close()
         workers[parent_end] = [process, None]

@@ -1982,6 +1982,8 @@ AREA_AHEAD = (
     ("_footprint_sum", f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, "
                        f"float64, {_VECTOR}, {_VECTOR}, int64)"),
     ("_is_concentrated", f"({_BLOCKS}, bool_[:, ::1], float64, float64, float64, float64, float64)"),
+    # the task loop's per-tile test: here, not in the bake's compile of ``_area``, which loads it
+    ("_range_concentrated", f"({_BLOCKS}, float64, float64, float64, float64, float64)"),
     ("_split_texel", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, int64, float64, "
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "

@@ -158,12 +158,15 @@ def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
     assert piped.returncode == 0 and "compiling kernels" not in piped.stderr
 
 
-def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path):
-    """Small inputs take numpy's way to the half floats while their kernels are not cached, so
-    a first run need not compile them; a later, larger input does, and says so once before it
-    (a 2048 x 1024 half EXR and its faces are 6.3M values each); the run after says nothing."""
+#: What a run that compiles for a large input says first, on a terminal.
+LARGE_INPUT_NOTICE = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
+
+
+def _small_then_large_sky(tmp_path):
+    """A small and a 2048 x 1024 half EXR (6.3M values, and as many in its 512 faces), and the
+    environment of a kernel cache that has baked the small one (bilinear, no mips) on a
+    terminal: the half floats' kernels are still not compiled."""
     import os
-    import shutil
 
     import OpenEXR
 
@@ -172,16 +175,25 @@ def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path)
         sky = np.random.default_rng(width).random((width // 2, width, 3)).astype(np.float16)
         OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
                      {"RGB": sky}).write(str(tmp_path / f"{name}.exr"))
-    options = ["--filter", "bilinear", "--no-mips"]
-    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"), *options],
-                                     env)
+    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"),
+                                      "--filter", "bilinear", "--no-mips"], env)
     assert code == 0 and "compiling kernels for first use" in first and "large inputs" not in first
+    return env
+
+
+def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path):
+    """Small inputs take numpy's way to the half floats while their kernels are not cached, so
+    a first run need not compile them; a later, larger input does, and says so once before it;
+    the run after says nothing."""
+    import shutil
+
+    env = _small_then_large_sky(tmp_path)
+    options = ["--filter", "bilinear", "--no-mips"]
     shutil.copytree(tmp_path / "cache", tmp_path / "piped")
     large = ["cube", str(tmp_path / "large.exr"), "-o", str(tmp_path / "l.ktx2"), *options]
     code, second = _run_on_a_terminal(large, env)
-    notice = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
-    assert code == 0 and second.count(notice) == 1 and "for first use" not in second
-    assert second.index(notice) < second.index("texbake: cube 512x512")
+    assert code == 0 and second.count(LARGE_INPUT_NOTICE) == 1 and "for first use" not in second
+    assert second.index(LARGE_INPUT_NOTICE) < second.index("texbake: cube 512x512")
     code, third = _run_on_a_terminal(large, env)
     assert code == 0 and "compiling kernels" not in third
     piped = subprocess.run([sys.executable, "-m", "texbake.cli", *large], capture_output=True, text=True,
@@ -192,28 +204,15 @@ def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path)
 def test_bake_workers_compiling_for_a_large_input_say_so_once_on_a_terminal(tmp_path):
     """With ``-j 2`` the workers compile, not the process that registered the notice: the first
     worker about to compile a kernel for a large input says so, the other does not repeat it."""
-    import os
-
-    import OpenEXR
-
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="off")
-    for name, width in (("small", 64), ("large", 2048)):
-        sky = np.random.default_rng(width).random((width // 2, width, 3)).astype(np.float16)
-        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-                     {"RGB": sky}).write(str(tmp_path / f"{name}.exr"))
-    options = ["--filter", "bilinear", "--no-mips"]
-    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"), *options],
-                                     env)
-    assert code == 0 and "compiling kernels for first use" in first
+    env = _small_then_large_sky(tmp_path)
     (tmp_path / "scene.yaml").write_text(
         "output: out\nassets:\n"
         "  east: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false}\n"
         "  west: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false, yaw: 180}\n"
         "effects:\n  - {type: envmap, cube: east}\n  - {type: envmap, cube: west}\n")
     code, baked = _run_on_a_terminal(["bake", "-j", "2", str(tmp_path / "scene.yaml")], env)
-    notice = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
-    assert code == 0 and baked.count(notice) == 1 and "for first use" not in baked, baked
-    assert baked.index(notice) < baked.index("baked ")
+    assert code == 0 and baked.count(LARGE_INPUT_NOTICE) == 1 and "for first use" not in baked, baked
+    assert baked.index(LARGE_INPUT_NOTICE) < baked.index("baked ")
     assert sorted(path.name for path in (tmp_path / "out").glob("*.ktx2")) == ["east.ktx2", "west.ktx2"]
 
 

@@ -122,3 +122,24 @@ def from_python(kernel):
         return kernel(*args)
 
     return shim
+
+
+def run_on_a_terminal(argv, env):
+    """``python -m texbake.cli *argv`` with a pty for its standard streams: its exit code and
+    what it printed."""
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    process = subprocess.Popen([sys.executable, "-m", "texbake.cli", *argv], stdin=slave, stdout=slave, stderr=slave,
+                               env=env)
+    process.wait()
+    os.close(slave)
+    output = b""
+    try:
+        while chunk := os.read(master, 4096):
+            output += chunk
+    except OSError:
+        pass
+    os.close(master)
+    return process.returncode, output.decode()

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import texbake
+from helpers import run_on_a_terminal
 from texbake.errors import EXIT_CONFIG, EXIT_IO, EXIT_USAGE
 
 COMMANDS = ("cube", "noise3d", "normalmap", "inspect")
@@ -124,34 +125,15 @@ def test_zstd_option_writes_supercompressed_ktx2_with_identical_pixels(tmp_path)
     assert bad.returncode == EXIT_CONFIG and "zstd: expected a Zstandard level from 1 to 22" in bad.stderr
 
 
-def _run_on_a_terminal(argv, env):
-    import os
-    import pty
-
-    master, slave = pty.openpty()
-    process = subprocess.Popen([sys.executable, "-m", "texbake.cli", *argv], stdin=slave, stdout=slave, stderr=slave,
-                               env=env)
-    process.wait()
-    os.close(slave)
-    output = b""
-    try:
-        while chunk := os.read(master, 4096):
-            output += chunk
-    except OSError:
-        pass
-    os.close(master)
-    return process.returncode, output.decode()
-
-
 def test_first_run_compile_is_announced_on_a_terminal_only(tmp_path):
     import os
 
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     argv = ["brdf-lut", "-o", str(tmp_path / "lut.ktx2"), "--size", "4", "--samples", "4"]
-    code, first = _run_on_a_terminal(argv, env)
+    code, first = run_on_a_terminal(argv, env)
     assert code == 0
     assert "texbake: compiling kernels for first use, about 2 s (cached for later runs)" in first
-    code, second = _run_on_a_terminal(argv, env)
+    code, second = run_on_a_terminal(argv, env)
     assert code == 0 and "compiling kernels" not in second
     piped = subprocess.run([sys.executable, "-m", "texbake.cli", *argv], capture_output=True, text=True,
                            env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "other")))
@@ -175,7 +157,7 @@ def _small_then_large_sky(tmp_path):
         sky = np.random.default_rng(width).random((width // 2, width, 3)).astype(np.float16)
         OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
                      {"RGB": sky}).write(str(tmp_path / f"{name}.exr"))
-    code, first = _run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"),
+    code, first = run_on_a_terminal(["cube", str(tmp_path / "small.exr"), "-o", str(tmp_path / "s.ktx2"),
                                       "--filter", "bilinear", "--no-mips"], env)
     assert code == 0 and "compiling kernels for first use" in first and "large inputs" not in first
     return env
@@ -191,10 +173,10 @@ def test_a_later_run_compiling_for_a_large_input_says_so_on_a_terminal(tmp_path)
     options = ["--filter", "bilinear", "--no-mips"]
     shutil.copytree(tmp_path / "cache", tmp_path / "piped")
     large = ["cube", str(tmp_path / "large.exr"), "-o", str(tmp_path / "l.ktx2"), *options]
-    code, second = _run_on_a_terminal(large, env)
+    code, second = run_on_a_terminal(large, env)
     assert code == 0 and second.count(LARGE_INPUT_NOTICE) == 1 and "for first use" not in second
     assert second.index(LARGE_INPUT_NOTICE) < second.index("texbake: cube 512x512")
-    code, third = _run_on_a_terminal(large, env)
+    code, third = run_on_a_terminal(large, env)
     assert code == 0 and "compiling kernels" not in third
     piped = subprocess.run([sys.executable, "-m", "texbake.cli", *large], capture_output=True, text=True,
                            env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "piped")))
@@ -210,7 +192,7 @@ def test_bake_workers_compiling_for_a_large_input_say_so_once_on_a_terminal(tmp_
         "  east: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false}\n"
         "  west: {type: cube, input: large.exr, size: 512, filter: bilinear, mips: false, yaw: 180}\n"
         "effects:\n  - {type: envmap, cube: east}\n  - {type: envmap, cube: west}\n")
-    code, baked = _run_on_a_terminal(["bake", "-j", "2", str(tmp_path / "scene.yaml")], env)
+    code, baked = run_on_a_terminal(["bake", "-j", "2", str(tmp_path / "scene.yaml")], env)
     assert code == 0 and baked.count(LARGE_INPUT_NOTICE) == 1 and "for first use" not in baked, baked
     assert baked.index(LARGE_INPUT_NOTICE) < baked.index("baked ")
     assert sorted(path.name for path in (tmp_path / "out").glob("*.ktx2")) == ["east.ktx2", "west.ktx2"]

@@ -337,6 +337,35 @@ def test_the_process_compiling_ahead_dies_with_a_killed_bake_and_cleans_up(tmp_p
     assert not list(temporary.iterdir())  # its folder of tiny bakes went with it
 
 
+#: What the second process compiles last, for the runs after a first one (``_compile_in_turn``),
+#: as numba's cache index files name them.
+LAST_KERNELS = ("halves._to_half_bits", "halves._to_float_bits", "resample._block_extremes",
+                "resample._block_flags", "resample._pole_mean", "resample._prefetch_footprint")
+
+
+def test_on_a_terminal_the_second_process_finishes_its_kernels_after_the_bake(tmp_path):
+    """What it compiles last (the bake takes numpy's way to those meanwhile) it used to be
+    stopped before: a later run then compiled them.  On a terminal it now goes on after the
+    bake ends, detached and at the lowest priority, then removes its folder and exits; the
+    bake returns as before."""
+    from helpers import run_on_a_terminal
+
+    scene = _scene(tmp_path / "scene")
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    cache = tmp_path / "cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), TEXBAKE_COMPILE_AHEAD="on", TMPDIR=str(temporary))
+    code, printed = run_on_a_terminal(["cube", str(scene.parent / "sky.exr"), "-o", str(tmp_path / "sky.ktx2"),
+                                       "--size", "16"], env)
+    assert code == 0 and "compiling kernels for first use" in printed, printed
+    deadline = time.monotonic() + 180
+    while (list(temporary.iterdir()) or _helpers()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not list(temporary.iterdir()) and not _helpers()
+    missing = [name for name in LAST_KERNELS if not list(cache.rglob(f"{name}-*.nbi"))]
+    assert not missing, missing
+
+
 def _state(pid: int) -> bytes:
     try:
         status = Path(f"/proc/{pid}/status").read_bytes()

@@ -97,7 +97,8 @@ def first_run(assets):
 
     plan = ahead_plan(assets)
     announce_compile(assets, plan)
-    return compiling_ahead(assets, plan)
+    # on a terminal its user is back at the prompt while that process finishes its kernels
+    return compiling_ahead(assets, plan, finish=sys.stderr.isatty())
 
 
 class _Commands(click.Group):

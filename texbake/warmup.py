@@ -24,7 +24,10 @@ in its order (``_WhileWaiting``);
 the kernels with a numpy way to the same bits (the half-float conversions, small cube mips) take
 it meanwhile (``kernels._jit.compiled_elsewhere``), and the second process compiles them last.
 It writes nothing but numba's cache (whose files numba replaces atomically) and, in its own
-folder, a note of what it is compiling; it is stopped when the bake ends.
+folder, a note of what it is compiling.  It is stopped when the bake ends, except after a
+finished bake on a terminal (``finish``): then it goes on alone, detached from the terminal and at
+the lowest priority, through what it had left (what it compiles last, the bake took numpy's
+way to, so a later run compiled it), removes its folder and exits.  A killed bake's dies with it.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -47,6 +51,14 @@ from . import _module_command
 AHEAD_VARIABLE = "TEXBAKE_COMPILE_AHEAD"
 #: How long the bake waits for the process compiling ahead to stop by itself when it ends.
 STOP_GRACE_SECONDS = 0.05
+#: What tells the process compiling ahead to go on alone after the bake (``compiling_ahead``'s
+#: ``finish``), and what the kernel sends it when the bake's process exits: numbered in the
+#: order its handlers must run in.
+#: (None where there are no such signals: it is stopped then, as before.)
+FINISH_SIGNAL = getattr(signal, "SIGUSR1", None)
+PARENT_EXIT_SIGNAL = getattr(signal, "SIGUSR2", None)
+#: How long the bake, handing over, looks for the process having ended instead.
+HANDOVER_CHECK_SECONDS = 0.01
 #: The file in its folder where the process compiling ahead names the kernels it is compiling.
 COMPILING_FILE = "compiling"
 #: The one where the bake names those it is compiling.
@@ -229,7 +241,7 @@ def filters_by_area(asset_type: str, spec) -> bool:
 
 
 @contextlib.contextmanager
-def compiling_ahead(assets, plan: AheadPlan | None = None):
+def compiling_ahead(assets, plan: AheadPlan | None = None, finish: bool = False):
     """While the body bakes ``assets``, compile their later kernels in a second process.
 
     Parameters
@@ -238,6 +250,9 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
         ``(asset type, Spec, output path)`` in the order the body bakes them.
     plan : AheadPlan, optional
         ``ahead_plan(assets)``, when the caller has it already.
+    finish : bool
+        When the body ends without an exception, let the process finish its kernels on its own
+        (the CLI's on a terminal, whose user is back at the prompt meanwhile), rather than stop it.
 
     Yields
     ------
@@ -248,13 +263,14 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
     -----
     Only on a first run (some of the kernels not in numba's cache), with two cores or more,
     and unless ``TEXBAKE_COMPILE_AHEAD=off``.  The process runs at a lower priority, writes
-    its tiny bakes into a temporary folder this process removes, and is stopped when the
-    body ends, finished or not; if this process is killed, it removes the folder and exits
-    (on Linux).
+    its tiny bakes into a temporary folder, and is stopped when the body ends (this process
+    removes the folder) unless ``finish`` lets it go on (it removes the folder when done); if
+    this process is killed, it removes the folder and exits (on Linux).
     """
     import shutil
 
     helper = folder = announcer = None
+    baked = False
     if plan is None:
         plan = ahead_plan(assets)
     if assets and plan.start:
@@ -288,6 +304,7 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
                 # and the other way round: that process waits for, or leaves out, what the bake is compiling
                 announcer = _announce_compiles(Path(folder) / BAKE_COMPILING_FILE)
             yield helper is not None
+        baked = True
     finally:
         if helper is not None:
             from numba.core import event
@@ -295,16 +312,26 @@ def compiling_ahead(assets, plan: AheadPlan | None = None):
             compiled_elsewhere(False)
             if announcer is not None:
                 event.unregister("numba:compile", announcer)
-            # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
-            # it answers between two Python steps by removing the cache file numba may be
-            # writing (numba replaces cache files atomically, but a killed writer leaves its
-            # temporary); SIGKILL if it is inside a long LLVM call instead, where it writes none
-            helper.terminate()
-            try:
-                helper.wait(timeout=STOP_GRACE_SECONDS)
-            except subprocess.TimeoutExpired:
-                helper.kill()
-                helper.wait()
+            if finish and baked and FINISH_SIGNAL is not None and helper.poll() is None:
+                # it takes the handover when next in Python, before the signal that this
+                # process has exited (a lower number: Python runs pending handlers in order)
+                helper.send_signal(FINISH_SIGNAL)
+                try:
+                    # one that was ending anyway, and missed the handover, leaves its folder here
+                    helper.wait(timeout=HANDOVER_CHECK_SECONDS)
+                except subprocess.TimeoutExpired:
+                    folder = None
+            else:
+                # at once: what it has not compiled yet is of no use now.  SIGTERM first, which
+                # it answers between two Python steps by removing the cache file numba may be
+                # writing (numba replaces cache files atomically, but a killed writer leaves its
+                # temporary); SIGKILL if it is inside a long LLVM call instead, where it writes none
+                helper.terminate()
+                try:
+                    helper.wait(timeout=STOP_GRACE_SECONDS)
+                except subprocess.TimeoutExpired:
+                    helper.kill()
+                    helper.wait()
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
 
@@ -489,22 +516,48 @@ def _remove_open_temporaries() -> None:
                     os.unlink(target)
 
 
+#: Whether the process compiling ahead goes on alone after the bake (``FINISH_SIGNAL``).
+_FINISHING = [False]
+
+
+def _set_parent_death_signal(number: int) -> None:
+    """The signal the kernel sends this process when its parent exits (0: none; Linux only)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, number)  # PR_SET_PDEATHSIG
+
+
 def _die_with_parent(parent: int, folder: str) -> None:
     """Remove ``folder`` and exit when ``parent`` dies (asked of the kernel, on Linux) or
-    has died already: a bake killed outright leaves no process and no folder behind."""
+    has died already: a bake killed outright leaves no process and no folder behind.  Unless
+    the bake handed the rest over first (``FINISH_SIGNAL``): then go on, detached from its
+    terminal (whose hang-up or interrupt is not for this process any more) and at the lowest
+    priority."""
     import shutil
-    import signal
 
     def stop(*_):
         _remove_open_temporaries()
         shutil.rmtree(folder, ignore_errors=True)
         os._exit(0)
 
-    signal.signal(signal.SIGTERM, stop)
-    with contextlib.suppress(Exception):
-        import ctypes
+    def parent_exited(*_):
+        if not _FINISHING[0]:
+            stop()
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    def take_over(*_):
+        _FINISHING[0] = True
+        _set_parent_death_signal(0)
+        with contextlib.suppress(OSError):
+            os.setsid()
+        with contextlib.suppress(OSError, AttributeError):
+            os.nice(19)
+
+    signal.signal(signal.SIGTERM, stop)
+    if FINISH_SIGNAL is not None:
+        signal.signal(FINISH_SIGNAL, take_over)
+        signal.signal(PARENT_EXIT_SIGNAL, parent_exited)
+    _set_parent_death_signal(PARENT_EXIT_SIGNAL or signal.SIGTERM)
     if os.getppid() != parent:
         stop()
 
@@ -655,6 +708,11 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:
+    import shutil
+
     _plan = json.loads(sys.stdin.read())
     _die_with_parent(_plan["parent"], _plan["folder"])
     compile_ahead(_plan["assets"], _plan["folder"], _plan.get("area_helpers", False), _plan["parent"])
+    if _FINISHING[0]:
+        # the bake handed its folder over with the rest (while it runs, it bakes in it)
+        shutil.rmtree(_plan["folder"], ignore_errors=True)

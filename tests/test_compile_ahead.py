@@ -366,6 +366,30 @@ def test_on_a_terminal_the_second_process_finishes_its_kernels_after_the_bake(tm
     assert not missing, missing
 
 
+def test_a_hang_up_during_a_first_run_leaves_no_process_or_folder_behind(tmp_path):
+    """A closed terminal sends SIGHUP to its processes, the second process among them (the
+    same group): it removes its folder of tiny bakes as it goes."""
+    scene = _scene(tmp_path / "scene")
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), TEXBAKE_COMPILE_AHEAD="on", TMPDIR=str(temporary))
+    bake = subprocess.Popen([sys.executable, "-m", "texbake.cli", "bake", str(scene)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not _helpers() and time.monotonic() < deadline and bake.poll() is None:
+        time.sleep(0.05)
+    helpers = _helpers()
+    assert helpers and bake.poll() is None
+    time.sleep(1.0)  # into its compiling
+    os.killpg(bake.pid, signal.SIGHUP)  # what the terminal's hang-up does to its process group
+    bake.wait()
+    deadline = time.monotonic() + 5
+    while any(b"zombie" not in _state(pid) for pid in helpers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in helpers if b"zombie" not in _state(pid)]
+    assert not list(temporary.iterdir())
+
+
 def _state(pid: int) -> bytes:
     try:
         status = Path(f"/proc/{pid}/status").read_bytes()

@@ -530,7 +530,8 @@ def _set_parent_death_signal(number: int) -> None:
 
 def _die_with_parent(parent: int, folder: str) -> None:
     """Remove ``folder`` and exit when ``parent`` dies (asked of the kernel, on Linux) or
-    has died already: a bake killed outright leaves no process and no folder behind.  Unless
+    has died already, or the terminal hangs up: a bake killed outright leaves no process and no
+    folder behind.  Unless
     the bake handed the rest over first (``FINISH_SIGNAL``): then go on, detached from its
     terminal (whose hang-up or interrupt is not for this process any more) and at the lowest
     priority."""
@@ -554,6 +555,9 @@ def _die_with_parent(parent: int, folder: str) -> None:
             os.nice(19)
 
     signal.signal(signal.SIGTERM, stop)
+    if hasattr(signal, "SIGHUP"):
+        # a closed terminal hangs up its process group, this process with the bake
+        signal.signal(signal.SIGHUP, stop)
     if FINISH_SIGNAL is not None:
         signal.signal(FINISH_SIGNAL, take_over)
         signal.signal(PARENT_EXIT_SIGNAL, parent_exited)

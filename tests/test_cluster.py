@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from helpers import interruptible_texbake
-from texbake.bench import DaskProcesses
+from texbake.bench import DaskProcesses, scheduler_address
 from texbake.formats.image import write_image
 
 distributed = pytest.importorskip("distributed")
@@ -124,6 +124,35 @@ class Cluster(DaskProcesses):
         except Exception:
             pass
         super().close()
+
+
+class _Running:
+    """A process that runs until told otherwise (``poll`` as ``subprocess.Popen``'s)."""
+
+    def __init__(self):
+        self.code = None
+
+    def poll(self):
+        return self.code
+
+
+def test_a_scheduler_file_read_before_its_json_is_whole_is_read_again(tmp_path):
+    """dask creates the file and then writes it: read empty in between, it used to fail the
+    cluster's start with a JSON error (a CI run met that)."""
+    import threading
+
+    path = tmp_path / "scheduler.json"
+    path.write_text("")
+    writer = threading.Timer(0.3, lambda: path.write_text(json.dumps({"address": "tcp://127.0.0.1:1234"})))
+    writer.start()
+    try:
+        assert scheduler_address(path, _Running(), time.monotonic() + 30) == "tcp://127.0.0.1:1234"
+    finally:
+        writer.join()
+    ended = _Running()
+    ended.code = 1
+    assert scheduler_address(tmp_path / "none.json", ended, time.monotonic() + 30) is None
+    assert scheduler_address(tmp_path / "none.json", _Running(), time.monotonic() + 0.2) is None
 
 
 @pytest.fixture

@@ -1059,6 +1059,33 @@ def bench_preview(quick: bool) -> dict:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def scheduler_address(scheduler_file: Path, scheduler, deadline: float) -> str | None:
+    """The address in a starting ``dask scheduler``'s ``--scheduler-file``, once it holds one.
+
+    Parameters
+    ----------
+    scheduler_file : pathlib.Path
+        The file the scheduler writes.
+    scheduler : subprocess.Popen
+        The scheduler's process.
+    deadline : float
+        ``time.monotonic()`` past which to give up.
+
+    Returns
+    -------
+    str or None
+        None if the process ended or the deadline passed first.
+    """
+    while time.monotonic() <= deadline and scheduler.poll() is None:
+        try:
+            return json.loads(scheduler_file.read_text())["address"]
+        except (OSError, ValueError, KeyError, TypeError):
+            # not there yet, or there but not whole: dask writes it in place, so it can be
+            # read empty between its creation and the write (a CI run met that)
+            time.sleep(0.05)
+    return None
+
+
 class DaskProcesses:
     """A ``dask scheduler`` and N ``dask worker`` processes (one thread each) on 127.0.0.1,
     as a user starts them; a context manager that stops them.
@@ -1082,13 +1109,10 @@ class DaskProcesses:
         self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                            "--scheduler-file", str(scheduler_file)], **quiet)
         self.workers = []
-        deadline = time.monotonic() + timeout
-        while not scheduler_file.exists():
-            if time.monotonic() > deadline or self.scheduler.poll() is not None:
-                self.close()
-                raise RuntimeError("dask scheduler did not start")
-            time.sleep(0.05)
-        self.address = json.loads(scheduler_file.read_text())["address"]
+        self.address = scheduler_address(scheduler_file, self.scheduler, time.monotonic() + timeout)
+        if self.address is None:
+            self.close()
+            raise RuntimeError("dask scheduler did not start")
         self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--nworkers", "1",
                                           "--no-dashboard", "--host", "127.0.0.1",
                                           "--local-directory", str(folder / f"worker{i}")], **quiet)

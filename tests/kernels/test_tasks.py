@@ -49,6 +49,31 @@ def test_ranges_are_contiguous_and_cover_the_tasks(threads):
     assert len(seen) == (1 if numba.get_num_threads() == 1 else min(101, 4 * numba.get_num_threads()))
 
 
+def test_each_thread_gets_its_own_scratch_made_once(threads):
+    made = []
+    lock = threading.Lock()
+    users = {}
+
+    def scratch():
+        array = np.zeros(1)
+        with lock:
+            made.append((threading.get_ident(), array))
+        return (array,)
+
+    def kernel(start, stop, label, work):
+        # a range's arguments: the shared ones, then its thread's scratch, never another's
+        assert label == "shared"
+        with lock:
+            users.setdefault(id(work), set()).add(threading.get_ident())
+        work[0] += stop - start
+
+    _tasks.run_tasks(kernel, 101, "shared", ranges_per_thread=8, scratch=scratch)
+    makers = [ident for ident, _ in made]
+    assert len(makers) == len(set(makers)) == min(numba.get_num_threads(), 101)
+    assert all(len(idents) == 1 for idents in users.values())
+    assert sum(array[0] for _, array in made) == 101
+
+
 def test_a_kernel_error_reaches_the_caller_and_stops_the_rest(threads):
     ran = []
 

@@ -48,7 +48,7 @@ def _pool(workers: int) -> ThreadPoolExecutor:
         return pool
 
 
-def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THREAD) -> None:
+def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THREAD, scratch=None) -> None:
     """Run ``kernel(start, stop, *args)`` over ranges that cover tasks ``0 <= task < count``.
 
     Parameters
@@ -62,6 +62,10 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
     ranges_per_thread : int, optional
         How finely the tasks are cut: more ranges balance uneven tasks better, each costs
         one call from Python (a few microseconds).
+    scratch : callable, optional
+        Returns a tuple of arrays the kernel takes after ``args`` as working space: called
+        once in each thread that runs ranges, so no two threads share one and the kernel
+        allocates none (numba compiles an allocator for each array type a kernel makes).
 
     Notes
     -----
@@ -74,7 +78,7 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
         return
     threads = min(numba.get_num_threads(), count)
     if threads <= 1:
-        kernel(0, count, *args)
+        kernel(0, count, *args, *(scratch() if scratch is not None else ()))
         return
     ranges = min(count, threads * max(1, int(ranges_per_thread)))
     bounds = [count * k // ranges for k in range(ranges + 1)]
@@ -82,12 +86,13 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
     failed = []
 
     def work():
+        arguments = args + tuple(scratch()) if scratch is not None else args
         # next() on a range iterator is atomic under the GIL: each range is taken once
         for k in pending:
             if failed:
                 return
             try:
-                kernel(bounds[k], bounds[k + 1], *args)
+                kernel(bounds[k], bounds[k + 1], *arguments)
             except BaseException as error:  # noqa: B902 - handed to the caller below
                 failed.append(error)
                 return

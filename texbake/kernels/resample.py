@@ -1657,19 +1657,13 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
           pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out, tile_entry,
-          refine_entry):
+          refine_entry, acc, scratch, window, texel_weights, exact):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
     # the tables cover rows row0 to row0 + boxes.shape[1] of each face
     tiles_y = (boxes.shape[1] + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
-    # once per range: allocated per tile, they cost a third of a 256-face bake on two threads
-    acc = np.empty(channels)
-    scratch = np.empty(channels)
-    window = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW)
-    texel_weights = np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32)
-    exact = np.empty((TILE, TILE), np.bool_)
     for task in range(start, stop):
         face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
         j_start = row0 + band_row
@@ -1697,6 +1691,16 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
             raise TypeError("_area: _refine_tile's entry point is for other argument types")
 
 
+def _area_scratch(channels: int) -> tuple:
+    """``_area``'s working arrays, for one thread's ranges (``run_tasks``' ``scratch``): a
+    texel's sums, a sub-texel's, a footprint window's weights in float64 and float32, and a
+    tile's texels that need no refinement.  Made here, not in ``_area``: typing and lowering an
+    allocator for each of their three types made ``_area``'s compile, on a first run's bake's
+    path, 1.23-1.63 s against 0.81-0.98 s now (compiled alone, two runs each)."""
+    return (np.empty(channels), np.empty(channels), np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW),
+            np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32), np.empty((TILE, TILE), np.bool_))
+
+
 #: The tile kernels' entry points, by the kinds of ``_area``'s arrays.
 _AREA_ENTRIES = {}
 
@@ -1715,10 +1719,9 @@ def _area_entries(arguments) -> tuple:
     typeof = numba.typeof
     real, whole = numba.float64, numba.int64
     channels = pano.shape[2]
-    # the types of the values _area makes itself
-    pano_flat, acc = typeof(pano.reshape(-1)), typeof(np.empty(channels))
-    window, texel_weights = typeof(np.empty(1)), typeof(np.empty(1, np.float32))
-    exact = typeof(np.empty((TILE, TILE), np.bool_))
+    # the types of the working arrays (``_area_scratch``) and of the flat panorama
+    pano_flat = typeof(pano.reshape(-1))
+    acc, _, window, texel_weights, exact = (typeof(array) for array in _area_scratch(channels))
     pano_t, row_t, max_t, min_t, flag_t = (typeof(a) for a in (pano, row_weight, block_max, block_min, block_flag))
     bases_t = tuple(typeof(a) for a in (major, axis_u, axis_v))
     poles_t = tuple(typeof(a) for a in poles)
@@ -1729,7 +1732,8 @@ def _area_entries(arguments) -> tuple:
               typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
               whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
     tile_entry = entry_point(_area_tile, tile)
-    _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry)))
+    _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry,
+                                                    *_area_scratch(channels))))
     refine_entry = entry_point(_refine_tile, refine)
     # last: on a first run the other process compiles these meanwhile
     link_area_helpers(pole_reader=False)
@@ -2585,7 +2589,8 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
                      footprint_weights, *poles, float(u_shift), float(u_sign), float(refine), float(factor),
                      bright, ahead, int(row0), out)
         rows = boxes.shape[1]
-        run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments))
+        run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments),
+                  scratch=lambda: _area_scratch(pano32.shape[2]))
     finally:
         if footprints.shape[0] > 0:
             release_footprint_tables(box_key, u_shift)

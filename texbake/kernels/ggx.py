@@ -381,6 +381,9 @@ HORIZON_RANGE = 0.2
 #: tile refines for all its texels at once); 32 was slower again.
 TILE_MAX = 16
 TILE_FACTOR = 4.0
+#: Nodes the adaptive traversal's stack holds: each popped node gives way to its children (at
+#: most 3 x 3), so the stack grows by 8 a level at most, about 100 for the deepest pyramid.
+STACK_DEPTH = 512
 #: The pyramid's finest texels are about ``alpha / BASE_FACTOR`` wide.
 BASE_FACTOR = 1.0
 
@@ -444,9 +447,9 @@ def _angle(ax, ay, az, bx, by, bz):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _base_radius(start, stop, n, base, index_map, major, axis_u, axis_v, gn, radius):
-    """Per base node: the largest angle from its centroid direction to a member texel's corner."""
-    lowest = np.full(radius.shape[0], 2.0)
+def _base_radius(start, stop, n, base, index_map, major, axis_u, axis_v, gn, radius, lowest):
+    """Per base node: the largest angle from its centroid direction to a member texel's corner;
+    ``lowest`` (every node's 2.0 to begin with) holds the smallest cosine so far."""
     # faces own disjoint nodes, so they run in parallel; the largest angle is the
     # smallest cosine, so one acos per node rather than per corner
     for face in range(start, stop):
@@ -563,7 +566,10 @@ class MomentPyramid:
                   m, low, g2, m2)
         count0 = int(counts[0])
         gn[:count0] = g[:count0] / np.linalg.norm(g[:count0], axis=1, keepdims=True)
-        run_tasks(_base_radius, 6, n, base_size, index_map, major, axis_u, axis_v, gn, radius)
+        # made here, not in the kernel, whose compile of np.full took 0.3 s of a first run's bake;
+        # the faces' ranges share it, each node a face's own
+        lowest = np.full(total, 2.0)
+        run_tasks(_base_radius, 6, n, base_size, index_map, major, axis_u, axis_v, gn, radius, lowest)
         _build_parents(offsets, sizes, 0, om, g, e, m, low, gn, radius, g2, m2)
         top = offsets[-1]
         # raw sums over the whole sphere: degree-2 polynomials (SH bands 0-2) integrate exactly from them
@@ -647,7 +653,8 @@ def _accumulate(node, count, rays, records, omega, energy, alpha2, slope, half_d
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, radius, energy, signed, alpha2,
-                        tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits):
+                        tolerance, horizon_range, mean_radiance, tile, major, axis_u, axis_v, out, visits,
+                        stack_level, stack_node, dirs, rays, acc, weights):
     n, channels = out.shape[1], out.shape[3]
     tiles = (n + tile - 1) // tile
     top = sizes.shape[0] - 1
@@ -657,8 +664,6 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
     # where the lobe's relative slope peaks: theta = 2 alpha for small alpha
     peak_angle = 2.0 * math.sqrt(alpha2)
     alpha2_32, slope_32, half_diff_32 = np.float32(alpha2), np.float32(slope), np.float32(half_diff)
-    stack_level = np.empty(512, np.int64)
-    stack_node = np.empty(512, np.int64)
     for task in range(start, stop):
         face = task // (tiles * tiles)
         rest = task - face * tiles * tiles
@@ -667,10 +672,9 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
         rows = min_of(tile, n - j0)
         cols = min_of(tile, n - i0)
         count = rows * cols
-        dirs = np.empty((count, 3))
-        rays = np.empty((9, count), np.float32)
-        acc = np.zeros((4, count))
-        weights = np.empty(count, np.float32)
+        for c in range(4):
+            for t in range(count):
+                acc[c, t] = 0.0
         cx = cy = cz = 0.0
         for t in range(count):
             j = j0 + t // cols
@@ -754,6 +758,16 @@ def _prefilter_adaptive(start, stop, offsets, sizes, omega, records, direction, 
                 out[face, j, i, c] = acc[c, t] / acc[3, t]
 
 
+def _adaptive_scratch(tile: int) -> tuple:
+    """``_prefilter_adaptive``'s working arrays for one thread (``run_tasks``' ``scratch``), for
+    tiles of up to ``tile`` x ``tile`` texels: the traversal's stack of levels and nodes, and a
+    tile's directions, ray moments, sums and weights.  Made here, not in the kernel, whose compile
+    of their allocators took 0.45 s of a first run's second process."""
+    count = tile * tile
+    return (np.empty(STACK_DEPTH, np.int64), np.empty(STACK_DEPTH, np.int64), np.empty((count, 3)),
+            np.empty((9, count), np.float32), np.empty((4, count)), np.empty(count, np.float32))
+
+
 def adaptive_base(alpha: float, size: int) -> int:
     """Finest pyramid face a lobe of ``alpha`` needs: ``pi / alpha`` rounded up to a power of two."""
     wanted = BASE_FACTOR * math.pi / max(alpha, 1e-6)
@@ -797,7 +811,7 @@ def prefilter_adaptive(pyramid: MomentPyramid, size: int, alpha: float, toleranc
     run_tasks(_prefilter_adaptive, visits.size, pyramid.offsets, pyramid.sizes, pyramid.omega, pyramid.records,
               pyramid.direction, pyramid.radius, pyramid.energy, pyramid.signed, float(alpha) ** 2, float(tolerance),
               HORIZON_RANGE, pyramid.mean_radiance, int(tile), *_face_tables(), out, visits,
-              ranges_per_thread=UNEVEN_RANGES_PER_THREAD)
+              ranges_per_thread=UNEVEN_RANGES_PER_THREAD, scratch=lambda: _adaptive_scratch(tile))
     return out, float(visits.mean())
 
 
@@ -815,11 +829,13 @@ _MOMENTS = f"{_ARRAY_1}, {_ARRAY_2}, {_ARRAY_2}, {_ARRAY_3}, {_ARRAY_2}"
 CHAIN_AHEAD = (
     ("_prefilter_adaptive", f"(int64, int64, {_INDICES}, {_INDICES}, {_ARRAY_1}, float32[:, :, ::1], {_ARRAY_2}, "
                             f"{_ARRAY_1}, {_ARRAY_2}, bool_[::1], float64, float64, float64, float64, int64, "
-                            f"{_FACE_TABLES}, float64[:, :, :, ::1], {_INDICES})"),
+                            f"{_FACE_TABLES}, float64[:, :, :, ::1], {_INDICES}, {_INDICES}, {_INDICES}, "
+                            f"{_ARRAY_2}, float32[:, ::1], {_ARRAY_2}, float32[::1])"),
     ("_lobe_records", f"({_ARRAY_3}, {_ARRAY_3}, float32[:, :, ::1])"),
     ("_build_parents", f"({_INDICES}, {_INDICES}, int64, {_MOMENTS}, {_ARRAY_2}, {_ARRAY_1}, {_ARRAY_2}, "
                        f"{_ARRAY_3})"),
-    ("_base_radius", f"(int64, int64, int64, int64, {_INDICES}, {_FACE_TABLES}, {_ARRAY_2}, {_ARRAY_1})"),
+    ("_base_radius", f"(int64, int64, int64, int64, {_INDICES}, {_FACE_TABLES}, {_ARRAY_2}, {_ARRAY_1}, "
+                     f"{_ARRAY_1})"),
     ("_build_base", f"(int64, int64, float32[:, :, :, ::1], {_ARRAY_2}, {_FACE_TABLES}, {_INDICES}, int64, "
                     f"{_MOMENTS}, {_ARRAY_2}, {_ARRAY_3})"),
 )

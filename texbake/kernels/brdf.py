@@ -33,13 +33,11 @@ def smith_ggx_correlated(n_dot_v, n_dot_l, alpha2):
 # reassociation lets LLVM sum a texel's samples in SIMD lanes (each texel is one task's, so
 # its sum does not depend on the thread count); without, 0.11 s for the default table
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract", "nsz", "arcp"})
-def _lut(start, stop, u, v, out):
+def _lut(start, stop, u, v, out, half_x, half_z):
     height, width = out.shape[0], out.shape[1]
     count = u.shape[0]
-    # a row's half vectors do not depend on n.v: computed once a row, not once a texel (the
-    # trigonometry was most of the table's time)
-    half_x = np.empty(count)
-    half_z = np.empty(count)
+    # a row's half vectors (into ``half_x`` and ``half_z``, a thread's own) do not depend on n.v:
+    # computed once a row, not once a texel (the trigonometry was most of the table's time)
     for j in range(start, stop):
         roughness = (j + 0.5) / height
         alpha = roughness * roughness
@@ -90,5 +88,7 @@ def brdf_lut(size: int, samples: int) -> np.ndarray:
     """
     u, v = hammersley(int(samples))
     out = np.empty((int(size), int(size), 2), np.float64)
-    run_tasks(_lut, out.shape[0], u, v, out)
+    # the rows' working arrays from here: allocating them, the kernel compiled an allocator
+    # (0.17 s of a first run's second process)
+    run_tasks(_lut, out.shape[0], u, v, out, scratch=lambda: (np.empty(u.shape[0]), np.empty(u.shape[0])))
     return out

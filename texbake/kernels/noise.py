@@ -170,10 +170,10 @@ def _shape(value, fractal):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _perlin_grid(start, stop, cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx_t, gy_t, gz_t, out):
+def _perlin_grid(start, stop, cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal, gx_t, gy_t, gz_t, out,
+                 row):
     octaves = periods.shape[0]
     depth, height, width = out.shape
-    row = np.empty(width)
     for z in range(start, stop):
         for y in range(height):
             for x in range(width):
@@ -382,12 +382,9 @@ def _simplex_sums(x_row, yc, zc, i0u, fu, packed, values):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _simplex_grid(start, stop, x_pos, y_pos, z_pos, tables, layout, periods, seeds, fractal, amplitudes, scale, gx_t,
-                  gy_t, gz_t, out):
+                  gy_t, gz_t, out, row, values, packed):
     octaves = amplitudes.shape[0]
     depth, height, width = out.shape
-    row = np.empty(width)
-    values = np.empty(width)
-    packed = np.empty((4, width))
     for z in range(start, stop):
         for y in range(height):
             for x in range(width):
@@ -555,15 +552,18 @@ def noise_grid(kind: str, size, plan: OctavePlan, fractal: str, region=None) -> 
     periods = np.ascontiguousarray(plan.periods[:octaves])
     seeds = np.ascontiguousarray(plan.seeds[:octaves])
     amplitudes = np.ascontiguousarray(plan.amplitudes[:octaves])
+    # each thread's row buffers from here: allocated in the kernels, they compiled an allocator
+    # (0.11 s of a first run's bake)
     if kind == "perlin":
         (cx, fx), (cy, fy), (cz, fz) = axes
         run_tasks(_perlin_grid, out.shape[0], cx, fx, cy, fy, cz, fz, periods, seeds, amplitudes, fractal_id, GX, GY,
-                  GZ, out)
+                  GZ, out, scratch=lambda: (np.empty(count[0]),))
     else:
         positions = [np.ascontiguousarray(c + f) for c, f in axes]
         tables, layout = _simplex_tables(periods, seeds, out.size)
         run_tasks(_simplex_grid, out.shape[0], positions[0], positions[1], positions[2], tables, layout, periods,
-                  seeds, fractal_id, amplitudes, SIMPLEX_SCALE, GX, GY, GZ, out)
+                  seeds, fractal_id, amplitudes, SIMPLEX_SCALE, GX, GY, GZ, out,
+                  scratch=lambda: (np.empty(count[0]), np.empty(count[0]), np.empty((4, count[0]))))
     return out
 
 

@@ -110,12 +110,16 @@ def test_an_area_cube_baked_the_numpy_way_has_the_same_bytes(monkeypatch):
     from helpers import real_panoramas
 
     from texbake.bakers import cube
-    from texbake.kernels import resample
+    from texbake.kernels import _jit, resample
 
     pano = list(real_panoramas().values())[-1].copy()
     pano[40:42, 300:302] = 3e4
     spec = cube.CubeSpec(input="x", size=64, mips=False).validate()
-    compiled = cube.bake(spec, pano).levels[0]
+    with monkeypatch.context() as patch:
+        # the kernels even where no earlier test compiled them: an input this small would
+        # otherwise take numpy's way here too, and the test compare numpy with itself
+        patch.setattr(_jit, "NUMPY_WAY_VALUES", -1)
+        compiled = cube.bake(spec, pano).levels[0]
     taken = []
     monkeypatch.setattr(resample, "ready_here", lambda kernel, *args, **kwargs: taken.append(kernel) and False)
     numpy_way = cube.bake(spec, pano).levels[0]

@@ -229,6 +229,56 @@ def test_aliases_that_stay_small_still_work(tmp_path):
     assert (tmp_path / "out" / "a.ktx2").read_bytes() == (tmp_path / "out" / "b.ktx2").read_bytes()
 
 
+MERGES = """output: out
+assets:
+  a: &noise {type: noise3d, size: 8, period: 2}
+  b: {<<: *noise, size: 16}
+  c: {<<: [{seed: 7, size: 4}, *noise], material: wood}
+  d: {size: 4, <<: *noise}
+effects: []
+"""
+
+
+def test_merge_keys_give_a_mapping_the_keys_it_does_not_set(tmp_path):
+    """YAML's ``<<: *defaults``: keys set beside it win wherever they stand, and of a list of
+    mappings the first that sets a key; as PyYAML's own loader reads them."""
+    import yaml
+
+    from texbake.scene import _load_yaml
+
+    scene = write_scene(tmp_path, MERGES)
+    assert _load_yaml(scene).value == yaml.safe_load(MERGES)
+    assert _load_yaml(scene).value["assets"]["c"] == {"type": "noise3d", "size": 4, "period": 2, "seed": 7,
+                                                     "material": "wood"}
+    assert texbake("bake", scene, "--all").returncode == 0
+    out = tmp_path / "out"
+    assert (out / "b.ktx2").stat().st_size > (out / "a.ktx2").stat().st_size > (out / "d.ktx2").stat().st_size
+    # d is a at size 4: the same bytes as a scene that says so
+    plain = write_scene(tmp_path, "output: plain\nassets:\n  d: {type: noise3d, size: 4, period: 2}\n"
+                                  "effects: []\n", "plain.yaml")
+    assert texbake("bake", plain, "--all").returncode == 0
+    assert (tmp_path / "plain" / "d.ktx2").read_bytes() == (out / "d.ktx2").read_bytes()
+
+
+def test_a_merge_of_something_else_than_mappings_is_a_config_error(tmp_path):
+    scene = write_scene(tmp_path, "output: out\nassets:\n  a: &n {type: noise3d, size: 4}\n"
+                                  "  b: {<<: [*n, 3]}\neffects: []\n")
+    result = texbake("bake", scene)
+    assert result.returncode == EXIT_CONFIG
+    assert f"{scene}:4: <<: merges a mapping (or a list of mappings)" in one_error_line(result)
+
+
+def test_a_merge_key_bomb_is_refused_quickly_and_small(tmp_path):
+    lines = ["output: out", "assets: {}", "effects: []", "a0: &a0 {k: [1, 2, 3, 4, 5, 6, 7, 8, 9]}"]
+    lines += [f"a{i}: &a{i} {{<<: *a{i - 1}, " + ", ".join(f"k{j}: *a{i - 1}" for j in range(9)) + "}"
+              for i in range(1, 9)]
+    scene = write_scene(tmp_path, "\n".join(lines) + "\n")
+    result, peak = texbake_with_peak_memory("bake", scene, timeout=60)
+    assert result.returncode == EXIT_CONFIG
+    assert "expands to more than 100000 YAML values through aliases" in one_error_line(result)
+    assert peak < 200_000  # KiB
+
+
 def test_recursive_alias_and_complex_keys_are_config_errors(tmp_path):
     recursive = write_scene(tmp_path, "output: out\nassets: &x {a: *x}\neffects: []\n", "r.yaml")
     result = texbake("bake", recursive)

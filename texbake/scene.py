@@ -109,6 +109,8 @@ def _load_yaml(path: Path):
         raise ConfigError(f"{path}:1: YAML nested too deeply") from None
 
 
+#: The tag PyYAML's composer gives a ``<<`` key: YAML 1.1's merge of another mapping's keys.
+MERGE_TAG = "tag:yaml.org,2002:merge"
 #: Most YAML nodes a scene may expand to once aliases are followed: a few thousand
 #: assets fit many times over, an alias bomb ("billion laughs") does not.
 MAX_SCENE_NODES = 100_000
@@ -138,13 +140,30 @@ def _convert(root, path):
         size = 1
         if isinstance(node, yaml.MappingNode):
             value, children = {}, {}
+            explicit = set()
             for key_node, value_node in node.value:
                 key_line = key_node.start_mark.line + 1
+                if key_node.tag == MERGE_TAG:
+                    # ``<<: *defaults`` (YAML's merge key): the keys of the mapping, or of each
+                    # mapping of a list, that this one does not set, the first list item first
+                    sources = value_node.value if isinstance(value_node, yaml.SequenceNode) else [value_node]
+                    for source in sources:
+                        if not isinstance(source, yaml.MappingNode):
+                            _fail(path, source.start_mark.line + 1,
+                                  "<<: merges a mapping (or a list of mappings) into this one")
+                        merged = visit(source)
+                        size += sizes[id(source)]
+                        for key, child in merged.children.items():
+                            if key not in explicit and key not in value:
+                                value[key] = child.value
+                                children[key] = child
+                    continue
                 if not isinstance(key_node, yaml.ScalarNode):
                     _fail(path, key_line, "mapping keys must be plain names, not lists or mappings")
                 key = key_node.value
-                if key in value:
+                if key in explicit:
                     _fail(path, key_line, f"{key}: duplicate key")
+                explicit.add(key)
                 child = visit(value_node)
                 size += sizes[id(value_node)]
                 value[key] = child.value

@@ -230,8 +230,10 @@ def test_aliases_that_stay_small_still_work(tmp_path):
 
 
 MERGES = """output: out
+x-templates:
+  volume: &volume {type: noise3d, period: 2}
 assets:
-  a: &noise {type: noise3d, size: 8, period: 2}
+  a: &noise {<<: *volume, size: 8}
   b: {<<: *noise, size: 16}
   c: {<<: [{seed: 7, size: 4}, *noise], material: wood}
   d: {size: 4, <<: *noise}
@@ -258,6 +260,18 @@ def test_merge_keys_give_a_mapping_the_keys_it_does_not_set(tmp_path):
                                   "effects: []\n", "plain.yaml")
     assert texbake("bake", plain, "--all").returncode == 0
     assert (tmp_path / "plain" / "d.ktx2").read_bytes() == (out / "d.ktx2").read_bytes()
+
+
+def test_top_level_keys_from_x_on_are_left_alone_and_others_refused(tmp_path):
+    """A place for anchors that is no asset (docker-compose's convention); a misspelt key is
+    still an error, and says where such keys may go."""
+    kept = write_scene(tmp_path, "output: out\nx-notes: {owner: lighting}\nassets: {}\neffects: []\n", "x.yaml")
+    assert texbake("bake", kept).returncode == 0
+    typo = write_scene(tmp_path, "output: out\ndefaults: {size: 4}\nassets: {}\neffects: []\n", "t.yaml")
+    result = texbake("bake", typo)
+    assert result.returncode == EXIT_CONFIG
+    assert f"{typo}:2: defaults: unknown key (expected" in one_error_line(result)
+    assert "or a key from x- on" in one_error_line(result)
 
 
 def test_a_merge_of_something_else_than_mappings_is_a_config_error(tmp_path):

@@ -70,6 +70,8 @@ def ibl_default_file(name: str, key: str, output: Path) -> Path:
     """``<output>/<name>_sh.json`` or ``<output>/<name>_irradiance.ktx2``."""
     return output / f"{name}_{key}{IBL_SUFFIXES[key]}"
 SCENE_KEYS = {"output", "assets", "effects", "preview", "allow_outside_output"}
+#: Top-level keys texbake leaves alone: a place for anchors (``x-noise: &noise {...}``).
+EXTENSION_PREFIX = "x-"
 
 
 class Located:
@@ -274,9 +276,12 @@ def load_scene(path, base=None) -> Scene:
     root = _load_yaml(path)
     if not isinstance(root.value, dict):
         _fail(path, root.line, "scene must be a mapping with output, assets and effects")
-    unknown = sorted(set(root.value) - SCENE_KEYS)
+    # keys from x- on are the scene's own (anchors for merge keys, notes), as docker-compose has them
+    unknown = sorted(key for key in set(root.value) - SCENE_KEYS if not str(key).startswith(EXTENSION_PREFIX))
     if unknown:
-        _fail(path, root.children[unknown[0]].line, f"{unknown[0]}: unknown key (expected {', '.join(sorted(SCENE_KEYS))})")
+        _fail(path, root.children[unknown[0]].line,
+              f"{unknown[0]}: unknown key (expected {', '.join(sorted(SCENE_KEYS))}, or a key from "
+              f"{EXTENSION_PREFIX} on)")
     for required in ("output", "assets", "effects"):
         if required not in root.value:
             _fail(path, root.line, f"{required}: missing required key")

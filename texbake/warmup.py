@@ -531,10 +531,9 @@ def _set_parent_death_signal(number: int) -> None:
 def _die_with_parent(parent: int, folder: str) -> None:
     """Remove ``folder`` and exit when ``parent`` dies (asked of the kernel, on Linux) or
     has died already, or the terminal hangs up: a bake killed outright leaves no process and no
-    folder behind.  Unless
-    the bake handed the rest over first (``FINISH_SIGNAL``): then go on, detached from its
-    terminal (whose hang-up or interrupt is not for this process any more) and at the lowest
-    priority."""
+    folder behind.  Unless the bake handed the rest over first (``FINISH_SIGNAL``): then go on,
+    detached from its terminal (whose hang-up or interrupt is not for this process any more) and
+    at the lowest priority."""
     import shutil
 
     def stop(*_):

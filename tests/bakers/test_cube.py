@@ -525,6 +525,59 @@ def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
     np.testing.assert_allclose(planned, summed, rtol=1e-5, atol=1e6 * 2e-7)
 
 
+_GUARDED_BAKES = r"""
+import ctypes, mmap, sys
+import numpy as np
+from texbake import conventions
+from texbake.kernels import resample, sphere
+
+libc = ctypes.CDLL(None, use_errno=True)
+libc.mprotect.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+page = mmap.PAGESIZE
+
+
+def guarded(shape):
+    # a float32 array whose last value ends where an unreadable page begins
+    size = int(np.prod(shape)) * 4
+    pages = -(-size // page) + 1
+    region = mmap.mmap(-1, pages * page)
+    start = ctypes.addressof(ctypes.c_char.from_buffer(region))
+    if libc.mprotect(start + (pages - 1) * page, page, 0) != 0:
+        raise OSError(ctypes.get_errno(), "mprotect")
+    offset = (pages - 1) * page - size
+    return np.frombuffer(region, np.float32, int(np.prod(shape)), offset).reshape(shape)
+
+
+rng = np.random.default_rng(7)
+# (the tiny ones upsampled: there boxes that end in the last pixel are summed inline)
+for height in (2, 3, 4, 64, 96, 128):
+    pano = guarded((height, 2 * height, 3))
+    pano[...] = (rng.random(pano.shape, dtype=np.float32) * 4.0) ** 2
+    pano[height - 3:, -3:] = 50.0  # bright beside the last pixel: its texels are refined too
+    for size in (8, 12, 16, 24, 32, 48, 64, 96):
+        for degrees in (0.0, 37.0, 90.0, 180.0):
+            turn = np.radians(degrees)
+            rotation = np.array([[np.cos(turn), 0.0, np.sin(turn)], [0.0, 1.0, 0.0],
+                                 [-np.sin(turn), 0.0, np.cos(turn)]])
+            for preset in sphere.PRESET_IDS.values():
+                resample.resample_faces(pano, size, preset, rotation, conventions.FACE_MAJOR, conventions.FACE_U,
+                                        conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+print("read nothing past the panorama")
+"""
+
+
+def test_area_filter_reads_nothing_past_the_panorama(tmp_path):
+    """The tile kernels read four lanes a pixel, the fourth past it (``_planned_box_lanes``):
+    never past the panorama's last value.  Each panorama here ends where an unreadable page
+    begins (a read past it kills the process), baked at many sizes, yaws and presets, with a
+    bright corner so that the refinement runs there too.  (Shown: without the inline box
+    sum's test of its last pixel, the process dies.)"""
+    result = subprocess.run([sys.executable, "-c", _GUARDED_BAKES], capture_output=True, text=True, timeout=600,
+                            cwd=tmp_path)
+    assert result.returncode == 0, (result.returncode, result.stderr[-2000:])
+    assert "read nothing past the panorama" in result.stdout
+
+
 @pytest.mark.parametrize("filter_name", ["nearest", "bilinear", "area"])
 def test_values_at_float32_limit_stay_finite(filter_name):
     """Neighbours of +-3.4e38: their difference overflows float32, the result must not."""

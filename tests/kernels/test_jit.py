@@ -286,3 +286,68 @@ def test_a_texbake_helpers_inlined_ir_is_built_once_and_inlines_the_same():
     assert elsewhere_value == texbake_value == expected == 2.0 - 30.0 + 1500.0
     # the caller's own pipeline and the helper's: once, against once a site
     assert elsewhere_builds - texbake_builds == 2
+
+
+def test_a_vectorized_kernel_compiles_with_the_slp_vectorizer_and_no_other(monkeypatch):
+    """``vectorized`` turns numba's ``SLP_VECTORIZE`` on for that kernel's compile alone: a
+    callee compiled inside it and kernels compiled after get numba's setting, which is numba's
+    again afterwards, also where numba's compiler reloads its settings from a changed
+    environment (it did, and turned it off again).  On x86-64 the four lanes become packed
+    instructions (no loop here for the loop vectorizer to pack instead), with the same
+    results as compiled without."""
+    import platform
+
+    import numpy as np
+    from numba.core import config, event
+
+    from texbake.kernels._jit import numba, vectorized
+
+    seen = {}
+
+    class Seen(event.Listener):
+        # registered after ``vectorized``'s listener, so called after it (numba calls them in turn)
+        def on_start(self, ev):
+            seen[id(ev.data["dispatcher"])] = config.SLP_VECTORIZE
+
+        def on_end(self, ev):
+            pass
+
+    @numba.njit
+    def scale(value):
+        return value * np.float32(3.0)
+
+    def lanes(flat, at, out):
+        # a pixel's four lanes and the next one's red, all read before any is stored; unsigned
+        # indices, which numba does not test for wrapping around (a test between the lanes)
+        def value(lane):
+            return flat[at + np.uint64(lane)] * flat[at + np.uint64(lane + 4)] - flat[at + np.uint64(lane + 8)]
+
+        a = value(0)
+        b = value(1)
+        c = value(2)
+        d = value(3)
+        out[0] = a
+        out[1] = b
+        out[2] = c
+        out[3] = d
+        return scale(a)
+
+    vector = vectorized(numba.njit(lanes))
+    plain = numba.njit(lanes)
+    # a NUMBA_ variable set since numba last read them: its compiler reloads its settings
+    monkeypatch.setenv("NUMBA_TEXBAKE_TEST_RELOAD", "1")
+    before = config.SLP_VECTORIZE
+    listener = Seen()
+    event.register("numba:compile", listener)
+    try:
+        flat = np.random.default_rng(3).random(16, dtype=np.float32)
+        a, b = np.empty(4, np.float32), np.empty(4, np.float32)
+        assert vector(flat, np.uint64(2), a) == plain(flat, np.uint64(2), b)
+        np.testing.assert_array_equal(a, b)
+    finally:
+        event.unregister("numba:compile", listener)
+    assert seen == {id(vector): 1, id(scale): before, id(plain): before}
+    assert config.SLP_VECTORIZE == before
+    if platform.machine() in ("x86_64", "AMD64"):
+        assert "mulps" in vector.inspect_asm(vector.signatures[0])
+        assert "mulps" not in plain.inspect_asm(plain.signatures[0])

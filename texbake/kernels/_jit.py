@@ -49,11 +49,11 @@ import zlib
 import numba
 import numba.np.linalg as _linalg
 import numpy as np
-from numba.core import cgutils, types
+from numba.core import cgutils, config, event, types
 from numba.extending import intrinsic
 
 __all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "compiling_here",
-           "numpy_way_for",
+           "numpy_way_for", "vectorized",
            "call_compiled", "entry_point", "prefetch",
            "linked", "link", "min_of", "max_of", "int_of"]
 
@@ -138,6 +138,56 @@ class _MemoSharingCopy:
 
 
 _remember_inlined_frontends()
+
+
+#: The kernels LLVM's SLP vectorizer runs on (``vectorized``), by id.
+_VECTORIZED = set()
+#: numba's setting before each open compile, innermost last: numba compiles one kernel at a time
+#: (under its compiler lock), a callee's compile inside its caller's.
+_SLP_BEFORE = []
+
+
+class _SlpVectorizing(event.Listener):
+    """Turns numba's ``SLP_VECTORIZE`` on while a ``vectorized`` kernel compiles, and back to
+    what it was for any other kernel compiled meanwhile (numba reads it when it optimises a
+    compiled kernel, inside that kernel's compile event)."""
+
+    def on_start(self, ev):
+        # numba's compiler reloads its settings from the environment where a NUMBA_ variable
+        # changed since (this package sets NUMBA_CACHE_DIR): done here first, that reload
+        # leaves the setting below alone
+        config.reload_config()
+        _SLP_BEFORE.append(config.SLP_VECTORIZE)
+        if id(ev.data["dispatcher"]) in _VECTORIZED:
+            config.SLP_VECTORIZE = 1
+        elif len(_SLP_BEFORE) > 1:
+            config.SLP_VECTORIZE = _SLP_BEFORE[0]
+
+    def on_end(self, ev):
+        config.SLP_VECTORIZE = _SLP_BEFORE.pop()
+
+
+def vectorized(dispatcher):
+    """``dispatcher``, compiled with LLVM's SLP vectorizer, which numba leaves off by default:
+    it packs the same operations on neighbouring values into one vector instruction (a
+    texel's four lanes of red, green, blue and a dropped fourth, where three lanes stayed
+    scalar).  It changes no result: it vectorizes no reduction without fast-math.  Other
+    kernels, texbake's and the caller's, compile with numba's setting.
+
+    Parameters
+    ----------
+    dispatcher : numba.core.registry.CPUDispatcher
+        A jitted kernel.
+
+    Returns
+    -------
+    numba.core.registry.CPUDispatcher
+        The same dispatcher.
+    """
+    if not _VECTORIZED:
+        event.register("numba:compile", _SlpVectorizing())
+    _VECTORIZED.add(id(dispatcher))
+    return dispatcher
 
 
 def compiled_or_cached(dispatcher, argument_types) -> bool:

@@ -90,7 +90,7 @@ import threading
 import numpy as np
 
 from ._jit import (BORROWS_ARRAYS, argument_kind, call_compiled, compiled_or_cached, entry_point, int_of, link, linked,
-                   max_of, min_of, numba, prefetch, ready_here)
+                   max_of, min_of, numba, prefetch, ready_here, vectorized)
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv
@@ -803,11 +803,45 @@ def _planned_wide_box(flat, top, stride, channels, c, column_1, column_2, column
     return upper + row_1 * (middle - upper) + row_2 * (lower - upper)
 
 
+@numba.njit(cache=True, inline="always")
+def _planned_box_lanes(flat, top, bottom, column_0, column_1, column_2, lower, lanes):
+    """``_planned_box`` of a pixel's red, green and blue and of the next pixel's red, into
+    ``lanes``: LLVM's SLP vectorizer (``vectorized``) makes four lanes one vector, where it left
+    three scalar (the plan keeps the box's last pixel off the panorama's, ``_area_plan``).  All
+    four are read before any is stored: ``lanes`` might alias ``flat`` for all LLVM knows."""
+    three = np.uint64(3)
+    red = _planned_box(flat, top, bottom, three, np.uint64(0), column_0, column_1, column_2, lower)
+    green = _planned_box(flat, top, bottom, three, np.uint64(1), column_0, column_1, column_2, lower)
+    blue = _planned_box(flat, top, bottom, three, np.uint64(2), column_0, column_1, column_2, lower)
+    dropped = _planned_box(flat, top, bottom, three, three, column_0, column_1, column_2, lower)
+    lanes[0] = red
+    lanes[1] = green
+    lanes[2] = blue
+    lanes[3] = dropped
+
+
+@numba.njit(cache=True, inline="always")
+def _planned_wide_box_lanes(flat, top, stride, column_1, column_2, column_3, row_1, row_2, lanes):
+    """``_planned_wide_box`` in four lanes, as ``_planned_box_lanes``."""
+    three = np.uint64(3)
+    red = _planned_wide_box(flat, top, stride, three, np.uint64(0), column_1, column_2, column_3, row_1, row_2)
+    green = _planned_wide_box(flat, top, stride, three, np.uint64(1), column_1, column_2, column_3, row_1, row_2)
+    blue = _planned_wide_box(flat, top, stride, three, np.uint64(2), column_1, column_2, column_3, row_1, row_2)
+    dropped = _planned_wide_box(flat, top, stride, three, three, column_1, column_2, column_3, row_1, row_2)
+    lanes[0] = red
+    lanes[1] = green
+    lanes[2] = blue
+    lanes[3] = dropped
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, weights, reach):
     rows, size = boxes.shape[1:3]
     tiles_y = (rows + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
+    # the tile kernel reads one value past a planned box's last pixel (``_planned_box_lanes``),
+    # which must not be the panorama's last
+    last_pixel = height * width - 1
     for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles_y, tiles_x)
         # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
@@ -841,13 +875,13 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
                     pixels[face, j, i] = GENERAL_PIXEL
                     continue
                 if x1 - first > 3.0 or y1 - row > 2.0:
-                    if first + 3 >= width or row + 2 >= height:
+                    if first + 3 >= width or row + 2 >= height or (row + 2) * width + first + 3 >= last_pixel:
                         pixels[face, j, i] = GENERAL_PIXEL
                     else:
                         _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixels, weights,
                                        face, j, i)
                     continue
-                if first + 2 >= width or row + 1 >= height:
+                if first + 2 >= width or row + 1 >= height or (row + 1) * width + first + 2 >= last_pixel:
                     pixels[face, j, i] = GENERAL_PIXEL
                     continue
                 # the box's overlap with the 3 x 2 pixels from (row, first); zero past its end
@@ -1431,10 +1465,11 @@ def _prefetch_footprint(flat, boxes, face, band_row, i, u_shift, height, width, 
         prefetch(flat, start + end)
 
 
+@vectorized
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
                offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights, u_shift,
-               u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, exact, out):
+               u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, lanes, exact, out):
     """First pass over one tile of an RGB panorama; marks in ``exact`` the texels that need no
     refinement.
 
@@ -1468,12 +1503,12 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 column_3 = weights[face, j - row0, i, 2]
                 row_1 = weights[face, j - row0, i, 3]
                 row_2 = weights[face, j - row0, i, 4]
+                _planned_wide_box_lanes(pano_flat, top, np.uint64(width * 3), column_1, column_2, column_3, row_1,
+                                        row_2, lanes)
                 magnitude = np.float32(0.0)
                 for c in range(3):
-                    value = _planned_wide_box(pano_flat, top, np.uint64(width * 3), np.uint64(3), np.uint64(c),
-                                              column_1, column_2, column_3, row_1, row_2)
-                    out[face, j, i, c] = value
-                    magnitude += abs(value)
+                    out[face, j, i, c] = lanes[c]
+                    magnitude += abs(lanes[c])
                 if magnitude <= FLOAT32_MAX:
                     continue
             elif pixel != GENERAL_PIXEL:
@@ -1484,13 +1519,11 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 column_1 = weights[face, j - row0, i, 1]
                 column_2 = np.float32(1.0) - column_0 - column_1
                 lower = weights[face, j - row0, i, 2]
+                _planned_box_lanes(pano_flat, top, bottom, column_0, column_1, column_2, lower, lanes)
                 magnitude = np.float32(0.0)
-                # a literal trip count lets LLVM unroll it
                 for c in range(3):
-                    value = _planned_box(pano_flat, top, bottom, np.uint64(3), np.uint64(c), column_0, column_1,
-                                         column_2, lower)
-                    out[face, j, i, c] = value
-                    magnitude += abs(value)
+                    out[face, j, i, c] = lanes[c]
+                    magnitude += abs(lanes[c])
                 if magnitude <= FLOAT32_MAX:
                     continue
                 # pixels near float32's limit overflowed the float32 sums: sum this box in float64
@@ -1520,42 +1553,54 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 k = min_of(int_of(math.ceil(_texel_rows(a0, b0, half, height) / SPLIT_TARGET_ROWS)), MAX_SUBTEXELS)
                 _call_split_texel((pano, row_weight, preset, major, axis_u, axis_v, face, a0, b0, half, k, u_shift,
                                    1.0, acc, scratch, no_entries))
-            elif first >= 0 and last < width:
+            elif first >= 0 and last < width and (last < width - 1 or y1 <= height - 1):
                 # the common case, inline: no wrap, so each row is a partial first pixel,
-                # whole pixels and a partial last pixel (the same weights in every row)
+                # whole pixels and a partial last pixel (the same weights in every row); in
+                # four lanes, as a planned box (``_planned_box_lanes``), the fourth reading past
+                # the box's last pixel: never past the panorama's, as the test above makes sure
                 if last == first:
                     w_first = x1 - x0
                     w_last = 0.0
                 else:
                     w_first = first + 1.0 - x0
                     w_last = x1 - last
-                red = 0.0
-                green = 0.0
-                blue = 0.0
+                red = green = blue = dropped = 0.0
                 total = 0.0
                 row = min_of(int_of(y0), height - 1)
                 while row < height and row < y1:
                     row_w = (min_of(y1, row + 1.0) - max_of(y0, float(row))) * row_weight[row]
-                    row_red = w_first * pano[row, first, 0]
-                    row_green = w_first * pano[row, first, 1]
-                    row_blue = w_first * pano[row, first, 2]
+                    at = (row * width + first) * 3
+                    row_red = w_first * pano_flat[at]
+                    row_green = w_first * pano_flat[at + 1]
+                    row_blue = w_first * pano_flat[at + 2]
+                    row_dropped = w_first * pano_flat[at + 3]
                     for col in range(first + 1, last):
-                        row_red += pano[row, col, 0]
-                        row_green += pano[row, col, 1]
-                        row_blue += pano[row, col, 2]
+                        at = (row * width + col) * 3
+                        row_red += pano_flat[at]
+                        row_green += pano_flat[at + 1]
+                        row_blue += pano_flat[at + 2]
+                        row_dropped += pano_flat[at + 3]
                     if w_last > 0.0:
-                        row_red += w_last * pano[row, last, 0]
-                        row_green += w_last * pano[row, last, 1]
-                        row_blue += w_last * pano[row, last, 2]
+                        at = (row * width + last) * 3
+                        row_red += w_last * pano_flat[at]
+                        row_green += w_last * pano_flat[at + 1]
+                        row_blue += w_last * pano_flat[at + 2]
+                        row_dropped += w_last * pano_flat[at + 3]
                     red += row_w * row_red
                     green += row_w * row_green
                     blue += row_w * row_blue
+                    dropped += row_w * row_dropped
                     total += row_w
                     row += 1
                 total *= x1 - x0
-                acc[0] = red / total
-                acc[1] = green / total
-                acc[2] = blue / total
+                # all four stored, or LLVM drops the fourth lane and the vectorizer the other three
+                lanes[0] = red / total
+                lanes[1] = green / total
+                lanes[2] = blue / total
+                lanes[3] = dropped / total
+                for c in range(3):
+                    out[face, j, i, c] = lanes[c]
+                continue
             else:
                 for c in range(channels):
                     acc[c] = 0.0
@@ -1657,7 +1702,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
           pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out, tile_entry,
-          refine_entry, acc, scratch, window, texel_weights, exact):
+          refine_entry, acc, scratch, window, texel_weights, exact, lanes):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1674,7 +1719,8 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         if not call_compiled(tile_entry[0], tile_entry[1], (
                 pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
                 scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
-                u_shift, u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, exact, out)):
+                u_shift, u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, lanes, exact,
+                out)):
             raise TypeError("_area: _area_tile's entry point is for other argument types")
         j_stop = min_of(size, j_start + TILE)
         i_stop = min_of(size, i_start + TILE)
@@ -1693,12 +1739,13 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
 
 def _area_scratch(channels: int) -> tuple:
     """``_area``'s working arrays, for one thread's ranges (``run_tasks``' ``scratch``): a
-    texel's sums, a sub-texel's, a footprint window's weights in float64 and float32, and a
-    tile's texels that need no refinement.  Made here, not in ``_area``: typing and lowering an
+    texel's sums, a sub-texel's, a footprint window's weights in float64 and float32, a tile's
+    texels that need no refinement, and a planned texel's four lanes (``_planned_box_lanes``).  Made here, not in ``_area``: typing and lowering an
     allocator for each of their three types made ``_area``'s compile, on a first run's bake's
     path, 1.23-1.63 s against 0.81-0.98 s now (compiled alone, two runs each)."""
     return (np.empty(channels), np.empty(channels), np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW),
-            np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32), np.empty((TILE, TILE), np.bool_))
+            np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32), np.empty((TILE, TILE), np.bool_),
+            np.empty(4, np.float32))
 
 
 #: The tile kernels' entry points, by the kinds of ``_area``'s arrays.
@@ -1721,13 +1768,13 @@ def _area_entries(arguments) -> tuple:
     channels = pano.shape[2]
     # the types of the working arrays (``_area_scratch``) and of the flat panorama
     pano_flat = typeof(pano.reshape(-1))
-    acc, _, window, texel_weights, exact = (typeof(array) for array in _area_scratch(channels))
+    acc, _, window, texel_weights, exact, lanes = (typeof(array) for array in _area_scratch(channels))
     pano_t, row_t, max_t, min_t, flag_t = (typeof(a) for a in (pano, row_weight, block_max, block_min, block_flag))
     bases_t = tuple(typeof(a) for a in (major, axis_u, axis_v))
     poles_t = tuple(typeof(a) for a in poles)
     tile = (pano_t, pano_flat, row_t, max_t, min_t, real, whole, whole, *bases_t, real, real, real, typeof(boxes),
             typeof(pixels), typeof(weights), *poles_t, real, real, real, real, whole, whole, whole, whole, whole, acc,
-            acc, exact, typeof(out))
+            acc, lanes, exact, typeof(out))
     refine = (pano_t, pano_flat, row_t, max_t, min_t, flag_t, whole, *bases_t, real, real, real, typeof(boxes),
               typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
               whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))

@@ -88,7 +88,8 @@ def _block_statistics(pano, numpy_way):
 
 def test_numpy_block_statistics_are_the_kernels_to_the_bit():
     """The area filter's block maxima, minima and sums, and the flags of concentrated blocks:
-    real skies (a sun), and HDR noise of sizes that leave partial blocks, 1, 3 and 4 channels."""
+    real skies (a sun), and HDR noise of sizes that leave partial blocks, 1, 3 and 4 channels;
+    and the statistics against a plain float64 computation of them."""
     from helpers import real_panoramas
 
     rng = np.random.default_rng(11)
@@ -101,6 +102,15 @@ def test_numpy_block_statistics_are_the_kernels_to_the_bit():
         for ours, theirs in zip(numpy, kernel):
             np.testing.assert_array_equal(ours.view(np.uint64), theirs.view(np.uint64))
         np.testing.assert_array_equal(numpy_flags, kernel_flags)
+        # and what they are: each block's extremes exactly, its sum as float64 sums it
+        height, width = pano.shape[:2]
+        rows, columns = kernel[0].shape
+        magnitude = np.full((rows * 8, columns * 8), np.nan)
+        magnitude[:height, :width] = np.abs(pano.astype(np.float64)).sum(axis=-1)
+        blocks = magnitude.reshape(rows, 8, columns, 8).transpose(0, 2, 1, 3).reshape(rows, columns, 64)
+        np.testing.assert_array_equal(kernel[0], np.nanmax(blocks, axis=-1))
+        np.testing.assert_array_equal(kernel[1], np.nanmin(blocks, axis=-1))
+        np.testing.assert_allclose(kernel[2], np.nansum(blocks, axis=-1), rtol=1e-13, atol=0)
         if index < real:
             assert 0 < kernel_flags.sum() < kernel_flags.size
 

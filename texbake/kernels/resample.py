@@ -91,6 +91,10 @@ import numpy as np
 
 from ._jit import (BORROWS_ARRAYS, argument_kind, call_compiled, compiled_or_cached, entry_point, int_of, link, linked,
                    max_of, min_of, numba, prefetch, ready_here, vectorized)
+
+# after ``._jit``, which loads numba without its BLAS probe
+from numba.core import cgutils, types  # noqa: E402  isort: skip
+from numba.extending import intrinsic  # noqa: E402  isort: skip
 from ._tasks import run_tasks
 from .sphere import _texel_solid_angles as sphere_texel_solid_angles
 from .sphere import latlong_row_bands, latlong_u, latlong_uv
@@ -1903,42 +1907,141 @@ def _reduce(start, stop, pano, factor, row_weight, out):
                 out[reduced_row, column, c] = sums[column, c] * scale
 
 
+@intrinsic
+def _rgb_block_statistics(typingctx, flat, first, stride, rows):
+    """The magnitudes' maximum, minimum and sum (in ``_block_extremes``' order) over a block 8
+    RGB pixels wide and ``rows`` high: ``flat`` (float32 or float64) from index ``first`` (its
+    first pixel's red), ``stride`` values a row.  Four pixels' magnitudes at a time in vector
+    registers, each lane operation for operation as a scalar's (``abs`` of each channel in
+    float64, then red + green + blue), the channels picked out of three vector loads by
+    shuffles: LLVM's vectorizers left the scalar loop scalar."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C"
+            and flat.dtype in (types.float32, types.float64)
+            and all(isinstance(t, types.Integer) for t in (first, stride, rows))):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        first_value, stride_value, row_count = (context.cast(builder, value, kind, types.int64)
+                                                for value, kind in zip(args[1:], signature.args[1:]))
+        word, index = ir.IntType(32), ir.IntType(64)
+        four = ir.VectorType(context.get_data_type(signature.args[0].dtype), 4)
+        four_double = ir.VectorType(ir.DoubleType(), 4)
+
+        def intrinsic_function(name, kind, arity):
+            return cgutils.get_or_insert_function(builder.module, ir.FunctionType(kind, [kind] * arity), name)
+
+        fabs = intrinsic_function("llvm.fabs.v4f64", four_double, 1)
+        vector_max = intrinsic_function("llvm.maxnum.v4f64", four_double, 2)
+        vector_min = intrinsic_function("llvm.minnum.v4f64", four_double, 2)
+        peak = cgutils.alloca_once_value(builder, ir.Constant(four_double, [-math.inf] * 4))
+        low = cgutils.alloca_once_value(builder, ir.Constant(four_double, [math.inf] * 4))
+        total = cgutils.alloca_once_value(builder, ir.Constant(four_double, [0.0] * 4))
+        with cgutils.for_range(builder, row_count) as loop:
+            start = builder.gep(array.data, [builder.add(first_value, builder.mul(loop.index, stride_value))])
+            halves = []
+            for half in range(2):
+                parts = [builder.load(builder.bitcast(builder.gep(start, [index(12 * half + 4 * k)]), four.as_pointer()),
+                                      align=4) for k in range(3)]
+
+                def channel(from_two, from_third):
+                    pair = builder.shuffle_vector(parts[0], parts[1], ir.Constant(ir.VectorType(word, 4), from_two))
+                    picked = builder.shuffle_vector(pair, parts[2], ir.Constant(ir.VectorType(word, 4), from_third))
+                    if four != four_double:
+                        picked = builder.fpext(picked, four_double)
+                    return builder.call(fabs, [picked])
+
+                red = channel([0, 3, 6, 0], [0, 1, 2, 5])
+                green = channel([1, 4, 7, 0], [0, 1, 2, 6])
+                blue = channel([2, 5, 0, 0], [0, 1, 4, 7])
+                halves.append(builder.fadd(builder.fadd(red, green), blue))
+            left, right = halves
+            builder.store(builder.call(vector_max, [builder.load(peak), builder.call(vector_max, [left, right])]), peak)
+            builder.store(builder.call(vector_min, [builder.load(low), builder.call(vector_min, [left, right])]), low)
+            builder.store(builder.fadd(builder.load(total), builder.fadd(left, right)), total)
+
+        def lanes(pointer):
+            vector = builder.load(pointer)
+            return [builder.extract_element(vector, word(k)) for k in range(4)]
+
+        scalar_max = intrinsic_function("llvm.maxnum.f64", ir.DoubleType(), 2)
+        scalar_min = intrinsic_function("llvm.minnum.f64", ir.DoubleType(), 2)
+        p = lanes(peak)
+        q = lanes(low)
+        t = lanes(total)
+        values = (builder.call(scalar_max, [builder.call(scalar_max, p[:2]), builder.call(scalar_max, p[2:])]),
+                  builder.call(scalar_min, [builder.call(scalar_min, q[:2]), builder.call(scalar_min, q[2:])]),
+                  builder.fadd(builder.fadd(t[0], t[2]), builder.fadd(t[1], t[3])))
+        return context.make_tuple(builder, signature.return_type, values)
+
+    return types.UniTuple(types.float64, 3)(flat, first, stride, rows), codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _magnitude(pano, row, col, channels):
+    """A pixel's magnitude, |red| + |green| + |blue| in float64 (the channels' sum for other
+    counts), so signed data (directions, vectors) never looks like a sun."""
+    if channels == 3:
+        return (abs(np.float64(pano[row, col, 0])) + abs(np.float64(pano[row, col, 1]))
+                + abs(np.float64(pano[row, col, 2])))
+    value = 0.0
+    for c in range(channels):
+        value += abs(pano[row, col, c])
+    return value
+
+
+@numba.njit(cache=True, inline="always")
+def _lane_part(pano, row, col, width, channels, peak, low):
+    """Column ``col``'s magnitude in a block lane (0 past the panorama's width) and the
+    extremes with it."""
+    if col >= width:
+        return 0.0, peak, low
+    value = _magnitude(pano, row, col, channels)
+    return value, max_of(peak, value), min_of(low, value)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
+    """Each 8 x 8 block's largest, smallest and summed pixel magnitude (``_magnitude``).
+
+    The sum's order, which ``_numpy_block_extremes`` follows: in each of the block's rows,
+    lane k (0-3) is the magnitude of column k plus that of column k + 4 (0 for columns past
+    the panorama's width); each lane adds its rows in turn, from 0; the sum is (lane 0 +
+    lane 2) + (lane 1 + lane 3): the order of the vector registers (``_rgb_block_statistics``).
+    """
     height, width, channels = pano.shape
     block_rows, block_cols = block_max.shape
-    # a row's magnitudes first, in one stream (a literal three channels for RGB), then its
-    # blocks: 40% faster than block by block, with the same sums in the same order
-    magnitude = np.empty(width)
+    flat = pano.reshape(-1)
     for br in range(start, stop):
+        top = br * BLOCK
+        rows = min_of(height, top + BLOCK) - top
         for bc in range(block_cols):
-            block_max[br, bc] = -np.inf
-            block_min[br, bc] = np.inf
-            block_sum[br, bc] = 0.0
-        for row in range(br * BLOCK, min_of(height, (br + 1) * BLOCK)):
-            # magnitude, so signed data (directions, vectors) never looks like a sun
-            if channels == 3:
-                for col in range(width):
-                    magnitude[col] = (abs(np.float64(pano[row, col, 0])) + abs(np.float64(pano[row, col, 1]))
-                                      + abs(np.float64(pano[row, col, 2])))
+            left = bc * BLOCK
+            if channels == 3 and left + BLOCK <= width:
+                peak, low, total = _rgb_block_statistics(flat, (top * width + left) * 3, width * 3, rows)
             else:
-                for col in range(width):
-                    value = 0.0
-                    for c in range(channels):
-                        value += abs(pano[row, col, c])
-                    magnitude[col] = value
-            for bc in range(block_cols):
-                peak = block_max[br, bc]
-                low = block_min[br, bc]
-                total = block_sum[br, bc]
-                for col in range(bc * BLOCK, min_of(width, (bc + 1) * BLOCK)):
-                    value = magnitude[col]
-                    peak = max_of(peak, value)
-                    low = min_of(low, value)
-                    total += value
-                block_max[br, bc] = peak
-                block_min[br, bc] = low
-                block_sum[br, bc] = total
+                peak = -np.inf
+                low = np.inf
+                lane_0 = lane_1 = lane_2 = lane_3 = 0.0
+                for row in range(top, top + rows):
+                    for k in range(4):
+                        first, peak, low = _lane_part(pano, row, left + k, width, channels, peak, low)
+                        second, peak, low = _lane_part(pano, row, left + k + 4, width, channels, peak, low)
+                        part = first + second
+                        if k == 0:
+                            lane_0 += part
+                        elif k == 1:
+                            lane_1 += part
+                        elif k == 2:
+                            lane_2 += part
+                        else:
+                            lane_3 += part
+                total = (lane_0 + lane_2) + (lane_1 + lane_3)
+            block_max[br, bc] = peak
+            block_min[br, bc] = low
+            block_sum[br, bc] = total
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1975,18 +2078,18 @@ def _numpy_block_extremes(pano, block_max, block_min, block_sum) -> None:
             for c in range(channels):
                 magnitude += np.abs(band[..., c]).astype(np.float64)
         rows = magnitude.shape[0]
-        # the padding neither wins a max or min nor changes a sum (0.0 added to a sum >= 0)
+        # the padding neither wins a max or min nor changes a sum (0.0 added to one >= 0)
         values = np.zeros((rows, padded_width))
         values[:, :width] = magnitude
-        total = np.zeros(block_cols)
+        blocks = values.reshape(rows, block_cols, BLOCK)
+        lanes = np.zeros((block_cols, 4))
         for row in range(rows):
-            for col in range(BLOCK):
-                total += values[row, col::BLOCK]
+            lanes += blocks[row, :, :4] + blocks[row, :, 4:]
         values[:, width:] = -np.inf
-        block_max[br] = values.reshape(rows, block_cols, BLOCK).max(axis=(0, 2))
+        block_max[br] = blocks.max(axis=(0, 2))
         values[:, width:] = np.inf
-        block_min[br] = values.reshape(rows, block_cols, BLOCK).min(axis=(0, 2))
-        block_sum[br] = total
+        block_min[br] = blocks.min(axis=(0, 2))
+        block_sum[br] = (lanes[:, 0] + lanes[:, 2]) + (lanes[:, 1] + lanes[:, 3])
 
 
 def _numpy_block_flags(block_max, block_min, bright, flags) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from texbake.kernels import _tasks
-from texbake.kernels._jit import numba
+from texbake.kernels._jit import claim, numba
 
 
 @numba.njit(nogil=True)
@@ -32,6 +32,45 @@ def test_every_task_runs_exactly_once(threads, count, ranges_per_thread):
     visits = np.zeros(count, np.int64)
     _tasks.run_tasks(_count_visits, count, visits, ranges_per_thread=ranges_per_thread)
     assert np.array_equal(visits, np.ones(count, np.int64))
+
+
+@numba.njit(nogil=True)
+def _claim_visits(start, stop, visits, takers, counter, thread):
+    # (``thread`` is this thread's scratch: a number of its own)
+    while True:
+        task = claim(counter)
+        if task >= stop:
+            break
+        visits[task] += 1
+        takers[task] = thread[0]
+        # uneven tasks, so that both threads take some
+        x = 0.0
+        for k in range(20000 * (task % 7)):
+            x += k
+        if x < 0.0:  # never: it keeps the loop
+            visits[task] += 1
+
+
+@pytest.mark.parametrize("count", [0, 1, 2, 5, 17, 1000])
+def test_claimed_tasks_run_exactly_once_and_each_thread_calls_once(threads, count):
+    """With ``claims`` the threads take tasks from one atomic counter: every task once, each
+    thread's kernel called once, for all the tasks, and with two threads both take some."""
+    visits = np.zeros(count, np.int64)
+    takers = np.full(count, -1, np.int64)
+    calls = []
+    lock = threading.Lock()
+
+    def scratch():
+        with lock:
+            calls.append(threading.get_ident())
+            return (np.array([len(calls) - 1], np.int64),)
+
+    _tasks.run_tasks(_claim_visits, count, visits, takers, scratch=scratch, claims=True)
+    assert np.array_equal(visits, np.ones(count, np.int64))
+    assert len(calls) == len(set(calls)) == min(numba.get_num_threads(), count)
+    if count == 1000:
+        # some 25 ms of tasks: every thread is up long before they run out
+        assert set(takers.tolist()) == set(range(len(calls)))
 
 
 def test_ranges_are_contiguous_and_cover_the_tasks(threads):

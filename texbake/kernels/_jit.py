@@ -54,7 +54,7 @@ from numba.extending import intrinsic
 
 __all__ = ["numba", "BORROWS_ARRAYS", "compiled_or_cached", "compiled_elsewhere", "ready_here", "compiling_here",
            "numpy_way_for", "vectorized",
-           "call_compiled", "entry_point", "prefetch",
+           "call_compiled", "claim", "entry_point", "prefetch",
            "linked", "link", "min_of", "max_of", "int_of"]
 
 #: njit options of a helper that only reads and writes the arrays it is given, called only from
@@ -389,6 +389,23 @@ def prefetch(typingctx, flat, index):
         return context.get_dummy_value()
 
     return types.none(flat, index), codegen
+
+
+@intrinsic
+def claim(typingctx, counter):
+    """The next task: ``counter[0]`` (an int64 array), incremented in one atomic step, so that
+    threads sharing the counter take each task once (``run_tasks``' ``claims``)."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64 and counter.ndim == 1
+            and counter.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.atomic_rmw("add", array.data, ir.Constant(ir.IntType(64), 1), "monotonic")
+
+    return types.int64(counter), codegen
 
 
 def entry_point(dispatcher, argument_types) -> tuple[int, int]:

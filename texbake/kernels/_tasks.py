@@ -22,6 +22,8 @@ import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+
 from ._jit import numba
 
 __all__ = ["run_tasks", "RANGES_PER_THREAD", "UNEVEN_RANGES_PER_THREAD"]
@@ -48,7 +50,8 @@ def _pool(workers: int) -> ThreadPoolExecutor:
         return pool
 
 
-def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THREAD, scratch=None) -> None:
+def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THREAD, scratch=None,
+              claims: bool = False) -> None:
     """Run ``kernel(start, stop, *args)`` over ranges that cover tasks ``0 <= task < count``.
 
     Parameters
@@ -66,6 +69,11 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
         Returns a tuple of arrays the kernel takes after ``args`` as working space: called
         once in each thread that runs ranges, so no two threads share one and the kernel
         allocates none (numba compiles an allocator for each array type a kernel makes).
+    claims : bool, optional
+        The kernel takes its tasks one at a time from a counter it is given after ``args``
+        (``_jit.claim``), until ``stop``: each thread calls it once, for ``0`` to ``count``,
+        where ranges cost one call from Python each (14 us of unboxing for the area filter's
+        39 arguments) and are balanced only as finely as they are cut.
 
     Notes
     -----
@@ -77,11 +85,14 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
     if count <= 0:
         return
     threads = min(numba.get_num_threads(), count)
+    if claims:
+        args = args + (np.zeros(1, np.int64),)
     if threads <= 1:
         kernel(0, count, *args, *(scratch() if scratch is not None else ()))
         return
-    ranges = min(count, threads * max(1, int(ranges_per_thread)))
-    bounds = [count * k // ranges for k in range(ranges + 1)]
+    # with claims each thread's one call spans every task: the kernel takes them from the counter
+    ranges = threads if claims else min(count, threads * max(1, int(ranges_per_thread)))
+    bounds = [(0, count) if claims else (count * k // ranges, count * (k + 1) // ranges) for k in range(ranges)]
     pending = iter(range(ranges))
     failed = []
 
@@ -92,7 +103,7 @@ def run_tasks(kernel, count: int, *args, ranges_per_thread: int = RANGES_PER_THR
             if failed:
                 return
             try:
-                kernel(bounds[k], bounds[k + 1], *arguments)
+                kernel(*bounds[k], *arguments)
             except BaseException as error:  # noqa: B902 - handed to the caller below
                 failed.append(error)
                 return

@@ -89,8 +89,8 @@ import threading
 
 import numpy as np
 
-from ._jit import (BORROWS_ARRAYS, argument_kind, call_compiled, compiled_or_cached, entry_point, int_of, link, linked,
-                   max_of, min_of, numba, prefetch, ready_here, vectorized)
+from ._jit import (BORROWS_ARRAYS, argument_kind, call_compiled, claim, compiled_or_cached, entry_point, int_of, link,
+                   linked, max_of, min_of, numba, prefetch, ready_here, vectorized)
 
 # after ``._jit``, which loads numba without its BLAS probe
 from numba.core import cgutils, types  # noqa: E402  isort: skip
@@ -1706,14 +1706,19 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
           pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out, tile_entry,
-          refine_entry, acc, scratch, window, texel_weights, exact, lanes):
+          refine_entry, counter, acc, scratch, window, texel_weights, exact, lanes):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
     # the tables cover rows row0 to row0 + boxes.shape[1] of each face
     tiles_y = (boxes.shape[1] + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
-    for task in range(start, stop):
+    # a tile at a time from the counter the threads share, up to ``stop`` (``run_tasks``'
+    # ``claims``: each thread's one call spans them all, ``start`` 0)
+    while True:
+        task = claim(counter)
+        if task >= stop:
+            break
         face, tile, band_row, i_start = _tile_origin(task, tiles_y, tiles_x)
         j_start = row0 + band_row
         exact[:, :] = False
@@ -1744,9 +1749,10 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
 def _area_scratch(channels: int) -> tuple:
     """``_area``'s working arrays, for one thread's ranges (``run_tasks``' ``scratch``): a
     texel's sums, a sub-texel's, a footprint window's weights in float64 and float32, a tile's
-    texels that need no refinement, and a planned texel's four lanes (``_planned_box_lanes``).  Made here, not in ``_area``: typing and lowering an
-    allocator for each of their three types made ``_area``'s compile, on a first run's bake's
-    path, 1.23-1.63 s against 0.81-0.98 s now (compiled alone, two runs each)."""
+    texels that need no refinement, and a planned texel's four lanes (``_planned_box_lanes``).
+    Made here, not in ``_area``: typing and lowering an allocator for each of their three types
+    made ``_area``'s compile, on a first run's bake's path, 1.23-1.63 s against 0.81-0.98 s now
+    (compiled alone, two runs each)."""
     return (np.empty(channels), np.empty(channels), np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW),
             np.empty(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW, np.float32), np.empty((TILE, TILE), np.bool_),
             np.empty(4, np.float32))
@@ -1783,7 +1789,7 @@ def _area_entries(arguments) -> tuple:
               typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
               whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
     tile_entry = entry_point(_area_tile, tile)
-    _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry,
+    _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry, np.zeros(1, np.int64),
                                                     *_area_scratch(channels))))
     refine_entry = entry_point(_refine_tile, refine)
     # last: on a first run the other process compiles these meanwhile
@@ -2731,16 +2737,15 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
                             u_sign, refine, factor)
         if poles[0].shape[0] > 0:
             link_pole_reader()
-        # the default ranges: the pole tables even the tiles' costs out, and at 128 to 256
-        # faces a range's call from Python (its GIL hand-over) costs more than an uneven end
-        # (paired, in process: 4-10% faster than 32 ranges a thread, no slower from 2048 wide)
+        # a tile at a time from a shared counter, one call a thread: the pole faces' tiles
+        # cost several times the others', and a range's call from Python costs 14 us
         arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
                      float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
                      footprint_weights, *poles, float(u_shift), float(u_sign), float(refine), float(factor),
                      bright, ahead, int(row0), out)
         rows = boxes.shape[1]
         run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments),
-                  scratch=lambda: _area_scratch(pano32.shape[2]))
+                  scratch=lambda: _area_scratch(pano32.shape[2]), claims=True)
     finally:
         if footprints.shape[0] > 0:
             release_footprint_tables(box_key, u_shift)

@@ -171,8 +171,9 @@ def vectorized(dispatcher):
     """``dispatcher``, compiled with LLVM's SLP vectorizer, which numba leaves off by default:
     it packs the same operations on neighbouring values into one vector instruction (a
     texel's four lanes of red, green, blue and a dropped fourth, where three lanes stayed
-    scalar).  It changes no result: it vectorizes no reduction without fast-math.  Other
-    kernels, texbake's and the caller's, compile with numba's setting.
+    scalar).  Without fast-math flags it changes no result, since it then reorders no sum (the
+    area filter's tile kernel: the same bytes).  Other kernels, texbake's and the caller's,
+    compile with numba's setting.
 
     Parameters
     ----------

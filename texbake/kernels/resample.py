@@ -1949,8 +1949,8 @@ def _rgb_block_statistics(typingctx, flat, first, stride, rows):
             start = builder.gep(array.data, [builder.add(first_value, builder.mul(loop.index, stride_value))])
             halves = []
             for half in range(2):
-                parts = [builder.load(builder.bitcast(builder.gep(start, [index(12 * half + 4 * k)]), four.as_pointer()),
-                                      align=4) for k in range(3)]
+                parts = [builder.load(builder.bitcast(builder.gep(start, [index(12 * half + 4 * k)]),
+                                                      four.as_pointer()), align=4) for k in range(3)]
 
                 def channel(from_two, from_third):
                     pair = builder.shuffle_vector(parts[0], parts[1], ir.Constant(ir.VectorType(word, 4), from_two))
@@ -1974,12 +1974,10 @@ def _rgb_block_statistics(typingctx, flat, first, stride, rows):
 
         scalar_max = intrinsic_function("llvm.maxnum.f64", ir.DoubleType(), 2)
         scalar_min = intrinsic_function("llvm.minnum.f64", ir.DoubleType(), 2)
-        p = lanes(peak)
-        q = lanes(low)
-        t = lanes(total)
-        values = (builder.call(scalar_max, [builder.call(scalar_max, p[:2]), builder.call(scalar_max, p[2:])]),
-                  builder.call(scalar_min, [builder.call(scalar_min, q[:2]), builder.call(scalar_min, q[2:])]),
-                  builder.fadd(builder.fadd(t[0], t[2]), builder.fadd(t[1], t[3])))
+        peaks, lows, totals = lanes(peak), lanes(low), lanes(total)
+        values = (builder.call(scalar_max, [builder.call(scalar_max, peaks[:2]), builder.call(scalar_max, peaks[2:])]),
+                  builder.call(scalar_min, [builder.call(scalar_min, lows[:2]), builder.call(scalar_min, lows[2:])]),
+                  builder.fadd(builder.fadd(totals[0], totals[2]), builder.fadd(totals[1], totals[3])))
         return context.make_tuple(builder, signature.return_type, values)
 
     return types.UniTuple(types.float64, 3)(flat, first, stride, rows), codegen

@@ -44,6 +44,7 @@ import contextlib
 import copy
 import ctypes
 import sys
+import weakref
 import zlib
 
 import numba
@@ -140,11 +141,13 @@ class _MemoSharingCopy:
 _remember_inlined_frontends()
 
 
-#: The kernels LLVM's SLP vectorizer runs on (``vectorized``), by id.
-_VECTORIZED = set()
+#: The kernels LLVM's SLP vectorizer runs on (``vectorized``).
+_VECTORIZED = weakref.WeakSet()
 #: numba's setting before each open compile, innermost last: numba compiles one kernel at a time
 #: (under its compiler lock), a callee's compile inside its caller's.
 _SLP_BEFORE = []
+#: Whether the listener below is registered (once a process).
+_LISTENING = []
 
 
 class _SlpVectorizing(event.Listener):
@@ -158,7 +161,8 @@ class _SlpVectorizing(event.Listener):
         # leaves the setting below alone
         config.reload_config()
         _SLP_BEFORE.append(config.SLP_VECTORIZE)
-        if id(ev.data["dispatcher"]) in _VECTORIZED:
+        dispatcher = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
+        if dispatcher is not None and dispatcher in _VECTORIZED:
             config.SLP_VECTORIZE = 1
         elif len(_SLP_BEFORE) > 1:
             config.SLP_VECTORIZE = _SLP_BEFORE[0]
@@ -185,9 +189,10 @@ def vectorized(dispatcher):
     numba.core.registry.CPUDispatcher
         The same dispatcher.
     """
-    if not _VECTORIZED:
+    if not _LISTENING:
         event.register("numba:compile", _SlpVectorizing())
-    _VECTORIZED.add(id(dispatcher))
+        _LISTENING.append(True)
+    _VECTORIZED.add(dispatcher)
     return dispatcher
 
 

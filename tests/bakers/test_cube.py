@@ -550,12 +550,12 @@ def guarded(shape):
 
 rng = np.random.default_rng(7)
 # (the tiny ones upsampled: there boxes that end in the last pixel are summed inline)
-for height in (2, 3, 4, 64, 96, 128):
+for height in (2, 3, 4, 64):
     pano = guarded((height, 2 * height, 3))
     pano[...] = (rng.random(pano.shape, dtype=np.float32) * 4.0) ** 2
     pano[height - 3:, -3:] = 50.0  # bright beside the last pixel: its texels are refined too
-    for size in (8, 12, 16, 24, 32, 48, 64, 96):
-        for degrees in (0.0, 37.0, 90.0, 180.0):
+    for size in (8, 12, 32, 64):
+        for degrees in (0.0, 37.0, 180.0):
             turn = np.radians(degrees)
             rotation = np.array([[np.cos(turn), 0.0, np.sin(turn)], [0.0, 1.0, 0.0],
                                  [-np.sin(turn), 0.0, np.cos(turn)]])

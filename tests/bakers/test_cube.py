@@ -471,8 +471,8 @@ def _area_without_plan(monkeypatch, *args, **kwargs):
     original = resample.area_plan
 
     def nothing_planned(*plan_args):
-        pixels, weights, reach = original(*plan_args)
-        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach
+        pixels, weights, reach, flag_blocks = original(*plan_args)
+        return np.full_like(pixels, resample.GENERAL_PIXEL), weights, reach, flag_blocks
 
     with monkeypatch.context() as patch:
         patch.setattr(resample, "area_plan", nothing_planned)
@@ -523,6 +523,42 @@ def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
     np.testing.assert_allclose(planned[between], summed[between], rtol=1e-5, atol=0)
     # over a stripe, float32 weights: a few 1e-8 of the stripe
     np.testing.assert_allclose(planned, summed, rtol=1e-5, atol=1e6 * 2e-7)
+
+
+@pytest.mark.parametrize("height, size, yaw, preset", [(128, 32, 20.0, "openexr"), (128, 64, 0.0, "gltf"),
+                                                       (256, 100, 47.0, "cmft"), (512, 128, 33.0, "openexr")])
+def test_the_plans_flag_blocks_skip_only_texels_their_own_test_skips(rng, monkeypatch, height, size, yaw, preset):
+    """The refinement skips a texel on the flag of the block the plan names for it
+    (``flag_blocks``) without reading its box; taking every texel's test in full instead gives the
+    same bytes, on a sky of many small suns so that the flags change from block to block."""
+    pano = rng.random((height, 2 * height, 3), dtype=np.float32) + 0.5
+    for _ in range(height // 2):
+        row, col = rng.integers(0, height - 3), rng.integers(0, 2 * height - 3)
+        side = rng.integers(1, 4)
+        pano[row:row + side, col:col + side] = rng.uniform(1e3, 1e5)
+    args = (pano, size, sphere.PRESET_IDS[preset], _rotation_about_y(yaw), conventions.FACE_MAJOR, conventions.FACE_U,
+            conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    resample._TABLES.clear()
+    named = resample.resample_faces(*args)
+    plans = [table for key, table in resample._TABLES.items() if key[0] == "plan"]
+    flag_blocks = plans[0][3]
+    assert (flag_blocks != resample.NO_FLAG_BLOCK).mean() > 0.8
+    original = resample.area_plan
+
+    def nothing_named(*plan_args):
+        pixels, weights, reach, flag_blocks = original(*plan_args)
+        return pixels, weights, reach, np.full_like(flag_blocks, resample.NO_FLAG_BLOCK)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(resample, "area_plan", nothing_named)
+        resample._TABLES.clear()
+        tested = resample.resample_faces(*args)
+    resample._TABLES.clear()
+    unrefined = resample.resample_faces(*args, refine=0.0)
+    resample._TABLES.clear()
+    refined = np.any(tested != unrefined, axis=-1)
+    assert 0.02 < refined.mean() < 0.9, refined.mean()
+    np.testing.assert_array_equal(named, tested)
 
 
 _GUARDED_BAKES = r"""

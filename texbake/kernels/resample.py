@@ -102,6 +102,11 @@ from .sphere import latlong_row_bands, latlong_u, latlong_uv
 FILTER_IDS = {"nearest": 0, "bilinear": 1, "area": 2}
 #: Output tiles (texels per side) handed to one thread; tiles keep the panorama reads local.
 TILE = 32
+#: How many texel rows ahead (within its tile) the area filter's first pass asks for a planned
+#: texel's pixels (``_jit.prefetch``), whatever the panorama's size: its loads wait on the
+#: last-level cache too (by hand, 1024 x 512 real skies, medians of 41 in process beside the
+#: code without: 0.92-0.96 of the time at 256 faces, 0.94-0.96 at 128; 2 and 8 rows no better).
+PLAN_PREFETCH_ROWS = 4
 #: How many texel rows ahead the gather asks for its taps' cache lines (``_jit.prefetch``):
 #: its loads waited on memory, and the two threads took 25.7 ms for 4096x2048 -> 1024 faces
 #: without, 16.6 ms with 8 rows (18.4 with 2, 20.0 with 16), the same bytes.
@@ -200,6 +205,9 @@ GENERAL_RECORD = np.uint64(0xFFFFFFFFFFFFFFFF)
 FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 #: The area plan's pixel index of a texel its box table handles (see ``area_plan``).
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
+#: A texel's entry in the plan's ``flag_blocks`` where its refinement test reads more than one
+#: block's flag (``area_plan``).
+NO_FLAG_BLOCK = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)
 #: Refined texels whose footprint is within this many pixels square (92-96% of them at W/4,
@@ -686,6 +694,28 @@ def _ringed(y0, y1, height):
     return _within_heights(y0, y1, height, RING_POLE_RATIO)
 
 
+@numba.njit(cache=True, inline="always")
+def _grown_box(major, face, y0, y1, width_px):
+    """The rows and width of the box whose blocks the refinement tests for a texel's box away
+    from the poles' rings (``_is_concentrated``): a pole face's texel turns against the
+    meridians, so its footprint reaches past its box, and its box is grown."""
+    growth = POLE_FACE_GROWTH if major[face, 1] != 0.0 else 1.0
+    grown = 0.5 * growth * (y1 - y0)
+    y_mid = 0.5 * (y0 + y1)
+    return y_mid - grown, y_mid + grown, growth * width_px
+
+
+@numba.njit(cache=True, inline="always")
+def _centre_block(x_centre, y0, y1, width_px, block_rows, block_cols):
+    """The block of a box's centre (row, column) where the box plus a pixel lies within the
+    3 x 3 blocks around it, so that ``_block_flags``' flag of that block is the box's test;
+    (-1, -1) where it does not."""
+    if 0.5 * width_px + 1.0 <= BLOCK and 0.5 * (y1 - y0) + 1.0 <= BLOCK:
+        return (min_of(int_of(0.5 * (y0 + y1)) // BLOCK, block_rows - 1),
+                min_of(int_of(x_centre) // BLOCK, block_cols - 1))
+    return -1, -1
+
+
 # forced inline: in the refinement compiled on its own (``_area_entries``) LLVM kept it a call
 # per texel, and the refinement ran 25-30% slower at 256 faces on the real skies
 @numba.njit(cache=True, forceinline=True, **BORROWS_ARRAYS)
@@ -693,13 +723,10 @@ def _is_concentrated(block_max, block_min, block_flag, x_centre, y0, y1, width_p
     """Whether the blocks around a box (plus one pixel) hold a bright value beside a much
     darker one: the edge of a sun or lamp, where the box's shape decides the energy."""
     block_rows, block_cols = block_max.shape
+    row, col = _centre_block(x_centre, y0, y1, width_px, block_rows, block_cols)
+    if row >= 0:
+        return block_flag[row, col]
     half_width = 0.5 * width_px + 1.0
-    half_height = 0.5 * (y1 - y0) + 1.0
-    y_centre = 0.5 * (y0 + y1)
-    if half_width <= BLOCK and half_height <= BLOCK:
-        # the box lies within the 3 x 3 blocks around its centre's block
-        return block_flag[min_of(int_of(y_centre) // BLOCK, block_rows - 1),
-                          min_of(int_of(x_centre) // BLOCK, block_cols - 1)]
     return _blocks_concentrated(block_max, block_min, int_of(math.floor((y0 - 1.0) / BLOCK)),
                                 int_of(math.floor((y1 + 1.0) / BLOCK)),
                                 int_of(math.floor((x_centre - half_width) / BLOCK)),
@@ -839,7 +866,8 @@ def _planned_wide_box_lanes(flat, top, stride, column_1, column_2, column_3, row
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, weights, reach):
+def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, major, block_rows, block_cols, pixels, weights,
+               reach, flag_blocks):
     rows, size = boxes.shape[1:3]
     tiles_y = (rows + TILE - 1) // TILE
     tiles_x = (size + TILE - 1) // TILE
@@ -856,7 +884,16 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, pixels, w
         for j in range(j_start, min_of(rows, j_start + TILE)):
             for i in range(i_start, min_of(size, i_start + TILE)):
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
-                if _ringed(y0, y1, height):
+                ringed = _ringed(y0, y1, height)
+                # the block whose flag is the refinement's test of the texel, from the same operations
+                flag_blocks[face, j, i] = NO_FLAG_BLOCK
+                if not split and not ringed:
+                    grown_y0, grown_y1, grown_width = _grown_box(major, face, y0, y1, width_px)
+                    block_row, block_col = _centre_block(x_centre, grown_y0, grown_y1, grown_width, block_rows,
+                                                         block_cols)
+                    if block_row >= 0:
+                        flag_blocks[face, j, i] = np.uint32(block_row * block_cols + block_col)
+                if ringed:
                     # the rings the refinement's test reads for it (``_ring_concentrated``)
                     margin = (y1 - y0) + 1.0
                     reach_x0 = min_of(reach_x0, -1.0)
@@ -1487,6 +1524,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
         below = ahead == 1 and j + 1 < j_stop
+        later_row = min_of(j + PLAN_PREFETCH_ROWS, j_stop - 1) - row0
         for i in range(i_start, i_stop):
             if below:
                 # a planned texel's rows here, another's box through the cell (an inlined box
@@ -1499,6 +1537,11 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                     top = np.uint64(pixel & ~WIDE_PLAN) * np.uint64(channels)
                     prefetch(pano_flat, top)
                     prefetch(pano_flat, top + np.uint64((width + 3) * channels))
+            later_pixel = pixels[face, later_row, i]
+            if later_pixel != GENERAL_PIXEL:
+                later_top = np.uint64(later_pixel & ~WIDE_PLAN) * np.uint64(channels)
+                prefetch(pano_flat, later_top)
+                prefetch(pano_flat, later_top + np.uint64(width * channels))
             pixel = pixels[face, j - row0, i]
             if pixel != GENERAL_PIXEL and pixel >= WIDE_PLAN:
                 top = np.uint64(pixel ^ WIDE_PLAN) * np.uint64(channels)
@@ -1618,24 +1661,31 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
 
 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v, scale,
-                 offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
-                 pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start, j_stop,
-                 i_stop, acc, scratch, window, texel_weights, exact, out):
+def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, flag_blocks, preset, major, axis_u,
+                 axis_v, scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets,
+                 pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start,
+                 i_start, j_stop, i_stop, acc, scratch, window, texel_weights, exact, out):
     """Refinement of one tile's texels next to a bright source, over the first pass's values
     (an RGB panorama, as ``_area_tile``'s).
 
     ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
     windows of the band's texels between bakes, filled as texels are first refined; empty,
-    each is made anew in ``texel_weights``.  A texel whose footprint has no window (too near
-    a pole for one parallelogram, or too wide) is read from the pole tables where they hold
-    it (``pole_tables``: the same bytes)."""
+    each is made anew in ``texel_weights``.  ``flag_blocks`` is the plan's (``area_plan``): a
+    texel that names a block whose flag is down is not refined.  A texel whose footprint has
+    no window (too near a pole for one parallelogram, or too wide) is read from the pole
+    tables where they hold it (``pole_tables``: the same bytes)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
+    block_flag_flat = block_flag.reshape(-1)
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
         for i in range(i_start, i_stop):
             if exact[j - j_start, i - i_start]:
+                continue
+            # most texels of a tile that passed its test fail their own: those whose test is one
+            # block's flag, the plan names (``_area_plan``), and they end here
+            block = flag_blocks[face, j - row0, i]
+            if block != NO_FLAG_BLOCK and not block_flag_flat[block]:
                 continue
             a0 = i * scale + offset
             x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j - row0, i, u_shift, width)
@@ -1646,13 +1696,11 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             if ringed:
                 concentrated = _ring_concentrated(block_max, block_min, y0, y1, bright)
             else:
-                # a pole face's texel turns against the meridians: its footprint reaches past its box
-                # (one inlined test for both: a second copy cost 0.3 s of the refinement's compile)
-                growth = POLE_FACE_GROWTH if major[face, 1] != 0.0 else 1.0
-                grown = 0.5 * growth * (y1 - y0)
-                y_mid = 0.5 * (y0 + y1)
-                concentrated = _is_concentrated(block_max, block_min, block_flag, x_centre, y_mid - grown,
-                                                y_mid + grown, growth * width_px, bright)
+                # (one inlined test for both kinds of face: a second copy cost 0.3 s of the
+                # refinement's compile)
+                grown_y0, grown_y1, grown_width = _grown_box(major, face, y0, y1, width_px)
+                concentrated = _is_concentrated(block_max, block_min, block_flag, x_centre, grown_y0, grown_y1,
+                                                grown_width, bright)
             if not concentrated:
                 continue
             rows = _texel_rows(a0, b0, half, height)
@@ -1704,9 +1752,9 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
-          offset, half, boxes, pixels, weights, reach_table, footprints, footprint_weights, pole_slots, pole_offsets,
-          pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out, tile_entry,
-          refine_entry, counter, acc, scratch, window, texel_weights, exact, lanes):
+          offset, half, boxes, pixels, weights, reach_table, flag_blocks, footprints, footprint_weights, pole_slots,
+          pole_offsets, pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out,
+          tile_entry, refine_entry, counter, acc, scratch, window, texel_weights, exact, lanes):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
     reach = _pole_reach(height)
@@ -1739,10 +1787,10 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
             continue
         # a texel's own test looks at blocks within its reach, so none passes in a tile that failed
         if not call_compiled(refine_entry[0], refine_entry[1], (
-                pano, pano_flat, row_weight, block_max, block_min, block_flag, preset, major, axis_u, axis_v,
-                scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets, pole_pixels,
-                pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start, i_start,
-                j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)):
+                pano, pano_flat, row_weight, block_max, block_min, block_flag, flag_blocks, preset, major, axis_u,
+                axis_v, scale, offset, half, boxes, footprints, footprint_weights, pole_slots, pole_offsets,
+                pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, reach, face, row0, j_start,
+                i_start, j_stop, i_stop, acc, scratch, window, texel_weights, exact, out)):
             raise TypeError("_area: _refine_tile's entry point is for other argument types")
 
 
@@ -1772,7 +1820,7 @@ def _area_entries(arguments) -> tuple:
     if entries is not None:
         return entries
     (pano, row_weight, block_max, block_min, block_flag, _, _, major, axis_u, axis_v, _, _, _, boxes, pixels, weights,
-     _, footprints, footprint_weights, *poles, _, _, _, _, _, _, _, out) = arguments
+     _, flag_blocks, footprints, footprint_weights, *poles, _, _, _, _, _, _, _, out) = arguments
     typeof = numba.typeof
     real, whole = numba.float64, numba.int64
     channels = pano.shape[2]
@@ -1785,9 +1833,9 @@ def _area_entries(arguments) -> tuple:
     tile = (pano_t, pano_flat, row_t, max_t, min_t, real, whole, whole, *bases_t, real, real, real, typeof(boxes),
             typeof(pixels), typeof(weights), *poles_t, real, real, real, real, whole, whole, whole, whole, whole, acc,
             acc, lanes, exact, typeof(out))
-    refine = (pano_t, pano_flat, row_t, max_t, min_t, flag_t, whole, *bases_t, real, real, real, typeof(boxes),
-              typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real, real, whole,
-              whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
+    refine = (pano_t, pano_flat, row_t, max_t, min_t, flag_t, typeof(flag_blocks), whole, *bases_t, real, real, real,
+              typeof(boxes), typeof(footprints), typeof(footprint_weights), *poles_t, real, real, real, real, real,
+              real, whole, whole, whole, whole, whole, whole, acc, acc, window, texel_weights, exact, typeof(out))
     tile_entry = entry_point(_area_tile, tile)
     _area.compile(tuple(typeof(value) for value in (0, 1, *arguments, tile_entry, tile_entry, np.zeros(1, np.int64),
                                                     *_area_scratch(channels))))
@@ -2146,9 +2194,9 @@ AREA_AHEAD = (
                      f"float64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
     ("_split_footprint_mean", f"({_ARRAY_3}, {_VECTOR}, int64, {_BASES}, int64, float64, float64, float64, float64, "
                               f"float64, int64, int64, {_VECTOR}, {_VECTOR}, {_VECTOR})"),
-    ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], int64, {_BASES}, float64, "
-                     f"float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], float32[:, :, :, ::1], "
-                     f"uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "
+    ("_refine_tile", f"({_ARRAY_3}, float32[::1], {_VECTOR}, {_BLOCKS}, bool_[:, ::1], uint32[:, :, ::1], int64, "
+                     f"{_BASES}, float64, float64, float64, float32[:, :, :, ::1], uint32[:, :, ::1], "
+                     f"float32[:, :, :, ::1], uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float64, "
                      f"float64, float64, float64, float64, float64, int64, int64, int64, int64, int64, int64, "
                      f"{_VECTOR}, {_VECTOR}, {_VECTOR}, float32[::1], bool_[:, ::1], float32[:, :, :, ::1])"),
     ("_pole_mean", f"(uint32[:, :, ::1], int64[::1], int32[::1], {_VECTOR}, float32[::1], int64, int64, int64, "
@@ -2228,13 +2276,13 @@ _TABLES = {}
 #: What the tables kept in memory may add up to, least recently used out first.
 MAX_CACHED_TABLE_BYTES = 64 << 20
 #: The area filter's boxes and plan, bytes a texel.
-TABLE_BYTES_PER_TEXEL = 40
+TABLE_BYTES_PER_TEXEL = 44
 #: Area-filter tables stay in memory between bakes up to this size for all six faces (256 faces);
 #: bigger ones are built or loaded from the store a band at a time, so they never outweigh the
-#: faces they make (at 2048 faces all of them are 960 MiB).
-MAX_KEPT_AREA_TABLE_BYTES = 16 << 20
+#: faces they make (at 2048 faces all of them are 1056 MiB).
+MAX_KEPT_AREA_TABLE_BYTES = 17 << 20
 #: About what one band of area-filter tables may take.
-BAND_TABLE_BYTES = 10 << 20
+BAND_TABLE_BYTES = 11 << 20
 #: Tables kept between processes: an object with ``load(key) -> tuple | None`` and
 #: ``save(key, arrays)``, installed by the callers that own files (see ``set_table_store``).
 _STORE = [None]
@@ -2408,7 +2456,7 @@ def box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, ha
             (int(faces[0]), int(faces[1])), int(row0), int(rows), float(half))
 
 
-def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray):
+def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight: np.ndarray, major: np.ndarray):
     """The area filter's fast path for one yaw, kept in memory with the box table it comes from
     (not in the table store: ``_cached``'s ``persist``).
 
@@ -2418,7 +2466,8 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
     within 4 x 3 pixels (most of them at half the matched size) hold the index with
     ``WIDE_PLAN`` set and the shares of the second to fourth columns and of the second
     and third rows.  The others hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
-    32 x 32 tile's reach in pixels, for the per-tile concentration test.
+    32 x 32 tile's reach in pixels, for the per-tile concentration test, and each texel's block
+    whose flag (``_block_flags``) is its own test, for the refinement.
 
     Returns
     -------
@@ -2428,6 +2477,9 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
         ``(F, R, N, 5)`` float32.
     reach : numpy.ndarray
         ``(F, tiles, 4)`` float64: first and last column, first and last row of each tile.
+    flag_blocks : numpy.ndarray
+        ``(F, R, N)`` uint32: the flat index of a texel's block in the panorama's 8 x 8 blocks,
+        or ``NO_FLAG_BLOCK`` where its test reads more blocks (or none: a texel at a pole).
     """
     height, width = int(pano_shape[0]), int(pano_shape[1])
     if height * width >= int(WIDE_PLAN):
@@ -2439,9 +2491,10 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
         pixels = np.empty((faces, rows, size), np.uint32)
         weights = np.zeros((faces, rows, size, 5), np.float32)
         reach = np.empty((faces, tiles, 4), np.float64)
-        run_tasks(_area_plan, faces * tiles, boxes, float(u_shift), height, width, row_weight, pixels, weights,
-                  reach)
-        return pixels, weights, reach
+        flag_blocks = np.empty((faces, rows, size), np.uint32)
+        run_tasks(_area_plan, faces * tiles, boxes, float(u_shift), height, width, row_weight, major,
+                  -(-height // BLOCK), -(-width // BLOCK), pixels, weights, reach, flag_blocks)
+        return pixels, weights, reach, flag_blocks
 
     # not in the table store: it comes from the boxes in a fifth of their time, and writing it
     # took longer than building it (2048 faces: 576 MB, 0.88 s with fsync, against 0.14 s)
@@ -2727,7 +2780,7 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
     if pano32.shape[2] != 3:
         # the tile kernels read three channels a pixel (``resample_faces`` groups other counts)
         raise ValueError(f"_area_band: the panorama has {pano32.shape[2]} channels; the tile kernels take 3")
-    pixels, weights, reach = area_plan(boxes, box_key, pano32.shape, u_shift, row_weight)
+    pixels, weights, reach, flag_blocks = area_plan(boxes, box_key, pano32.shape, u_shift, row_weight, bases[0])
     footprints, footprint_weights = (footprint_tables(box_key, u_shift, boxes.shape[:3]) if refine > 0
                                      else _NO_FOOTPRINTS)
     try:
@@ -2738,9 +2791,9 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
         # a tile at a time from a shared counter, one call a thread: the pole faces' tiles
         # cost several times the others', and a range's call from Python costs 14 us
         arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
-                     float(scale), float(offset), float(half), boxes, pixels, weights, reach, footprints,
-                     footprint_weights, *poles, float(u_shift), float(u_sign), float(refine), float(factor),
-                     bright, ahead, int(row0), out)
+                     float(scale), float(offset), float(half), boxes, pixels, weights, reach, flag_blocks,
+                     footprints, footprint_weights, *poles, float(u_shift), float(u_sign), float(refine),
+                     float(factor), bright, ahead, int(row0), out)
         rows = boxes.shape[1]
         run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments),
                   scratch=lambda: _area_scratch(pano32.shape[2]), claims=True)
@@ -2886,7 +2939,7 @@ def _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, si
     if ahead:
         link_prefetch()
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
-    # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
+    # bigger ones a band of one face at a time: all of them take 44 bytes a texel, more than
     # the faces they make, so the side faces that are one face turned about +Y are baked from
     # its band of boxes as that face at their yaw plus the turn (``side_face_turns``)
     if keeps_area_tables(size):

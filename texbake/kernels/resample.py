@@ -2096,20 +2096,37 @@ def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
             block_sum[br, bc] = total
 
 
+@numba.njit(cache=True, inline="always")
+def _column_extremes(block_max, block_min, r0, r1, col):
+    peak = -np.inf
+    low = np.inf
+    for row in range(r0, r1):
+        peak = max_of(peak, block_max[row, col])
+        low = min_of(low, block_min[row, col])
+    return peak, low
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _block_flags(start, stop, block_max, block_min, bright, flags):
-    """flags[r, c]: the 3 x 3 blocks around block (r, c) (columns wrapping) are concentrated."""
+    """flags[r, c]: the 3 x 3 blocks around block (r, c) (columns wrapping) are concentrated.
+
+    Each column's extremes over the three rows are taken once and slid along the row (maxima
+    and minima are exact in any order), where nine reads a block, each column through a modulo,
+    took 67 us for a 1024 x 512 sky's flags against 52 us (by hand, medians of 201 in process)."""
     block_rows, block_cols = block_max.shape
     for r in range(start, stop):
+        r0 = max_of(r - 1, 0)
+        r1 = min_of(r + 2, block_rows)
+        left_peak, left_low = _column_extremes(block_max, block_min, r0, r1, block_cols - 1)
+        peak, low = _column_extremes(block_max, block_min, r0, r1, 0)
         for c in range(block_cols):
-            peak = -np.inf
-            low = np.inf
-            for dr in range(max_of(r - 1, 0), min_of(r + 2, block_rows)):
-                for dc in range(c - 1, c + 2):
-                    col = dc % block_cols
-                    peak = max_of(peak, block_max[dr, col])
-                    low = min_of(low, block_min[dr, col])
-            flags[r, c] = peak > bright and low < CONTRAST * peak
+            right_peak, right_low = _column_extremes(block_max, block_min, r0, r1,
+                                                     c + 1 if c + 1 < block_cols else 0)
+            near_peak = max_of(max_of(left_peak, peak), right_peak)
+            near_low = min_of(min_of(left_low, low), right_low)
+            flags[r, c] = (near_peak > bright) & (near_low < CONTRAST * near_peak)
+            left_peak, left_low = peak, low
+            peak, low = right_peak, right_low
 
 
 def _numpy_block_extremes(pano, block_max, block_min, block_sum) -> None:

@@ -1677,6 +1677,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
     height, width, channels = pano.shape
     no_entries = acc[:0]
     block_flag_flat = block_flag.reshape(-1)
+    kept = footprints.shape[0] > 0
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
         for i in range(i_start, i_stop):
@@ -1685,8 +1686,15 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
             # most texels of a tile that passed its test fail their own: those whose test is one
             # block's flag, the plan names (``_area_plan``), and they end here
             block = flag_blocks[face, j - row0, i]
-            if block != NO_FLAG_BLOCK and not block_flag_flat[block]:
-                continue
+            if block != NO_FLAG_BLOCK:
+                if not block_flag_flat[block]:
+                    continue
+                # a window kept from an earlier bake is that of a flat texel tall enough to
+                # refine, with no pole list (``_pole_weights`` lists those without a window)
+                if kept and footprints[face, j - row0, i] < FOOTPRINT_GENERAL:
+                    _windowed_rgb(pano_flat, np.int64(footprints[face, j - row0, i]) * 3, width * 3,
+                                  footprint_weights[face, j - row0, i], out, face, j, i)
+                    continue
             a0 = i * scale + offset
             x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j - row0, i, u_shift, width)
             # (texels around a pole are split finer than any refinement already)
@@ -1715,7 +1723,6 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 for c in range(channels):
                     out[face, j, i, c] = acc[c]
                 continue
-            kept = footprints.shape[0] > 0
             record = FOOTPRINT_GENERAL
             weights = texel_weights
             if flat:

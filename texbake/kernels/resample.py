@@ -1616,23 +1616,25 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 row = min_of(int_of(y0), height - 1)
                 while row < height and row < y1:
                     row_w = (min_of(y1, row + 1.0) - max_of(y0, float(row))) * row_weight[row]
-                    at = (row * width + first) * 3
+                    # unsigned indices, as the plan's: a signed one costs each of the four loads
+                    # its own test for a negative index, and the four no longer make one vector load
+                    at = np.uint64(row * width + first) * np.uint64(3)
                     row_red = w_first * pano_flat[at]
-                    row_green = w_first * pano_flat[at + 1]
-                    row_blue = w_first * pano_flat[at + 2]
-                    row_dropped = w_first * pano_flat[at + 3]
+                    row_green = w_first * pano_flat[at + np.uint64(1)]
+                    row_blue = w_first * pano_flat[at + np.uint64(2)]
+                    row_dropped = w_first * pano_flat[at + np.uint64(3)]
                     for col in range(first + 1, last):
-                        at = (row * width + col) * 3
+                        at = np.uint64(row * width + col) * np.uint64(3)
                         row_red += pano_flat[at]
-                        row_green += pano_flat[at + 1]
-                        row_blue += pano_flat[at + 2]
-                        row_dropped += pano_flat[at + 3]
+                        row_green += pano_flat[at + np.uint64(1)]
+                        row_blue += pano_flat[at + np.uint64(2)]
+                        row_dropped += pano_flat[at + np.uint64(3)]
                     if w_last > 0.0:
-                        at = (row * width + last) * 3
+                        at = np.uint64(row * width + last) * np.uint64(3)
                         row_red += w_last * pano_flat[at]
-                        row_green += w_last * pano_flat[at + 1]
-                        row_blue += w_last * pano_flat[at + 2]
-                        row_dropped += w_last * pano_flat[at + 3]
+                        row_green += w_last * pano_flat[at + np.uint64(1)]
+                        row_blue += w_last * pano_flat[at + np.uint64(2)]
+                        row_dropped += w_last * pano_flat[at + np.uint64(3)]
                     red += row_w * row_red
                     green += row_w * row_green
                     blue += row_w * row_blue

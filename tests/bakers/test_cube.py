@@ -559,6 +559,21 @@ def test_the_plans_flag_blocks_skip_only_texels_their_own_test_skips(rng, monkey
     refined = np.any(tested != unrefined, axis=-1)
     assert 0.02 < refined.mean() < 0.9, refined.mean()
     np.testing.assert_array_equal(named, tested)
+    # a plan made anew at every bake (tables not kept) names none: the refinement tests every
+    # texel in full (``test_banded_tables_make_the_same_faces_as_whole_ones``: the same bytes)
+    monkeypatch.setattr(resample, "MAX_KEPT_AREA_TABLE_BYTES", 0)
+    built = []
+
+    def recorded(*plan_args):
+        plan = original(*plan_args)
+        built.append(plan)
+        return plan
+
+    with monkeypatch.context() as patch:
+        patch.setattr(resample, "area_plan", recorded)
+        resample.resample_faces(*args)
+    resample._TABLES.clear()
+    assert built and all(plan[3].shape == (0, 0, 0) for plan in built)
 
 
 _GUARDED_BAKES = r"""

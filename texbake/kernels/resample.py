@@ -874,6 +874,7 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, major, bl
     # the tile kernel reads one value past a planned box's last pixel (``_planned_box_lanes``),
     # which must not be the panorama's last
     last_pixel = height * width - 1
+    named = flag_blocks.shape[0] > 0
     for task in range(start, stop):
         face, tile, j_start, i_start = _tile_origin(task, tiles_y, tiles_x)
         # the pixels (plus one) every box of the tile reaches, for one concentration test per tile
@@ -886,8 +887,9 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, major, bl
                 x_centre, y0, y1, width_px, split = _decode_box(boxes, face, j, i, u_shift, width)
                 ringed = _ringed(y0, y1, height)
                 # the block whose flag is the refinement's test of the texel, from the same operations
-                flag_blocks[face, j, i] = NO_FLAG_BLOCK
-                if not split and not ringed:
+                if named:
+                    flag_blocks[face, j, i] = NO_FLAG_BLOCK
+                if named and not split and not ringed:
                     grown_y0, grown_y1, grown_width = _grown_box(major, face, y0, y1, width_px)
                     block_row, block_col = _centre_block(x_centre, grown_y0, grown_y1, grown_width, block_rows,
                                                          block_cols)
@@ -1673,12 +1675,14 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
     ``footprints`` and ``footprint_weights`` (``footprint_tables``) keep the footprint
     windows of the band's texels between bakes, filled as texels are first refined; empty,
     each is made anew in ``texel_weights``.  ``flag_blocks`` is the plan's (``area_plan``): a
-    texel that names a block whose flag is down is not refined.  A texel whose footprint has
-    no window (too near a pole for one parallelogram, or too wide) is read from the pole
-    tables where they hold it (``pole_tables``: the same bytes)."""
+    texel that names a block whose flag is down is not refined (an empty ``flag_blocks`` names
+    none).  A texel whose footprint has no window (too near a pole for one parallelogram, or
+    too wide) is read from the pole tables where they hold it (``pole_tables``: the same
+    bytes)."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
     block_flag_flat = block_flag.reshape(-1)
+    named = flag_blocks.shape[0] > 0
     kept = footprints.shape[0] > 0
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
@@ -1687,7 +1691,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
                 continue
             # most texels of a tile that passed its test fail their own: those whose test is one
             # block's flag, the plan names (``_area_plan``), and they end here
-            block = flag_blocks[face, j - row0, i]
+            block = flag_blocks[face, j - row0, i] if named else NO_FLAG_BLOCK
             if block != NO_FLAG_BLOCK:
                 if not block_flag_flat[block]:
                     continue
@@ -2302,13 +2306,15 @@ _TABLES = {}
 #: What the tables kept in memory may add up to, least recently used out first.
 MAX_CACHED_TABLE_BYTES = 64 << 20
 #: The area filter's boxes and plan, bytes a texel.
-TABLE_BYTES_PER_TEXEL = 44
+TABLE_BYTES_PER_TEXEL = 40
+#: What the plan's flag blocks add where the tables are kept (``area_plan``), bytes a texel.
+FLAG_BLOCK_BYTES_PER_TEXEL = 4
 #: Area-filter tables stay in memory between bakes up to this size for all six faces (256 faces);
 #: bigger ones are built or loaded from the store a band at a time, so they never outweigh the
-#: faces they make (at 2048 faces all of them are 1056 MiB).
+#: faces they make (at 2048 faces all of them are 960 MiB).
 MAX_KEPT_AREA_TABLE_BYTES = 17 << 20
 #: About what one band of area-filter tables may take.
-BAND_TABLE_BYTES = 11 << 20
+BAND_TABLE_BYTES = 10 << 20
 #: Tables kept between processes: an object with ``load(key) -> tuple | None`` and
 #: ``save(key, arrays)``, installed by the callers that own files (see ``set_table_store``).
 _STORE = [None]
@@ -2474,7 +2480,7 @@ def box_tables(size: int, preset_id: int, pano_shape, layout_key, faces: tuple, 
 
 def keeps_area_tables(size: int) -> bool:
     """Whether the area filter keeps its tables for ``size`` faces in memory between bakes."""
-    return 6 * TABLE_BYTES_PER_TEXEL * size * size <= MAX_KEPT_AREA_TABLE_BYTES
+    return 6 * (TABLE_BYTES_PER_TEXEL + FLAG_BLOCK_BYTES_PER_TEXEL) * size * size <= MAX_KEPT_AREA_TABLE_BYTES
 
 
 def box_table_key(size, preset_id, pano_shape, layout_key, faces, row0, rows, half):
@@ -2506,25 +2512,29 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
     flag_blocks : numpy.ndarray
         ``(F, R, N)`` uint32: the flat index of a texel's block in the panorama's 8 x 8 blocks,
         or ``NO_FLAG_BLOCK`` where its test reads more blocks (or none: a texel at a pole).
+        Empty, ``(0, 0, 0)``, where the tables are not kept (``keeps_area_tables``): a plan made
+        anew at every bake took as long to name the blocks as the refinement's tests they save
+        (4096 x 2048 real skies to 1024 faces, by hand: the plan 51 against 65-72 ms a bake).
     """
     height, width = int(pano_shape[0]), int(pano_shape[1])
     if height * width >= int(WIDE_PLAN):
         raise ValueError(f"resample_faces: a {width} x {height} panorama has too many pixels for 31-bit indices")
     faces, rows, size = boxes.shape[:3]
+    keep = keeps_area_tables(size)
 
     def build():
         tiles = -(-rows // TILE) * -(-size // TILE)
         pixels = np.empty((faces, rows, size), np.uint32)
         weights = np.zeros((faces, rows, size, 5), np.float32)
         reach = np.empty((faces, tiles, 4), np.float64)
-        flag_blocks = np.empty((faces, rows, size), np.uint32)
+        flag_blocks = np.empty((faces, rows, size) if keep else (0, 0, 0), np.uint32)
         run_tasks(_area_plan, faces * tiles, boxes, float(u_shift), height, width, row_weight, major,
                   -(-height // BLOCK), -(-width // BLOCK), pixels, weights, reach, flag_blocks)
         return pixels, weights, reach, flag_blocks
 
     # not in the table store: it comes from the boxes in a fifth of their time, and writing it
     # took longer than building it (2048 faces: 576 MB, 0.88 s with fsync, against 0.14 s)
-    return _cached(("plan",) + box_key + (float(u_shift),), build, keeps_area_tables(size), persist=False)
+    return _cached(("plan",) + box_key + (float(u_shift),), build, keep, persist=False)
 
 
 _NO_FOOTPRINTS = (np.empty((0, 0, 0), np.uint32),
@@ -2965,7 +2975,7 @@ def _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, si
     if ahead:
         link_prefetch()
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
-    # bigger ones a band of one face at a time: all of them take 44 bytes a texel, more than
+    # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
     # the faces they make, so the side faces that are one face turned about +Y are baked from
     # its band of boxes as that face at their yaw plus the turn (``side_face_turns``)
     if keeps_area_tables(size):

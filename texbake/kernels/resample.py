@@ -205,8 +205,8 @@ GENERAL_RECORD = np.uint64(0xFFFFFFFFFFFFFFFF)
 FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 #: The area plan's pixel index of a texel its box table handles (see ``area_plan``).
 GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
-#: A texel's entry in the plan's ``flag_blocks`` where its refinement test reads more than one
-#: block's flag (``area_plan``).
+#: A texel's entry in the plan's ``flag_blocks`` where its refinement test is not one block's flag
+#: (``area_plan``).
 NO_FLAG_BLOCK = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import direction_panorama
+from helpers import direction_panorama, real_panoramas
 from texbake import conventions
 from texbake.bakers import cube
 from texbake.formats import ktx2
@@ -526,16 +526,24 @@ def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
 
 
 @pytest.mark.parametrize("height, size, yaw, preset", [(128, 32, 20.0, "openexr"), (128, 64, 0.0, "gltf"),
-                                                       (256, 100, 47.0, "cmft"), (512, 128, 33.0, "openexr")])
+                                                       (256, 100, 47.0, "cmft"), (512, 128, 33.0, "openexr"),
+                                                       ("real", 128, 0.0, "openexr"), ("real", 64, 47.0, "gltf")])
 def test_the_plans_flag_blocks_skip_only_texels_their_own_test_skips(rng, monkeypatch, height, size, yaw, preset):
     """The refinement skips a texel on the flag of the block the plan names for it
     (``flag_blocks``) without reading its box; taking every texel's test in full instead gives the
-    same bytes, on a sky of many small suns so that the flags change from block to block."""
-    pano = rng.random((height, 2 * height, 3), dtype=np.float32) + 0.5
-    for _ in range(height // 2):
-        row, col = rng.integers(0, height - 3), rng.integers(0, 2 * height - 3)
-        side = rng.integers(1, 4)
-        pano[row:row + side, col:col + side] = rng.uniform(1e3, 1e5)
+    same bytes, on a sky of many small suns so that the flags change from block to block, and on
+    the real photographs (bright clouds and lamps against dark detail)."""
+    if height == "real":
+        skies = real_panoramas()
+        if not skies:
+            pytest.skip("needs data/real (a source checkout)")
+        pano = np.ascontiguousarray(np.repeat(np.repeat(list(skies.values())[1], 2, 0), 2, 1))
+    else:
+        pano = rng.random((height, 2 * height, 3), dtype=np.float32) + 0.5
+        for _ in range(height // 2):
+            row, col = rng.integers(0, height - 3), rng.integers(0, 2 * height - 3)
+            side = rng.integers(1, 4)
+            pano[row:row + side, col:col + side] = rng.uniform(1e3, 1e5)
     args = (pano, size, sphere.PRESET_IDS[preset], _rotation_about_y(yaw), conventions.FACE_MAJOR, conventions.FACE_U,
             conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
     resample._TABLES.clear()

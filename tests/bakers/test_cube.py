@@ -482,11 +482,14 @@ def _area_without_plan(monkeypatch, *args, **kwargs):
     return summed
 
 
-@pytest.mark.parametrize("size, wide_share", [(64, (0.0, 0.1)), (32, (0.5, 1.0))])
-def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, wide_share):
-    """The area filter's precomputed fast paths (3 x 2 and 4 x 3 pixels) give what summing
-    each box gives, and cover most texels at the matched size and at half of it (else a fast
-    path silently vanished); the 4 x 3 plan is most of them at half the matched size."""
+@pytest.mark.parametrize("size, planned_share, wide_share, broad_share",
+                         [(64, 0.95, (0.0, 0.1), (0.0, 0.1)), (32, 0.95, (0.5, 1.0), (0.1, 0.3)),
+                          (16, 0.45, (0.0, 0.05), (0.4, 1.0))])
+def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, planned_share, wide_share, broad_share):
+    """The area filter's precomputed fast paths (3 x 2, 4 x 3 and 8 x 4 pixels) give what
+    summing each box gives, and cover most texels at the matched size and at half of it (else a
+    fast path silently vanished); the 4 x 3 plan is most of them at half the matched size, the
+    8 x 4 one the rest of those beyond 3 x 2 and half of all at a quarter (the others are wider)."""
     pano = (rng.random((128, 256, 3), dtype=np.float32) * 10.0) ** 2
     pano[60:63, 100:103] = 1e5  # a sun, so the refinement pass runs too
     args = (pano, size, 0, _rotation_about_y(20.0), conventions.FACE_MAJOR, conventions.FACE_U,
@@ -497,21 +500,73 @@ def test_area_plan_equals_the_summed_boxes(rng, monkeypatch, size, wide_share):
     assert len(plans) == 1  # all six faces' (tables this small stay in memory together)
     pixels = plans[0][0]
     in_plan = pixels != resample.GENERAL_PIXEL
-    assert in_plan.mean() > 0.75
+    assert in_plan.mean() > planned_share
     wide = in_plan & (pixels >= resample.WIDE_PLAN)
     assert wide_share[0] <= wide.mean() <= wide_share[1]
+    broad = in_plan & ~wide & (pixels >= resample.BROAD_PLAN)
+    assert broad_share[0] <= broad.mean() <= broad_share[1]
     summed = _area_without_plan(monkeypatch, *args)
     # float32 weights: a few 1e-8 of the box's brightest pixel (values here reach 100)
     np.testing.assert_allclose(planned, summed, rtol=2e-6, atol=100.0 * 1e-6)
 
 
-@pytest.mark.parametrize("size", [64, 32])
-def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size):
-    """A planned box reads whole 3 x 2 or 4 x 3 pixel blocks; the pixels past its end must get
-    exactly no weight: a stripe a million times brighter than the sky every fourth column
-    would show a weight of a few 1e-8 as a relative error of 1e-3 in texels beside it."""
+def _plan_of(boxes, height, width):
+    """The area plan's pixel words of hand-made ``box_tables`` records (one face, one row) for a
+    ``height`` x ``width`` panorama: (u, first row, last row, width in pixels) each, not split."""
+    boxes = np.array([[[[x_centre / width, y0, y1, extent] for x_centre, y0, y1, extent in boxes]]], np.float32)
+    pixels = np.empty(boxes.shape[:3], np.uint32)
+    resample._area_plan(0, 1, boxes, 0.0, height, width, resample._row_bands(height), conventions.FACE_MAJOR[:1],
+                        -(-height // resample.BLOCK), -(-width // resample.BLOCK), pixels,
+                        np.zeros(boxes.shape[:3] + (5,), np.float32), np.empty((1, 1, 4)),
+                        np.empty((0, 0, 0), np.uint32))
+    return pixels[0, 0]
+
+
+def test_area_plan_leaves_pixels_past_thirty_bits_to_the_boxes():
+    """The plan's flags sit on the pixel index's top two bits, so a box whose first pixel's index
+    reaches 2^30 (a panorama of more than a billion pixels, past its first rows) is left to the
+    box tables, where a planned one would be read at another pixel; one nearer the top is planned."""
+    height, width = 23500, 47000
+    assert height * width > resample.PLAN_INDEX_LIMIT
+    # boxes of 3 x 2, 4 x 3 and 8 x 4 pixels, at the top and at the bottom of the panorama
+    shapes = [(2.5, 1.6), (3.0, 2.6), (6.5, 3.6)]
+    boxes = [(1000.5 + 20 * k, y0, y0 + rows, extent) for y0 in (100.2, height - 10.2)
+             for k, (extent, rows) in enumerate(shapes)]
+    pixels = _plan_of(boxes, height, width)
+    planned, beyond = pixels[:3], pixels[3:]
+    assert planned[0] < resample.BROAD_PLAN
+    assert resample.WIDE_PLAN <= planned[1] < resample.GENERAL_PIXEL
+    assert resample.BROAD_PLAN <= planned[2] < resample.WIDE_PLAN
+    # each planned index is its box's first pixel
+    first = [int(np.floor(np.float64(np.float32(x / width)) * width - 0.5 * extent)) for x, _, _, extent in boxes[:3]]
+    np.testing.assert_array_equal(planned & resample.PLANNED_INDEX, [100 * width + column for column in first])
+    np.testing.assert_array_equal(beyond, resample.GENERAL_PIXEL)
+
+
+def test_area_plan_keeps_broad_boxes_within_the_panorama():
+    """A broad box reads 8 x 4 pixels and one value more whatever its size: one whose block would
+    reach past the panorama's last row or wrap past its last column is left to the box tables.
+    (The pole splits keep such boxes from the bottom rows of a real bake; this is the plan's own
+    guard.)"""
+    height, width = 64, 128
+    # 6.5 pixels wide about column 50.5 or 123.5: the first column 47 or 120, and 8 read from it
+    within = [(50.5, 30.2, 33.8), (50.5, 60.2, 63.8), (123.5, 30.2, 33.8)]
+    # the first row 61 (rows 61 to 64 read); the first column 121 (to 128); and the block that
+    # ends in the last pixel, whose fourth lane would read one past it
+    beyond = [(50.5, 61.2, 63.8), (124.5, 30.2, 33.8), (123.5, 60.2, 63.8)]
+    pixels = _plan_of([box + (6.5,) for box in within + beyond], height, width)
+    assert ((resample.BROAD_PLAN <= pixels[:3]) & (pixels[:3] < resample.WIDE_PLAN)).all()
+    np.testing.assert_array_equal(pixels[3:], resample.GENERAL_PIXEL)
+
+
+@pytest.mark.parametrize("size, period", [(64, 4), (32, 4), (16, 12)])
+def test_area_plan_leaks_nothing_from_past_a_box(rng, monkeypatch, size, period):
+    """A planned box reads whole 3 x 2, 4 x 3 or 8 x 4 pixel blocks; the pixels past its end must get
+    exactly no weight: a stripe a million times brighter than the sky every ``period``-th column
+    (the boxes at 16 faces are 4 to 8 pixels wide) would show a weight of a few 1e-8 as a
+    relative error of 1e-3 in texels beside it."""
     pano = rng.random((128, 256, 3), dtype=np.float32) + 1.0
-    pano[:, ::4] = 1e6
+    pano[:, ::period] = 1e6
     args = (pano, size, 0, _rotation_about_y(20.0), conventions.FACE_MAJOR, conventions.FACE_U,
             conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
     resample._TABLES.clear()

@@ -210,6 +210,15 @@ GENERAL_PIXEL = np.uint32(0xFFFFFFFF)
 NO_FLAG_BLOCK = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)
+#: ... and of a box over BROAD_COLUMNS x BROAD_ROWS pixels: at W/8, four in five of the boxes
+#: beyond 4 x 3 (mostly on the pole faces), whose sums from ``boxes`` were a sixth of the time.
+BROAD_PLAN = np.uint32(0x40000000)
+BROAD_COLUMNS = 8
+BROAD_ROWS = 4
+#: The planned texels' pixel indices are below this (the others are summed from ``boxes``),
+#: so that the flags above are not taken for part of one.
+PLAN_INDEX_LIMIT = 1 << 30
+PLANNED_INDEX = np.uint32(PLAN_INDEX_LIMIT - 1)
 #: Refined texels whose footprint is within this many pixels square (92-96% of them at W/4,
 #: 71-83% at W/8, on the two real skies) are means over a window of precomputed weights, kept
 #: between bakes of one size.
@@ -818,6 +827,97 @@ def _plan_wide_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixe
 
 
 @numba.njit(cache=True, inline="always")
+def _plan_broad_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixels, weights, face, j, i):
+    """The plan of a box within BROAD_COLUMNS x BROAD_ROWS pixels from (row, first): a whole
+    column's share, the box's extent in pixels past its first column (the kernel takes each
+    later column's share from the two, exactly 0 past the box's end) and the shares of its
+    second to fourth rows, exactly 0 past its end.  Added as differences from the first column
+    (row), as ``_plan_wide_box``'s."""
+    weights[face, j, i, 0] = 1.0 / width_px
+    weights[face, j, i, 1] = x1 - (first + 1.0)
+    row_0 = (min_of(y1, row + 1.0) - y0) * row_weight[row]
+    row_1 = max_of(min_of(y1, row + 2.0) - (row + 1.0), 0.0) * row_weight[row + 1]
+    row_2 = max_of(min_of(y1, row + 3.0) - (row + 2.0), 0.0) * row_weight[row + 2]
+    row_3 = max_of(y1 - (row + 3.0), 0.0) * row_weight[row + 3]
+    total = row_0 + row_1 + row_2 + row_3
+    weights[face, j, i, 2] = np.float32(row_1 / total)
+    weights[face, j, i, 3] = np.float32(row_2 / total)
+    weights[face, j, i, 4] = np.float32(row_3 / total)
+    pixels[face, j, i] = np.uint32(row * width + first) | BROAD_PLAN
+
+
+@intrinsic
+def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, row_3):
+    """A broad box (``_plan_broad_box``) of the float32 RGB pixels ``flat`` from index ``top``,
+    ``stride`` values a row, in four lanes (a pixel's red, green and blue and the next pixel's
+    red, as ``_planned_box_lanes``).  In each row, its first column plus each later column's
+    share of the difference from it, in column order; then the first row plus each later row's
+    share (``row_1`` to ``row_3``) of the difference from it.  A column's share is its part of
+    the box's ``extent`` past the first column (at most 1) times a whole column's ``share``,
+    exactly 0 past the end: the extent and the integers below 8 subtract exactly in float32.
+
+    In vector registers, each lane operation for operation as numba's scalar code of the same
+    sums: two rows to a register, so that the rows' sums do not wait on each other, a column at
+    a time in a loop.  Written as scalars and left to LLVM's vectorizer, the 128 lanes took
+    _area_tile's compile from 2.9 to 5.1 s; as straight vector code, LLVM loaded every column
+    first and spilled them to the stack (2-3% slower; by hand, in process)."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C" and flat.dtype == types.float32
+            and all(isinstance(value, types.Integer) for value in (top, stride))
+            and all(value == types.float32 for value in (share, extent, row_1, row_2, row_3))):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        first, step = (context.cast(builder, value, kind, types.int64)
+                       for value, kind in zip(args[1:3], signature.args[1:3]))
+        share_value, extent_value, *row_shares = args[3:]
+        single, index, word = ir.FloatType(), ir.IntType(64), ir.IntType(32)
+        four = ir.VectorType(single, 4)
+        both = ir.Constant(ir.VectorType(word, 8), list(range(8)))
+
+        def lanes_at(at):
+            return builder.load(builder.bitcast(builder.gep(array.data, [at]), four.as_pointer()), align=4)
+
+        def pair_at(at):
+            # the four lanes of a row and of the next in one register
+            return builder.shuffle_vector(lanes_at(at), lanes_at(builder.add(at, step)), both)
+
+        def splat(value, lanes):
+            vector = ir.Constant(ir.VectorType(single, lanes), [0.0] * lanes)
+            for lane in range(lanes):
+                vector = builder.insert_element(vector, value, word(lane))
+            return vector
+
+        lower_start = builder.add(first, builder.add(step, step))
+        firsts = (pair_at(first), pair_at(lower_start))
+        sums = [cgutils.alloca_once_value(builder, vector) for vector in firsts]
+        zero, one = single(0.0), single(1.0)
+        with cgutils.for_range(builder, index(BROAD_COLUMNS - 1)) as loop:
+            # column loop.index + 1: min(max(extent - loop.index, 0), 1) * share, as numba's min and max
+            past = builder.fsub(extent_value, builder.sitofp(loop.index, single))
+            past = builder.select(builder.fcmp_ordered(">", zero, past), zero, past)
+            past = builder.select(builder.fcmp_ordered("<", one, past), one, past)
+            part = splat(builder.fmul(past, share_value), 8)
+            offset = builder.mul(builder.add(loop.index, index(1)), index(3))
+            for pair, start in enumerate((first, lower_start)):
+                pixels = pair_at(builder.add(start, offset))
+                builder.store(builder.fadd(builder.load(sums[pair]),
+                                           builder.fmul(part, builder.fsub(pixels, firsts[pair]))), sums[pair])
+        upper_pair, lower_pair = (builder.load(pointer) for pointer in sums)
+        four_lanes = [ir.Constant(ir.VectorType(word, 4), list(range(4 * half, 4 * half + 4))) for half in range(2)]
+        rows = [builder.shuffle_vector(pair, pair, mask) for pair in (upper_pair, lower_pair) for mask in four_lanes]
+        box = rows[0]
+        for row, row_share in enumerate(row_shares, start=1):
+            box = builder.fadd(box, builder.fmul(splat(row_share, 4), builder.fsub(rows[row], rows[0])))
+        values = [builder.extract_element(box, word(lane)) for lane in range(4)]
+        return context.make_tuple(builder, signature.return_type, values)
+
+    return types.UniTuple(types.float32, 4)(flat, top, stride, share, extent, row_1, row_2, row_3), codegen
+
+
+@numba.njit(cache=True, inline="always")
 def _planned_row(flat, base, channels, column_1, column_2, column_3):
     first = flat[base]
     second = base + channels
@@ -914,8 +1014,18 @@ def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, major, bl
                 x1 = x0 + width_px
                 first = int_of(math.floor(x0))
                 row = min_of(int_of(y0), height - 1)
-                if split or first < 0 or x1 - first > 4.0 or y1 - row > 3.0:
+                if split or first < 0 or row * width + first >= PLAN_INDEX_LIMIT:
                     pixels[face, j, i] = GENERAL_PIXEL
+                    continue
+                if x1 - first > 4.0 or y1 - row > 3.0:
+                    # all of its columns in the row (the last's fourth lane reads one pixel more)
+                    if (x1 - first > BROAD_COLUMNS or y1 - row > BROAD_ROWS or first + BROAD_COLUMNS > width
+                            or row + BROAD_ROWS > height
+                            or (row + BROAD_ROWS - 1) * width + first + BROAD_COLUMNS - 1 >= last_pixel):
+                        pixels[face, j, i] = GENERAL_PIXEL
+                    else:
+                        _plan_broad_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pixels, weights,
+                                        face, j, i)
                     continue
                 if x1 - first > 3.0 or y1 - row > 2.0:
                     if first + 3 >= width or row + 2 >= height or (row + 2) * width + first + 3 >= last_pixel:
@@ -1536,12 +1646,12 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                     _call_prefetch_footprint((pano_flat, boxes, face, j + 1 - row0, i, u_shift, height, width,
                                               channels))
                 else:
-                    top = np.uint64(pixel & ~WIDE_PLAN) * np.uint64(channels)
+                    top = np.uint64(pixel & PLANNED_INDEX) * np.uint64(channels)
                     prefetch(pano_flat, top)
                     prefetch(pano_flat, top + np.uint64((width + 3) * channels))
             later_pixel = pixels[face, later_row, i]
             if later_pixel != GENERAL_PIXEL:
-                later_top = np.uint64(later_pixel & ~WIDE_PLAN) * np.uint64(channels)
+                later_top = np.uint64(later_pixel & PLANNED_INDEX) * np.uint64(channels)
                 prefetch(pano_flat, later_top)
                 prefetch(pano_flat, later_top + np.uint64(width * channels))
             pixel = pixels[face, j - row0, i]
@@ -1554,6 +1664,17 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 row_2 = weights[face, j - row0, i, 4]
                 _planned_wide_box_lanes(pano_flat, top, np.uint64(width * 3), column_1, column_2, column_3, row_1,
                                         row_2, lanes)
+                magnitude = np.float32(0.0)
+                for c in range(3):
+                    out[face, j, i, c] = lanes[c]
+                    magnitude += abs(lanes[c])
+                if magnitude <= FLOAT32_MAX:
+                    continue
+            elif pixel != GENERAL_PIXEL and pixel >= BROAD_PLAN:
+                top = np.uint64(pixel ^ BROAD_PLAN) * np.uint64(channels)
+                lanes[0], lanes[1], lanes[2], lanes[3] = _broad_box_lanes(
+                    pano_flat, top, np.uint64(width * 3), weights[face, j - row0, i, 0], weights[face, j - row0, i, 1],
+                    weights[face, j - row0, i, 2], weights[face, j - row0, i, 3], weights[face, j - row0, i, 4])
                 magnitude = np.float32(0.0)
                 for c in range(3):
                     out[face, j, i, c] = lanes[c]
@@ -2001,8 +2122,14 @@ def _rgb_block_statistics(typingctx, flat, first, stride, rows):
             return cgutils.get_or_insert_function(builder.module, ir.FunctionType(kind, [kind] * arity), name)
 
         fabs = intrinsic_function("llvm.fabs.v4f64", four_double, 1)
-        vector_max = intrinsic_function("llvm.maxnum.v4f64", four_double, 2)
-        vector_min = intrinsic_function("llvm.minnum.v4f64", four_double, 2)
+
+        # compare and select, where llvm.maxnum's NaN rules took a compare and a blend more
+        # (each lowers to one vmaxpd or vminpd); magnitudes of finite pixels are never NaN
+        def vector_max(a, b):
+            return builder.select(builder.fcmp_ordered(">", a, b), a, b)
+
+        def vector_min(a, b):
+            return builder.select(builder.fcmp_ordered("<", a, b), a, b)
         peak = cgutils.alloca_once_value(builder, ir.Constant(four_double, [-math.inf] * 4))
         low = cgutils.alloca_once_value(builder, ir.Constant(four_double, [math.inf] * 4))
         total = cgutils.alloca_once_value(builder, ir.Constant(four_double, [0.0] * 4))
@@ -2025,8 +2152,8 @@ def _rgb_block_statistics(typingctx, flat, first, stride, rows):
                 blue = channel([2, 5, 0, 0], [0, 1, 4, 7])
                 halves.append(builder.fadd(builder.fadd(red, green), blue))
             left, right = halves
-            builder.store(builder.call(vector_max, [builder.load(peak), builder.call(vector_max, [left, right])]), peak)
-            builder.store(builder.call(vector_min, [builder.load(low), builder.call(vector_min, [left, right])]), low)
+            builder.store(vector_max(builder.load(peak), vector_max(left, right)), peak)
+            builder.store(vector_min(builder.load(low), vector_min(left, right)), low)
             builder.store(builder.fadd(builder.load(total), builder.fadd(left, right)), total)
 
         def lanes(pointer):
@@ -2497,7 +2624,10 @@ def area_plan(boxes: np.ndarray, box_key, pano_shape, u_shift: float, row_weight
     shares, and the lower row's), so the kernel reads them like bilinear taps.  Boxes
     within 4 x 3 pixels (most of them at half the matched size) hold the index with
     ``WIDE_PLAN`` set and the shares of the second to fourth columns and of the second
-    and third rows.  The others hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
+    and third rows; boxes within 8 x 4 pixels, the index with ``BROAD_PLAN`` set, a whole
+    column's share, the box's extent past its first column and the shares of its second to
+    fourth rows (``_plan_broad_box``).  The others, and boxes whose first pixel's index reaches
+    ``PLAN_INDEX_LIMIT``, hold ``GENERAL_PIXEL`` and are summed from ``boxes``.  Also returns each
     32 x 32 tile's reach in pixels, for the per-tile concentration test, and each texel's block
     whose flag (``_block_flags``) is its own test, for the refinement.
 

@@ -641,6 +641,7 @@ def test_the_plans_flag_blocks_skip_only_texels_their_own_test_skips(rng, monkey
 
 _GUARDED_BAKES = r"""
 import ctypes, mmap, sys
+import numba
 import numpy as np
 from texbake import conventions
 from texbake.kernels import resample, sphere
@@ -669,23 +670,54 @@ for height in (2, 3, 4, 64):
     pano[...] = (rng.random(pano.shape, dtype=np.float32) * 4.0) ** 2
     pano[height - 3:, -3:] = 50.0  # bright beside the last pixel: its texels are refined too
     for size in (8, 12, 32, 64):
-        for degrees in (0.0, 37.0, 180.0):
+        # the first case twice: its pole tables are built when asked again, and read, their
+        # lists ending in the last pixel
+        for degrees, preset in [(0.0, 0)] + [(d, p) for d in (0.0, 37.0, 180.0) for p in sphere.PRESET_IDS.values()]:
             turn = np.radians(degrees)
             rotation = np.array([[np.cos(turn), 0.0, np.sin(turn)], [0.0, 1.0, 0.0],
                                  [-np.sin(turn), 0.0, np.cos(turn)]])
-            for preset in sphere.PRESET_IDS.values():
-                resample.resample_faces(pano, size, preset, rotation, conventions.FACE_MAJOR, conventions.FACE_U,
-                                        conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+            resample.resample_faces(pano, size, preset, rotation, conventions.FACE_MAJOR, conventions.FACE_U,
+                                    conventions.FACE_V, 2.0 / size, 1.0 / size - 1.0, 1.0 / size, "area")
+    assert any((table[2][:table[1][-1]] == pano.size // 3 - 1).any()
+               for key, table in resample._TABLES.items() if key[0] == "pole"), "no list holds the last pixel"
+
+
+@numba.njit
+def window_sums(flat, top, stride, weights):
+    return resample._window_sums(flat, top, stride, weights)
+
+
+@numba.njit
+def listed_rgb(pixels, weights, flat):
+    return resample._listed_rgb(pixels, weights, flat, 0, pixels.shape[0])
+
+
+# a window and a list that end in the last pixel (in a bake, texels that near the pole have
+# neither): its three channels, and nothing read past them
+pano = guarded((16, 32, 3))
+pano[...] = rng.random(pano.shape, dtype=np.float32)
+flat = pano.reshape(-1)
+shares = rng.random(16).astype(np.float32)
+window = pano[-4:, -4:].astype(np.float64)
+sums = window_sums(flat, (12 * 32 + 28) * 3, 32 * 3, shares)
+np.testing.assert_allclose(sums[:3], (shares.astype(np.float64)[:, None] * window.reshape(16, 3)).sum(axis=0))
+assert sums[3] == sum(float(share) for share in shares)
+last = 16 * 32 - 1
+pixels = np.array([last - 1, last, int(resample.LIST_BOX_TOTAL), int(resample.LIST_OMEGA),
+                   int(resample.LIST_END)], np.int32)
+weights = np.array([0.25, 0.75, 2.0, 1.0, 1.0])
+np.testing.assert_allclose(listed_rgb(pixels, weights, flat), (0.25 * flat[-6:-3] + 0.75 * flat[-3:]) / 2.0)
 print("read nothing past the panorama")
 """
 
 
 def test_area_filter_reads_nothing_past_the_panorama(tmp_path):
-    """The tile kernels read four lanes a pixel, the fourth past it (``_planned_box_lanes``):
-    never past the panorama's last value.  Each panorama here ends where an unreadable page
-    begins (a read past it kills the process), baked at many sizes, yaws and presets, with a
-    bright corner so that the refinement runs there too.  (Shown: without the inline box
-    sum's test of its last pixel, the process dies.)"""
+    """The tile kernels read four lanes a pixel, the fourth past it (``_planned_box_lanes``, the
+    footprint windows' and the pole lists' readers): never past the panorama's last value.  Each
+    panorama here ends where an unreadable page begins (a read past it kills the process), baked
+    at many sizes, yaws and presets, with a bright corner so that the refinement runs there too;
+    and a window and a list that end in the last pixel are read directly.  (Shown: without the
+    inline box sum's test of its last pixel, or the readers', the process dies.)"""
     result = subprocess.run([sys.executable, "-c", _GUARDED_BAKES], capture_output=True, text=True, timeout=600,
                             cwd=tmp_path)
     assert result.returncode == 0, (result.returncode, result.stderr[-2000:])

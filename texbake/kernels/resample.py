@@ -1364,22 +1364,70 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
     return np.uint32(record)
 
 
+@intrinsic
+def _window_sums(typingctx, flat, top, stride, weights):
+    """The sums of ``_windowed_rgb``: red, green and blue times the window's float32 ``weights``
+    and the weights' own sum, all in float64, over the float32 RGB pixels ``flat`` from index
+    ``top``, ``stride`` values a row.  In vector registers, a pixel's three channels (and the next
+    pixel's red, but at the last pixel) in one load, each lane operation for operation as
+    numba's scalar code of the same sums, so the same bytes; a zero weight's terms are added
+    too, exactly nothing with finite pixels (the sums start at +0)."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C" and flat.dtype == types.float32
+            and isinstance(weights, types.Array) and weights.ndim == 1 and weights.dtype == types.float32
+            and all(isinstance(value, types.Integer) for value in (top, stride))):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        flat_array, weight_array = (context.make_array(signature.args[k])(context, builder, args[k]) for k in (0, 3))
+        first, step = (context.cast(builder, value, kind, types.int64)
+                       for value, kind in zip(args[1:3], signature.args[1:3]))
+        double, index, word = ir.DoubleType(), ir.IntType(64), ir.IntType(32)
+        four = ir.VectorType(ir.FloatType(), 4)
+        quad = ir.VectorType(double, 4)
+        zeros = ir.Constant(quad, [0.0] * 4)
+        size = builder.extract_value(flat_array.shape, 0)
+        sums = cgutils.alloca_once_value(builder, zeros)
+        weight_sum = cgutils.alloca_once_value(builder, double(0.0))
+        with cgutils.for_range(builder, index(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW)) as loop:
+            weight = builder.fpext(builder.load(builder.gep(weight_array.data, [loop.index])), double)
+            builder.store(builder.fadd(builder.load(weight_sum), weight), weight_sum)
+            row = builder.udiv(loop.index, index(FOOTPRINT_WINDOW))
+            column = builder.urem(loop.index, index(FOOTPRINT_WINDOW))
+            base = builder.add(first, builder.add(builder.mul(row, step), builder.mul(column, index(3))))
+            lanes = cgutils.alloca_once_value(builder, ir.Constant(four, [0.0] * 4))
+            with builder.if_else(builder.icmp_signed("<", builder.add(base, index(3)), size),
+                                 likely=True) as (within, at_last):
+                with within:
+                    builder.store(builder.load(builder.bitcast(builder.gep(flat_array.data, [base]),
+                                                               four.as_pointer()), align=4), lanes)
+                with at_last:
+                    # the last pixel: its three channels alone
+                    loaded = ir.Constant(four, [0.0] * 4)
+                    for lane in range(3):
+                        channel = builder.load(builder.gep(flat_array.data, [builder.add(base, index(lane))]))
+                        loaded = builder.insert_element(loaded, channel, word(lane))
+                    builder.store(loaded, lanes)
+            spread = zeros
+            for lane in range(4):
+                spread = builder.insert_element(spread, weight, word(lane))
+            term = builder.fmul(spread, builder.fpext(builder.load(lanes), quad))
+            builder.store(builder.fadd(builder.load(sums), term), sums)
+        result = builder.load(sums)
+        values = [builder.extract_element(result, word(lane)) for lane in range(3)] + [builder.load(weight_sum)]
+        return context.make_tuple(builder, signature.return_type, values)
+
+    return types.UniTuple(types.float64, 4)(flat, top, stride, weights), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _windowed_rgb(flat, top, stride, weights, out, face, j, i):
     """The window's mean of red, green and blue from its weights (``_footprint_window``), over
     the weights as stored, so a flat window stays flat to the bit; in float64 as
     ``_footprint_mean``'s, so pixels near float32's limit cannot overflow it, and never negative
     where the pixels are not.  The three sums and the weights' in registers, side by side."""
-    weight_sum = 0.0
-    red = green = blue = 0.0
-    for k in range(FOOTPRINT_WINDOW * FOOTPRINT_WINDOW):
-        weight = weights[k]
-        weight_sum += weight
-        if weight != 0.0:
-            base = top + (k // FOOTPRINT_WINDOW) * stride + (k % FOOTPRINT_WINDOW) * 3
-            red += np.float64(weight) * flat[base]
-            green += np.float64(weight) * flat[base + 1]
-            blue += np.float64(weight) * flat[base + 2]
+    red, green, blue, weight_sum = _window_sums(flat, top, stride, weights)
     out[face, j, i, 0] = red / weight_sum
     out[face, j, i, 1] = green / weight_sum
     out[face, j, i, 2] = blue / weight_sum
@@ -1510,6 +1558,90 @@ def _tabulated(pole_slots, face, row, i):
     return pole_slots.shape[0] > 0 and pole_slots[face, row, i] != POLE_NONE
 
 
+@intrinsic
+def _listed_rgb(typingctx, pixels, weights, flat, begin, end):
+    """Red, green and blue (float64) of weight list entries ``begin`` to ``end`` (``_pole_mean``)
+    over the float32 RGB pixels ``flat``: in vector registers, a pixel's three channels (and the
+    next pixel's red, but at the last pixel) in one load, each lane operation for operation as
+    numba's scalar code of the same steps, so the same bytes.  The scalar loop spent about 25
+    instructions an entry (1.5x the time, by hand, on a real sky's pole tables)."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C" and flat.dtype == types.float32
+            and isinstance(pixels, types.Array) and pixels.dtype == types.int32 and pixels.ndim == 1
+            and isinstance(weights, types.Array) and weights.dtype == types.float64 and weights.ndim == 1
+            and all(isinstance(v, types.Integer) for v in (begin, end))):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        pixel_array, weight_array, flat_array = (context.make_array(kind)(context, builder, value)
+                                                 for kind, value in zip(signature.args[:3], args[:3]))
+        first, last = (context.cast(builder, value, kind, types.int64)
+                       for value, kind in zip(args[3:], signature.args[3:]))
+        double, index, word, flag = ir.DoubleType(), ir.IntType(64), ir.IntType(32), ir.IntType(1)
+        four = ir.VectorType(ir.FloatType(), 4)
+        quad = ir.VectorType(double, 4)
+        zeros = ir.Constant(quad, [0.0] * 4)
+
+        def splat(value):
+            vector = zeros
+            for lane in range(4):
+                vector = builder.insert_element(vector, value, word(lane))
+            return vector
+
+        def is_step(pixel, step):
+            return builder.icmp_signed("==", pixel, word(int(step)))
+
+        # the steps' state, as _pole_mean's scalars: the part summed since the last OMEGA, the
+        # texel's value, the box's total weight, and whether the part is a mean already
+        part = cgutils.alloca_once_value(builder, zeros)
+        value = cgutils.alloca_once_value(builder, zeros)
+        total = cgutils.alloca_once_value(builder, double(1.0))
+        divided = cgutils.alloca_once_value(builder, flag(0))
+        size = builder.extract_value(flat_array.shape, 0)
+        with cgutils.for_range_slice(builder, first, last, index(1), inc=True) as (k, _):
+            pixel = builder.load(builder.gep(pixel_array.data, [k]))
+            weight = builder.load(builder.gep(weight_array.data, [k]))
+            with builder.if_else(builder.icmp_signed(">=", pixel, word(0)), likely=True) as (on_pixel, on_step):
+                with on_pixel:
+                    base = builder.mul(builder.sext(pixel, index), index(3))
+                    lanes = cgutils.alloca_once_value(builder, ir.Constant(four, [0.0] * 4))
+                    with builder.if_else(builder.icmp_signed("<", builder.add(base, index(3)), size),
+                                         likely=True) as (within, at_last):
+                        with within:
+                            builder.store(builder.load(builder.bitcast(builder.gep(flat_array.data, [base]),
+                                                                       four.as_pointer()), align=4), lanes)
+                        with at_last:
+                            # the last pixel: its three channels alone
+                            loaded = ir.Constant(four, [0.0] * 4)
+                            for lane in range(3):
+                                channel = builder.load(builder.gep(flat_array.data, [builder.add(base, index(lane))]))
+                                loaded = builder.insert_element(loaded, channel, word(lane))
+                            builder.store(loaded, lanes)
+                    term = builder.fmul(splat(weight), builder.fpext(builder.load(lanes), quad))
+                    builder.store(builder.fadd(builder.load(part), term), part)
+                with on_step:
+                    with builder.if_then(is_step(pixel, LIST_BOX_TOTAL)):
+                        builder.store(weight, total)
+                        builder.store(flag(0), divided)
+                    with builder.if_then(is_step(pixel, LIST_FOOTPRINT_TOTAL)):
+                        builder.store(builder.fdiv(builder.load(part), splat(weight)), part)
+                        builder.store(flag(1), divided)
+                    with builder.if_then(is_step(pixel, LIST_OMEGA)):
+                        weighted = builder.fmul(splat(weight), builder.load(part))
+                        undivided = builder.fdiv(weighted, splat(builder.load(total)))
+                        shared = builder.select(builder.load(divided), weighted, undivided)
+                        builder.store(builder.fadd(builder.load(value), shared), value)
+                        builder.store(zeros, part)
+                    with builder.if_then(is_step(pixel, LIST_END)):
+                        builder.store(builder.fdiv(builder.load(value), splat(weight)), value)
+        result = builder.load(value)
+        values = [builder.extract_element(result, word(lane)) for lane in range(3)]
+        return context.make_tuple(builder, signature.return_type, values)
+
+    return types.UniTuple(types.float64, 3)(pixels, weights, flat, begin, end), codegen
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channels, face, row, i, kind, acc):
     """The texel's value of ``kind`` (POLE_CONCENTRATED, POLE_SMOOTH or POLE_REFINED) from its
@@ -1523,45 +1655,8 @@ def _pole_mean(pole_slots, pole_offsets, pole_pixels, pole_weights, flat, channe
     if begin == end:
         return False
     if channels == 3:
-        # the three channels in one pass (three chains of adds side by side), as
-        # _listed_channel takes each: the same operations in the same order, the same bytes
-        red = green = blue = 0.0
-        part_red = part_green = part_blue = 0.0
-        total = 1.0
-        divided = False
-        for k in range(begin, end):
-            pixel = pole_pixels[k]
-            weight = pole_weights[k]
-            if pixel >= 0:
-                base = np.int64(pixel) * 3
-                part_red += weight * flat[base]
-                part_green += weight * flat[base + 1]
-                part_blue += weight * flat[base + 2]
-            elif pixel == LIST_BOX_TOTAL:
-                total = weight
-                divided = False
-            elif pixel == LIST_FOOTPRINT_TOTAL:
-                part_red /= weight
-                part_green /= weight
-                part_blue /= weight
-                divided = True
-            elif pixel == LIST_OMEGA:
-                if divided:
-                    red += weight * part_red
-                    green += weight * part_green
-                    blue += weight * part_blue
-                else:
-                    red += weight * part_red / total
-                    green += weight * part_green / total
-                    blue += weight * part_blue / total
-                part_red = part_green = part_blue = 0.0
-            else:
-                red /= weight
-                green /= weight
-                blue /= weight
-        acc[0] = red
-        acc[1] = green
-        acc[2] = blue
+        # the three channels in one pass, as _listed_channel takes each: the same bytes
+        acc[0], acc[1], acc[2] = _listed_rgb(pole_pixels, pole_weights, flat, begin, end)
         return True
     for c in range(channels):
         acc[c] = _listed_channel(pole_pixels, pole_weights, flat, channels, c, begin, end)

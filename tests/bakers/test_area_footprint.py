@@ -392,7 +392,7 @@ def test_ring_concentrated_sees_a_source_beside_the_pole_rows():
     def concentrated(pano, y0, y1):
         shape = (-(-height // resample.BLOCK), -(-width // resample.BLOCK))
         block_max, block_min, block_sum = (np.empty(shape) for _ in range(3))
-        resample._block_extremes(0, block_max.shape[0], pano, block_max, block_min, block_sum)
+        resample._block_extremes(0, block_max.shape[0], pano, block_max, block_min, block_sum, np.zeros(1, np.int64))
         bright = resample.BRIGHT_FACTOR * block_sum.sum() / (height * width)
         return resample._ring_concentrated(block_max, block_min, y0, y1, bright)
 

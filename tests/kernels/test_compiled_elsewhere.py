@@ -75,7 +75,7 @@ def _block_statistics(pano, numpy_way):
     if numpy_way:
         resample._numpy_block_extremes(pano, *extremes)
     else:
-        run_tasks(resample._block_extremes, shape[0], pano, *extremes)
+        run_tasks(resample._block_extremes, shape[0], pano, *extremes, claims=True)
     # a threshold that flags some blocks and not others
     bright = float(np.median(extremes[0]))
     flags = np.empty(shape, np.bool_)

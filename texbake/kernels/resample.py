@@ -190,8 +190,9 @@ TALL_FOOTPRINT_MAX_HALF = 1.0 / 128
 #: The area filter shrinks a panorama (by powers of two) while it stays this many times the
 #: face size wide.
 REDUCED_COLUMNS_PER_TEXEL = 32
-#: Blocks up to this many get their concentration flags on the calling thread: a 1024x512
-#: panorama's 8192 take 36 us there and 58 us on two threads (handing ranges over costs more).
+#: Blocks up to this many get their concentration flags on the calling thread: a 1024 x 512
+#: panorama's 8192 take 12-16 us there, a 4096 x 2048 one's 131072 165-190 us (by hand), and
+#: handing ranges to a second thread costs about 40 us.
 SERIAL_BLOCK_FLAGS = 1 << 15
 #: Side, in pixels, of the blocks whose minimum and maximum drive refinement.
 BLOCK = 8
@@ -2290,8 +2291,10 @@ def _lane_part(pano, row, col, width, channels, peak, low):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
-    """Each 8 x 8 block's largest, smallest and summed pixel magnitude (``_magnitude``).
+def _block_extremes(start, stop, pano, block_max, block_min, block_sum, counter):
+    """Each 8 x 8 block's largest, smallest and summed pixel magnitude (``_magnitude``), a row
+    of blocks at a time from ``counter`` (``run_tasks``' ``claims``), up to ``stop``: the calling
+    thread takes rows while the pool's wakes (about 40 us), where two halves made it wait.
 
     The sum's order, which ``_numpy_block_extremes`` follows: in each of the block's rows,
     lane k (0-3) is the magnitude of column k plus that of column k + 4 (0 for columns past
@@ -2301,7 +2304,10 @@ def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
     height, width, channels = pano.shape
     block_rows, block_cols = block_max.shape
     flat = pano.reshape(-1)
-    for br in range(start, stop):
+    while True:
+        br = claim(counter)
+        if br >= stop:
+            break
         top = br * BLOCK
         rows = min_of(height, top + BLOCK) - top
         for bc in range(block_cols):
@@ -2332,36 +2338,36 @@ def _block_extremes(start, stop, pano, block_max, block_min, block_sum):
 
 
 @numba.njit(cache=True, inline="always")
-def _column_extremes(block_max, block_min, r0, r1, col):
-    peak = -np.inf
-    low = np.inf
-    for row in range(r0, r1):
-        peak = max_of(peak, block_max[row, col])
-        low = min_of(low, block_min[row, col])
-    return peak, low
+def _flag_of(block_max, block_min, above, row, below, left, col, right, bright):
+    """Whether the 3 x 3 blocks of rows ``above``, ``row``, ``below`` and columns ``left``, ``col``,
+    ``right`` are concentrated (a row or column given twice at an edge changes no extreme)."""
+    peak = max_of(max_of(max_of(block_max[above, left], block_max[above, col]), block_max[above, right]),
+                  max_of(max_of(block_max[row, left], block_max[row, col]), block_max[row, right]),
+                  max_of(max_of(block_max[below, left], block_max[below, col]), block_max[below, right]))
+    low = min_of(min_of(min_of(block_min[above, left], block_min[above, col]), block_min[above, right]),
+                 min_of(min_of(block_min[row, left], block_min[row, col]), block_min[row, right]),
+                 min_of(min_of(block_min[below, left], block_min[below, col]), block_min[below, right]))
+    return (peak > bright) & (low < CONTRAST * peak)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _block_flags(start, stop, block_max, block_min, bright, flags):
     """flags[r, c]: the 3 x 3 blocks around block (r, c) (columns wrapping) are concentrated.
 
-    Each column's extremes over the three rows are taken once and slid along the row (maxima
-    and minima are exact in any order), where nine reads a block, each column through a modulo,
-    took 67 us for a 1024 x 512 sky's flags against 52 us (by hand, medians of 201 in process)."""
+    The columns between the first and the last without a wrap, so that LLVM takes several
+    blocks a vector instruction (maxima and minima are exact in any order): 55-98 us for a
+    1024 x 512 sky's flags, sliding each column's extremes along the row, against 12-16 us (by
+    hand, medians of 301 in process)."""
     block_rows, block_cols = block_max.shape
+    last = block_cols - 1
     for r in range(start, stop):
-        r0 = max_of(r - 1, 0)
-        r1 = min_of(r + 2, block_rows)
-        left_peak, left_low = _column_extremes(block_max, block_min, r0, r1, block_cols - 1)
-        peak, low = _column_extremes(block_max, block_min, r0, r1, 0)
-        for c in range(block_cols):
-            right_peak, right_low = _column_extremes(block_max, block_min, r0, r1,
-                                                     c + 1 if c + 1 < block_cols else 0)
-            near_peak = max_of(max_of(left_peak, peak), right_peak)
-            near_low = min_of(min_of(left_low, low), right_low)
-            flags[r, c] = (near_peak > bright) & (near_low < CONTRAST * near_peak)
-            left_peak, left_low = peak, low
-            peak, low = right_peak, right_low
+        above = max_of(r - 1, 0)
+        below = min_of(r + 1, block_rows - 1)
+        flags[r, 0] = _flag_of(block_max, block_min, above, r, below, last, 0, min_of(1, last), bright)
+        for c in range(1, last):
+            flags[r, c] = _flag_of(block_max, block_min, above, r, below, c - 1, c, c + 1, bright)
+        if last > 0:
+            flags[r, last] = _flag_of(block_max, block_min, above, r, below, last - 1, last, 0, bright)
 
 
 def _numpy_block_extremes(pano, block_max, block_min, block_sum) -> None:
@@ -2419,7 +2425,7 @@ def compile_block_statistics_ahead() -> None:
     way to instead, while the other process compiles these."""
     pano = np.zeros((1, 1, 3), np.float32)
     blocks = [np.zeros((1, 1)) for _ in range(3)]
-    _block_extremes(0, 1, pano, *blocks)
+    _block_extremes(0, 1, pano, *blocks, np.zeros(1, np.int64))
     _block_flags(0, 1, blocks[0], blocks[1], 1.0, np.zeros((1, 1), np.bool_))
 
 
@@ -3139,9 +3145,9 @@ def resample_faces(pano: np.ndarray, size: int, preset_id: int, rotation: np.nda
     block_max = np.empty(block_shape, np.float64)
     block_min = np.empty(block_shape, np.float64)
     block_sum = np.empty(block_shape, np.float64)
-    if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum, values=pano32.size):
-        # block rows cost the same: a range a thread (eight took 0.26 ms against 0.22 at 1024 x 512)
-        run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum, ranges_per_thread=1)
+    if ready_here(_block_extremes, 0, 1, pano32, block_max, block_min, block_sum, np.zeros(1, np.int64),
+                  values=pano32.size):
+        run_tasks(_block_extremes, block_shape[0], pano32, block_max, block_min, block_sum, claims=True)
     else:
         _numpy_block_extremes(pano32, block_max, block_min, block_sum)
     # the refinement is for concentrations of energy (suns, lamps), not texture detail

@@ -966,6 +966,17 @@ def _planned_wide_box_lanes(flat, top, stride, column_1, column_2, column_3, row
     lanes[3] = dropped
 
 
+@numba.njit(cache=True, inline="always")
+def _stored_in_range(lanes, out, face, j, i):
+    """Store a planned box's red, green and blue (``lanes``) as the texel's; whether they stayed
+    within float32's range (else its float32 sums overflowed, and the caller sums it in float64)."""
+    magnitude = np.float32(0.0)
+    for c in range(3):
+        out[face, j, i, c] = lanes[c]
+        magnitude += abs(lanes[c])
+    return magnitude <= FLOAT32_MAX
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area_plan(start, stop, boxes, u_shift, height, width, row_weight, major, block_rows, block_cols, pixels, weights,
                reach, flag_blocks):
@@ -1365,6 +1376,28 @@ def _footprint_window(pano, row_weight, major, axis_u, axis_v, face, a, b, half,
     return np.uint32(record)
 
 
+def _pixel_lanes(builder, flat_array, base, size):
+    """(Intrinsics' code.) The four float32 lanes from ``flat_array``'s value ``base`` on (a
+    pixel's red, green and blue and the next pixel's red), a vector load, but at the last
+    pixel, whose three channels come alone (0 in the fourth lane): nothing past the array."""
+    from llvmlite import ir
+
+    four = ir.VectorType(ir.FloatType(), 4)
+    index, word = ir.IntType(64), ir.IntType(32)
+    lanes = cgutils.alloca_once_value(builder, ir.Constant(four, [0.0] * 4))
+    with builder.if_else(builder.icmp_signed("<", builder.add(base, index(3)), size), likely=True) as (within, last):
+        with within:
+            builder.store(builder.load(builder.bitcast(builder.gep(flat_array.data, [base]), four.as_pointer()),
+                                       align=4), lanes)
+        with last:
+            loaded = ir.Constant(four, [0.0] * 4)
+            for lane in range(3):
+                channel = builder.load(builder.gep(flat_array.data, [builder.add(base, index(lane))]))
+                loaded = builder.insert_element(loaded, channel, word(lane))
+            builder.store(loaded, lanes)
+    return builder.load(lanes)
+
+
 @intrinsic
 def _window_sums(typingctx, flat, top, stride, weights):
     """The sums of ``_windowed_rgb``: red, green and blue times the window's float32 ``weights``
@@ -1385,7 +1418,6 @@ def _window_sums(typingctx, flat, top, stride, weights):
         first, step = (context.cast(builder, value, kind, types.int64)
                        for value, kind in zip(args[1:3], signature.args[1:3]))
         double, index, word = ir.DoubleType(), ir.IntType(64), ir.IntType(32)
-        four = ir.VectorType(ir.FloatType(), 4)
         quad = ir.VectorType(double, 4)
         zeros = ir.Constant(quad, [0.0] * 4)
         size = builder.extract_value(flat_array.shape, 0)
@@ -1397,23 +1429,10 @@ def _window_sums(typingctx, flat, top, stride, weights):
             row = builder.udiv(loop.index, index(FOOTPRINT_WINDOW))
             column = builder.urem(loop.index, index(FOOTPRINT_WINDOW))
             base = builder.add(first, builder.add(builder.mul(row, step), builder.mul(column, index(3))))
-            lanes = cgutils.alloca_once_value(builder, ir.Constant(four, [0.0] * 4))
-            with builder.if_else(builder.icmp_signed("<", builder.add(base, index(3)), size),
-                                 likely=True) as (within, at_last):
-                with within:
-                    builder.store(builder.load(builder.bitcast(builder.gep(flat_array.data, [base]),
-                                                               four.as_pointer()), align=4), lanes)
-                with at_last:
-                    # the last pixel: its three channels alone
-                    loaded = ir.Constant(four, [0.0] * 4)
-                    for lane in range(3):
-                        channel = builder.load(builder.gep(flat_array.data, [builder.add(base, index(lane))]))
-                        loaded = builder.insert_element(loaded, channel, word(lane))
-                    builder.store(loaded, lanes)
             spread = zeros
             for lane in range(4):
                 spread = builder.insert_element(spread, weight, word(lane))
-            term = builder.fmul(spread, builder.fpext(builder.load(lanes), quad))
+            term = builder.fmul(spread, builder.fpext(_pixel_lanes(builder, flat_array, base, size), quad))
             builder.store(builder.fadd(builder.load(sums), term), sums)
         result = builder.load(sums)
         values = [builder.extract_element(result, word(lane)) for lane in range(3)] + [builder.load(weight_sum)]
@@ -1580,7 +1599,6 @@ def _listed_rgb(typingctx, pixels, weights, flat, begin, end):
         first, last = (context.cast(builder, value, kind, types.int64)
                        for value, kind in zip(args[3:], signature.args[3:]))
         double, index, word, flag = ir.DoubleType(), ir.IntType(64), ir.IntType(32), ir.IntType(1)
-        four = ir.VectorType(ir.FloatType(), 4)
         quad = ir.VectorType(double, 4)
         zeros = ir.Constant(quad, [0.0] * 4)
 
@@ -1606,20 +1624,8 @@ def _listed_rgb(typingctx, pixels, weights, flat, begin, end):
             with builder.if_else(builder.icmp_signed(">=", pixel, word(0)), likely=True) as (on_pixel, on_step):
                 with on_pixel:
                     base = builder.mul(builder.sext(pixel, index), index(3))
-                    lanes = cgutils.alloca_once_value(builder, ir.Constant(four, [0.0] * 4))
-                    with builder.if_else(builder.icmp_signed("<", builder.add(base, index(3)), size),
-                                         likely=True) as (within, at_last):
-                        with within:
-                            builder.store(builder.load(builder.bitcast(builder.gep(flat_array.data, [base]),
-                                                                       four.as_pointer()), align=4), lanes)
-                        with at_last:
-                            # the last pixel: its three channels alone
-                            loaded = ir.Constant(four, [0.0] * 4)
-                            for lane in range(3):
-                                channel = builder.load(builder.gep(flat_array.data, [builder.add(base, index(lane))]))
-                                loaded = builder.insert_element(loaded, channel, word(lane))
-                            builder.store(loaded, lanes)
-                    term = builder.fmul(splat(weight), builder.fpext(builder.load(lanes), quad))
+                    lanes = _pixel_lanes(builder, flat_array, base, size)
+                    term = builder.fmul(splat(weight), builder.fpext(lanes, quad))
                     builder.store(builder.fadd(builder.load(part), term), part)
                 with on_step:
                     with builder.if_then(is_step(pixel, LIST_BOX_TOTAL)):
@@ -1760,22 +1766,14 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 row_2 = weights[face, j - row0, i, 4]
                 _planned_wide_box_lanes(pano_flat, top, np.uint64(width * 3), column_1, column_2, column_3, row_1,
                                         row_2, lanes)
-                magnitude = np.float32(0.0)
-                for c in range(3):
-                    out[face, j, i, c] = lanes[c]
-                    magnitude += abs(lanes[c])
-                if magnitude <= FLOAT32_MAX:
+                if _stored_in_range(lanes, out, face, j, i):
                     continue
             elif pixel != GENERAL_PIXEL and pixel >= BROAD_PLAN:
                 top = np.uint64(pixel ^ BROAD_PLAN) * np.uint64(channels)
                 lanes[0], lanes[1], lanes[2], lanes[3] = _broad_box_lanes(
                     pano_flat, top, np.uint64(width * 3), weights[face, j - row0, i, 0], weights[face, j - row0, i, 1],
                     weights[face, j - row0, i, 2], weights[face, j - row0, i, 3], weights[face, j - row0, i, 4])
-                magnitude = np.float32(0.0)
-                for c in range(3):
-                    out[face, j, i, c] = lanes[c]
-                    magnitude += abs(lanes[c])
-                if magnitude <= FLOAT32_MAX:
+                if _stored_in_range(lanes, out, face, j, i):
                     continue
             elif pixel != GENERAL_PIXEL:
                 # the common case, planned: a box within 3 x 2 pixels, weights precomputed
@@ -1786,11 +1784,7 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
                 column_2 = np.float32(1.0) - column_0 - column_1
                 lower = weights[face, j - row0, i, 2]
                 _planned_box_lanes(pano_flat, top, bottom, column_0, column_1, column_2, lower, lanes)
-                magnitude = np.float32(0.0)
-                for c in range(3):
-                    out[face, j, i, c] = lanes[c]
-                    magnitude += abs(lanes[c])
-                if magnitude <= FLOAT32_MAX:
+                if _stored_in_range(lanes, out, face, j, i):
                     continue
                 # pixels near float32's limit overflowed the float32 sums: sum this box in float64
             a0 = i * scale + offset

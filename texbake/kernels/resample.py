@@ -847,6 +847,16 @@ def _plan_broad_box(x0, x1, y0, y1, first, row, width, width_px, row_weight, pix
     pixels[face, j, i] = np.uint32(row * width + first) | BROAD_PLAN
 
 
+def _splat(builder, value, lanes):
+    """(Intrinsics' code.) A vector of ``lanes`` copies of the scalar ``value``."""
+    from llvmlite import ir
+
+    vector = ir.Constant(ir.VectorType(value.type, lanes), [0.0] * lanes)
+    for lane in range(lanes):
+        vector = builder.insert_element(vector, value, ir.IntType(32)(lane))
+    return vector
+
+
 @intrinsic
 def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, row_3):
     """A broad box (``_plan_broad_box``) of the float32 RGB pixels ``flat`` from index ``top``,
@@ -885,12 +895,6 @@ def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, 
             # the four lanes of a row and of the next in one register
             return builder.shuffle_vector(lanes_at(at), lanes_at(builder.add(at, step)), both)
 
-        def splat(value, lanes):
-            vector = ir.Constant(ir.VectorType(single, lanes), [0.0] * lanes)
-            for lane in range(lanes):
-                vector = builder.insert_element(vector, value, word(lane))
-            return vector
-
         lower_start = builder.add(first, builder.add(step, step))
         firsts = (pair_at(first), pair_at(lower_start))
         sums = [cgutils.alloca_once_value(builder, vector) for vector in firsts]
@@ -900,7 +904,7 @@ def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, 
             past = builder.fsub(extent_value, builder.sitofp(loop.index, single))
             past = builder.select(builder.fcmp_ordered(">", zero, past), zero, past)
             past = builder.select(builder.fcmp_ordered("<", one, past), one, past)
-            part = splat(builder.fmul(past, share_value), 8)
+            part = _splat(builder, builder.fmul(past, share_value), 8)
             offset = builder.mul(builder.add(loop.index, index(1)), index(3))
             for pair, start in enumerate((first, lower_start)):
                 pixels = pair_at(builder.add(start, offset))
@@ -911,7 +915,7 @@ def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, 
         rows = [builder.shuffle_vector(pair, pair, mask) for pair in (upper_pair, lower_pair) for mask in four_lanes]
         box = rows[0]
         for row, row_share in enumerate(row_shares, start=1):
-            box = builder.fadd(box, builder.fmul(splat(row_share, 4), builder.fsub(rows[row], rows[0])))
+            box = builder.fadd(box, builder.fmul(_splat(builder, row_share, 4), builder.fsub(rows[row], rows[0])))
         values = [builder.extract_element(box, word(lane)) for lane in range(4)]
         return context.make_tuple(builder, signature.return_type, values)
 
@@ -1429,10 +1433,7 @@ def _window_sums(typingctx, flat, top, stride, weights):
             row = builder.udiv(loop.index, index(FOOTPRINT_WINDOW))
             column = builder.urem(loop.index, index(FOOTPRINT_WINDOW))
             base = builder.add(first, builder.add(builder.mul(row, step), builder.mul(column, index(3))))
-            spread = zeros
-            for lane in range(4):
-                spread = builder.insert_element(spread, weight, word(lane))
-            term = builder.fmul(spread, builder.fpext(_pixel_lanes(builder, flat_array, base, size), quad))
+            term = builder.fmul(_splat(builder, weight, 4), builder.fpext(_pixel_lanes(builder, flat_array, base, size), quad))
             builder.store(builder.fadd(builder.load(sums), term), sums)
         result = builder.load(sums)
         values = [builder.extract_element(result, word(lane)) for lane in range(3)] + [builder.load(weight_sum)]
@@ -1602,12 +1603,6 @@ def _listed_rgb(typingctx, pixels, weights, flat, begin, end):
         quad = ir.VectorType(double, 4)
         zeros = ir.Constant(quad, [0.0] * 4)
 
-        def splat(value):
-            vector = zeros
-            for lane in range(4):
-                vector = builder.insert_element(vector, value, word(lane))
-            return vector
-
         def is_step(pixel, step):
             return builder.icmp_signed("==", pixel, word(int(step)))
 
@@ -1625,23 +1620,23 @@ def _listed_rgb(typingctx, pixels, weights, flat, begin, end):
                 with on_pixel:
                     base = builder.mul(builder.sext(pixel, index), index(3))
                     lanes = _pixel_lanes(builder, flat_array, base, size)
-                    term = builder.fmul(splat(weight), builder.fpext(lanes, quad))
+                    term = builder.fmul(_splat(builder, weight, 4), builder.fpext(lanes, quad))
                     builder.store(builder.fadd(builder.load(part), term), part)
                 with on_step:
                     with builder.if_then(is_step(pixel, LIST_BOX_TOTAL)):
                         builder.store(weight, total)
                         builder.store(flag(0), divided)
                     with builder.if_then(is_step(pixel, LIST_FOOTPRINT_TOTAL)):
-                        builder.store(builder.fdiv(builder.load(part), splat(weight)), part)
+                        builder.store(builder.fdiv(builder.load(part), _splat(builder, weight, 4)), part)
                         builder.store(flag(1), divided)
                     with builder.if_then(is_step(pixel, LIST_OMEGA)):
-                        weighted = builder.fmul(splat(weight), builder.load(part))
-                        undivided = builder.fdiv(weighted, splat(builder.load(total)))
+                        weighted = builder.fmul(_splat(builder, weight, 4), builder.load(part))
+                        undivided = builder.fdiv(weighted, _splat(builder, builder.load(total), 4))
                         shared = builder.select(builder.load(divided), weighted, undivided)
                         builder.store(builder.fadd(builder.load(value), shared), value)
                         builder.store(zeros, part)
                     with builder.if_then(is_step(pixel, LIST_END)):
-                        builder.store(builder.fdiv(builder.load(value), splat(weight)), value)
+                        builder.store(builder.fdiv(builder.load(value), _splat(builder, weight, 4)), value)
         result = builder.load(value)
         values = [builder.extract_element(result, word(lane)) for lane in range(3)]
         return context.make_tuple(builder, signature.return_type, values)

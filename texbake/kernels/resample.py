@@ -212,7 +212,8 @@ NO_FLAG_BLOCK = np.uint32(0xFFFFFFFF)
 #: The area plan's flag, on the pixel index, of a box over 4 x 3 pixels (else 3 x 2).
 WIDE_PLAN = np.uint32(0x80000000)
 #: ... and of a box over BROAD_COLUMNS x BROAD_ROWS pixels: at W/8, four in five of the boxes
-#: beyond 4 x 3 (mostly on the pole faces), whose sums from ``boxes`` were a sixth of the time.
+#: beyond 4 x 3 (mostly on the pole faces), whose sums from ``boxes`` were a sixth of the time
+#: (by hand, the two real skies in process).
 BROAD_PLAN = np.uint32(0x40000000)
 BROAD_COLUMNS = 8
 BROAD_ROWS = 4
@@ -871,7 +872,7 @@ def _broad_box_lanes(typingctx, flat, top, stride, share, extent, row_1, row_2, 
     sums: two rows to a register, so that the rows' sums do not wait on each other, a column at
     a time in a loop.  Written as scalars and left to LLVM's vectorizer, the 128 lanes took
     _area_tile's compile from 2.9 to 5.1 s; as straight vector code, LLVM loaded every column
-    first and spilled them to the stack (2-3% slower; by hand, in process)."""
+    first and spilled them to the stack (2-3% slower; both by hand)."""
     if not (isinstance(flat, types.Array) and flat.ndim == 1 and flat.layout == "C" and flat.dtype == types.float32
             and all(isinstance(value, types.Integer) for value in (top, stride))
             and all(value == types.float32 for value in (share, extent, row_1, row_2, row_3))):

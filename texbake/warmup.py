@@ -704,10 +704,11 @@ def _compile_in_turn(assets: list, folder: Path, area_helpers: bool, bake_status
     if area_helpers:
         with contextlib.suppress(Exception):
             resample.compile_block_statistics_ahead()
-            # and the pole tables' reader and the big panoramas' prefetch, which a first bake
-            # does without
+            # and the pole tables' reader, the big panoramas' prefetch and the tall texels' sums,
+            # which a first bake of the demo's sizes does without
             resample.link_pole_reader()
             resample.link_prefetch()
+            resample.link_tall_sums()
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--ahead"]:

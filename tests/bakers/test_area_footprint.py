@@ -23,12 +23,14 @@ def _shim(name):
 
 
 split_footprint_mean = _shim("_split_footprint_mean")
+tall_footprint_mean = _shim("_tall_footprint_mean")
 
 
 @pytest.fixture(autouse=True, scope="module")
 def _helpers_linked():
     """The footprint sums call their helpers through cells a bake fills first (``_jit.linked``)."""
     resample.link_area_helpers()
+    resample.link_tall_sums()
 
 
 # inlined into their callers (numba inlines no call through *args): shims that name every argument
@@ -611,6 +613,74 @@ def test_sun_energy_kept_by_tall_texels(where, bound, size):
         c, r = int(u * width), int(v * height)
         pano[r - 1:r + 2, c - 1:c + 2] = 1e5
     assert abs(area_energy_error(pano, size)) <= bound
+
+
+@pytest.mark.parametrize("face, a, b, seam", [(4, 0.1, -0.3, False), (0, -0.83, 0.77, False), (1, 0.6, 0.05, False),
+                                              (5, 0.97, 0.02, False), (0, 0.2, 0.1, True), (2, 0.6, -0.55, False),
+                                              (3, -0.65, 0.4, False), (2, 0.5, 0.4, True), (2, 0.05, 0.02, False)])
+def test_tall_footprint_mean_is_the_exact_overlap_mean(face, a, b, seam):
+    """A tall texel's first pass sums its footprint by pieces, each row's covered columns in one
+    run (``_quadrilateral_runs``): the mean polygon clipping gives, and the general sums' to
+    rounding.  Texels about 14 rows tall: side faces' parallelograms (upright sides) and pole
+    faces' (turned), and the exact quadrilaterals near a corner; across the u = 0/1 seam (the
+    footprint moved there), whose columns wrap, the general sums'; near a pole neither takes it.
+    On the pole faces texels about 7 rows tall, far enough from the pole for a parallelogram.
+    (Shown: a covered run one column short, or no seam test, fails.)"""
+    rng = np.random.default_rng(face + 10)
+    height, width = 512, 1024
+    pano = np.exp(rng.normal(0.0, 2.0, (height, width, 3))).astype(np.float32)
+    row_weight = sphere.latlong_row_bands(height)
+    half = 1.0 / 48 if face in (2, 3) else 1.0 / 24
+    centre, corners = footprint(face, a, b, half, height, width)
+    if seam:
+        shift = 2.0 - centre[0]
+        centre = centre + np.array([shift, 0.0])
+        corners = [(x + shift, y) for x, y in corners]
+        assert min(x for x, _ in corners) < 0.0
+    u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
+    runs, sums = np.full(4, 7.0), np.empty(3)
+    ok = tall_footprint_mean(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),
+                             float(centre[1]), runs[:3])
+    assert ok == footprint_mean(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),
+                                float(centre[1]), sums, NO_LIST)
+    assert runs[3] == 7.0
+    if (face, a, b) == (2, 0.05, 0.02):
+        assert not ok
+        return
+    assert ok
+    np.testing.assert_allclose(runs[:3], clipped_mean(pano.astype(np.float64), row_weight, corners), rtol=1e-9)
+    np.testing.assert_allclose(runs[:3], sums, rtol=1e-13)
+
+
+def test_tall_texels_in_runs_give_the_general_sums_to_float32_rounding(monkeypatch):
+    """Texels about ten rows tall (a 4096-wide sky with a sun to 128 faces, two yaws) take the
+    runs (``has_tall_texels``, ``_tall_footprint_mean``); taken through the general sums, each
+    texel is the same to two float32 steps."""
+    from texbake.bench import _upsampled, real_skies
+
+    skies = real_skies()
+    if not skies:
+        pytest.skip("needs data/real (a source checkout)")
+    pano = _upsampled(list(skies.values())[1], 4096)
+    pano[600:603, 1000:1003] = 1e5
+    assert resample.has_tall_texels(2048, 1.0 / 128) and not resample.has_tall_texels(1024, 1.0 / 128)
+    assert not resample.has_tall_texels(8192, 1.0 / 64)
+
+    def bake(yaw):
+        spec = cube.CubeSpec(input="x", size=128, mips=False, yaw=yaw).validate()
+        return cube.bake(spec, pano).levels[0]
+
+    linked = []
+    link = resample.link_tall_sums
+    monkeypatch.setattr(resample, "link_tall_sums", lambda: linked.append(link()))
+    runs = [bake(yaw) for yaw in (0.0, 33.0)]
+    assert len(linked) == 2
+    monkeypatch.setattr(resample, "has_tall_texels", lambda height, half: False)
+    sums = [bake(yaw) for yaw in (0.0, 33.0)]
+    assert len(linked) == 2
+    for run, general in zip(runs, sums):
+        assert np.isfinite(run).all()
+        np.testing.assert_allclose(run, general, rtol=2.5e-7, atol=0.0)
 
 
 @pytest.mark.parametrize("size", [128, 256])

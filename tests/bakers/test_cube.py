@@ -692,6 +692,11 @@ def listed_rgb(pixels, weights, flat):
     return resample._listed_rgb(pixels, weights, flat, 0, pixels.shape[0])
 
 
+@numba.njit
+def run_rgb(pano, row, first, stop):
+    return resample._run_rgb(pano, row, first, stop)
+
+
 # a window and a list that end in the last pixel (in a bake, texels that near the pole have
 # neither): its three channels, and nothing read past them
 pano = guarded((16, 32, 3))
@@ -707,16 +712,20 @@ pixels = np.array([last - 1, last, int(resample.LIST_BOX_TOTAL), int(resample.LI
                    int(resample.LIST_END)], np.int32)
 weights = np.array([0.25, 0.75, 2.0, 1.0, 1.0])
 np.testing.assert_allclose(listed_rgb(pixels, weights, flat), (0.25 * flat[-6:-3] + 0.75 * flat[-3:]) / 2.0)
+# a tall texel's covered runs to the last pixel, its pairs' and its odd one's
+for first in (20, 21):
+    np.testing.assert_allclose(run_rgb(pano, 15, first, 32), pano[15, first:].astype(np.float64).sum(axis=0))
 print("read nothing past the panorama")
 """
 
 
 def test_area_filter_reads_nothing_past_the_panorama(tmp_path):
     """The tile kernels read four lanes a pixel, the fourth past it (``_planned_box_lanes``, the
-    footprint windows' and the pole lists' readers): never past the panorama's last value.  Each
-    panorama here ends where an unreadable page begins (a read past it kills the process), baked
-    at many sizes, yaws and presets, with a bright corner so that the refinement runs there too;
-    and a window and a list that end in the last pixel are read directly.  (Shown: without the
+    footprint windows' and the pole lists' readers, the tall texels' runs): never past the
+    panorama's last value.  Each panorama here ends where an unreadable page begins (a read past
+    it kills the process), baked at many sizes, yaws and presets, with a bright corner so that
+    the refinement runs there too; and a window, a list and runs that end in the last pixel are
+    read directly.  (Shown: without the
     inline box sum's test of its last pixel, or the readers', the process dies.)"""
     result = subprocess.run([sys.executable, "-c", _GUARDED_BAKES], capture_output=True, text=True, timeout=600,
                             cwd=tmp_path)

@@ -120,6 +120,10 @@ PREFETCH_ROWS = 8
 PREFETCH_MIN_VALUES = 8 << 20
 #: Widest box, in pixels, whose rows are asked for; wider ones lie near a pole.
 PREFETCH_MAX_COLUMNS = 64.0
+#: The first pass's options (``_area_tile``' ``pass_options``): ask for each texel's pixels a
+#: texel row ahead, and sum tall texels by ``_tall_footprint_mean``.
+PREFETCH_TEXELS = 1
+TALL_RUNS = 2
 #: Texels taller than this many panorama rows are split into sub-texels.
 SPLIT_ROWS = 6.0
 #: Sub-texel height, in panorama rows, when a tall texel is split.
@@ -1309,17 +1313,154 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
     return total
 
 
+@intrinsic
+def _run_rgb(typingctx, pano, row, first, stop):
+    """Red, green and blue summed over pixels ``first`` to ``stop`` (exclusive) of row ``row`` of
+    the float32 RGB panorama ``pano`` (columns within it), in float64: in vector registers, a
+    pixel's channels (and the next pixel's red, dropped) in one load, even and odd pixels in
+    sums of their own so that each add waits for the one two pixels back."""
+    if not (isinstance(pano, types.Array) and pano.ndim == 3 and pano.layout == "C" and pano.dtype == types.float32
+            and all(isinstance(value, types.Integer) for value in (row, first, stop))):
+        return None
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        row_index, first_column, stop_column = (context.cast(builder, value, kind, types.int64)
+                                                for value, kind in zip(args[1:], signature.args[1:]))
+        double, index, word = ir.DoubleType(), ir.IntType(64), ir.IntType(32)
+        quad = ir.VectorType(double, 4)
+        zeros = ir.Constant(quad, [0.0] * 4)
+        height, width = (builder.extract_value(array.shape, k) for k in range(2))
+        size = builder.mul(builder.mul(height, width), index(3))
+        even = cgutils.alloca_once_value(builder, zeros)
+        odd = cgutils.alloca_once_value(builder, zeros)
+        row_base = builder.mul(builder.add(builder.mul(row_index, width), first_column), index(3))
+        count = builder.sub(stop_column, first_column)
+        pairs = builder.sdiv(count, index(2))
+        with cgutils.for_range(builder, pairs) as loop:
+            base = builder.add(row_base, builder.mul(loop.index, index(6)))
+            builder.store(builder.fadd(builder.load(even), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
+                          even)
+            base = builder.add(base, index(3))
+            builder.store(builder.fadd(builder.load(odd), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
+                          odd)
+        with builder.if_then(builder.icmp_signed(">", count, builder.mul(pairs, index(2)))):
+            base = builder.add(row_base, builder.mul(pairs, index(6)))
+            builder.store(builder.fadd(builder.load(even), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
+                          even)
+        result = builder.fadd(builder.load(even), builder.load(odd))
+        values = [builder.extract_element(result, word(lane)) for lane in range(3)]
+        return context.make_tuple(builder, signature.return_type, values)
+
+    return types.UniTuple(types.float64, 3)(pano, row, first, stop), codegen
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
-def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, out, entries,
-                   window_mode):
-    """``_footprint_mean`` and ``_footprint_window`` in one function (two cost a first run's
-    lane 0.3 s more to compile): ``(code, total)``, the code 1 for a mean into ``out`` (0 where
-    none), or with ``window_mode`` 1 the window's record, its unnormalised weights in ``out``."""
-    height, width, channels = pano.shape
+def _quadrilateral_runs(pano, row_weight, corners, out):
+    """``_quadrilateral_sum``'s red, green and blue sums into ``out`` and its total weight, for a
+    quadrilateral within the panorama's columns (no wrap) and rows, faster: its pieces one at a
+    time, each piece's slopes once, and in each pixel row the columns the piece covers all the
+    way down summed before they are weighted.  The same overlaps, other roundings (about 1e-14
+    of the mean), so only for sums that no weight list repeats: a tall texel's first pass."""
+    top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
+    left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
+    for corner_row in range(4):
+        y = top if corner_row == 0 else upper if corner_row == 1 else lower if corner_row == 2 else bottom
+        left, right = _quad_section(y, corners)
+        if corner_row == 0:
+            left_0, right_0 = left, right
+        elif corner_row == 1:
+            left_1, right_1 = left, right
+        elif corner_row == 2:
+            left_2, right_2 = left, right
+        else:
+            left_3, right_3 = left, right
+    red = 0.0
+    green = 0.0
+    blue = 0.0
+    total = 0.0
+    for piece in range(3):
+        if piece == 0:
+            y_from, y_to, from_left, to_left, from_right, to_right = top, upper, left_0, left_1, right_0, right_1
+        elif piece == 1:
+            y_from, y_to, from_left, to_left, from_right, to_right = upper, lower, left_1, left_2, right_1, right_2
+        else:
+            y_from, y_to, from_left, to_left, from_right, to_right = lower, bottom, left_2, left_3, right_2, right_3
+        if y_to <= y_from:
+            continue
+        left_slope = (to_left - from_left) / (y_to - y_from)
+        right_slope = (to_right - from_right) / (y_to - y_from)
+        for row in range(int_of(math.floor(y_from)), int_of(math.floor(y_to)) + 1):
+            ya = max_of(float(row), y_from)
+            yb = min_of(row + 1.0, y_to)
+            if yb <= ya:
+                continue
+            left0 = from_left + (ya - y_from) * left_slope
+            left1 = from_left + (yb - y_from) * left_slope
+            right0 = from_right + (ya - y_from) * right_slope
+            right1 = from_right + (yb - y_from) * right_slope
+            inverse_left = _edge_inverse(left0, left1)
+            inverse_right = _edge_inverse(right0, right1)
+            piece_w = (yb - ya) * row_weight[row]
+            left_end = max_of(left0, left1)
+            right_start = min_of(right0, right1)
+            covered_0 = int_of(math.ceil(left_end))
+            covered_1 = int_of(math.floor(right_start))
+            first_col = int_of(math.floor(min_of(left0, left1)))
+            last_col = int_of(math.floor(max_of(right0, right1)))
+            at_row = np.uint64(row)
+            if covered_0 >= covered_1:
+                # a narrow piece: each column's share from both edges
+                for col in range(first_col, last_col + 1):
+                    share = 1.0 if col + 1.0 <= right_start else _mean_share(right0, right1, inverse_right, col)
+                    if col < left_end:
+                        share -= _mean_share(left0, left1, inverse_left, col)
+                    if share > 0.0:
+                        weight = piece_w * share
+                        red += weight * pano[at_row, np.uint64(col), np.uint64(0)]
+                        green += weight * pano[at_row, np.uint64(col), np.uint64(1)]
+                        blue += weight * pano[at_row, np.uint64(col), np.uint64(2)]
+                        total += weight
+                continue
+            # left of the covered columns the right edge is past every column's right side, and
+            # right of them the left edge short of every column's left side; the row's shares
+            # summed before its weight (one multiply a row, and the adds of a row their own chain)
+            row_red, row_green, row_blue = _run_rgb(pano, row, covered_0, covered_1)
+            shares = float(covered_1 - covered_0)
+            for col in range(first_col, covered_0):
+                share = max_of(1.0 - _mean_share(left0, left1, inverse_left, col), 0.0)
+                row_red += share * pano[at_row, np.uint64(col), np.uint64(0)]
+                row_green += share * pano[at_row, np.uint64(col), np.uint64(1)]
+                row_blue += share * pano[at_row, np.uint64(col), np.uint64(2)]
+                shares += share
+            for col in range(covered_1, last_col + 1):
+                share = max_of(_mean_share(right0, right1, inverse_right, col), 0.0)
+                row_red += share * pano[at_row, np.uint64(col), np.uint64(0)]
+                row_green += share * pano[at_row, np.uint64(col), np.uint64(1)]
+                row_blue += share * pano[at_row, np.uint64(col), np.uint64(2)]
+                shares += share
+            red += piece_w * row_red
+            green += piece_w * row_green
+            blue += piece_w * row_blue
+            total += piece_w * shares
+    out[0] = red
+    out[1] = green
+    out[2] = blue
+    return total
+
+
+@numba.njit(cache=True, inline="always")
+def _footprint_corners(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c):
+    """``(ok, corners)``: the texel's footprint at ``(x_c, y_c)`` in pixels, its parallelogram
+    (``_parallelogram``) or near a pole or a cube corner its exact quadrilateral
+    (``_footprint_quad``), ``(x0, y0, ..., x3, y3)`` around it; ``ok`` False near a pole, where
+    neither stands in for it."""
     ok, ax, ay, bx, by, reach_y = _parallelogram(major, axis_u, axis_v, face, a, b, half, u_sign, height, width,
                                                  y_c)
     if not ok:
-        return (np.int64(FOOTPRINT_POLE) if window_mode else np.int64(0)), 0.0
+        return False, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     quad, corners = _footprint_quad(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c,
                                     reach_y)
     if not quad:
@@ -1327,6 +1468,19 @@ def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_
         corners = (x_c - 0.5 * ax - 0.5 * bx, y_c - 0.5 * ay - 0.5 * by, x_c + 0.5 * ax - 0.5 * bx,
                    y_c + 0.5 * ay - 0.5 * by, x_c + 0.5 * ax + 0.5 * bx, y_c + 0.5 * ay + 0.5 * by,
                    x_c - 0.5 * ax + 0.5 * bx, y_c - 0.5 * ay + 0.5 * by)
+    return True, corners
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, out, entries,
+                   window_mode):
+    """``_footprint_mean`` and ``_footprint_window`` in one function (two cost a first run's
+    lane 0.3 s more to compile): ``(code, total)``, the code 1 for a mean into ``out`` (0 where
+    none), or with ``window_mode`` 1 the window's record, its unnormalised weights in ``out``."""
+    height, width, channels = pano.shape
+    ok, corners = _footprint_corners(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c)
+    if not ok:
+        return (np.int64(FOOTPRINT_POLE) if window_mode else np.int64(0)), 0.0
     if window_mode:
         row_0 = int_of(math.floor(min_of(corners[1], corners[3], corners[5], corners[7])))
         column_0 = int_of(math.floor(min_of(corners[0], corners[2], corners[4], corners[6])))
@@ -1345,6 +1499,32 @@ def _footprint_sum(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_
     for c in range(channels):
         out[c] /= total
     return np.int64(1), total
+
+
+@numba.njit(cache=True, **BORROWS_ARRAYS)
+def _tall_footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c, out):
+    """``_footprint_mean`` of a tall texel's first pass (an RGB panorama, no weight list), its
+    sums by ``_quadrilateral_runs`` where the footprint lies within the panorama's columns and
+    rows: the same overlaps, other roundings.  Linked into the first pass only for bakes that
+    have such texels (``link_tall_sums``): it costs a first run about a second of compiling."""
+    height, width, channels = pano.shape
+    ok, corners = _footprint_corners(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c)
+    if not ok:
+        return False
+    if not (channels == 3 and out.shape[0] >= 3 and min_of(corners[0], corners[2], corners[4], corners[6]) >= 0.0
+            and max_of(corners[0], corners[2], corners[4], corners[6]) < width
+            and min_of(corners[1], corners[3], corners[5], corners[7]) >= 0.0
+            and max_of(corners[1], corners[3], corners[5], corners[7]) < height):
+        # across the u = 0/1 seam: the columns wrap, as ``_quadrilateral_sum``'s do
+        code, _ = _call_footprint_sum((pano, row_weight, major, axis_u, axis_v, face, a, b, half, u_sign, x_c, y_c,
+                                       out, out[:0], np.int64(0)))
+        return code == 1
+    total = _quadrilateral_runs(pano, row_weight, corners, out)
+    if not total > 0.0:
+        return False
+    for c in range(3):
+        out[c] /= total
+    return True
 
 
 @numba.njit(cache=True, inline="always")
@@ -1720,20 +1900,23 @@ def _prefetch_footprint(flat, boxes, face, band_row, i, u_shift, height, width, 
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v, scale,
                offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights, u_shift,
-               u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, lanes, exact, out):
+               u_sign, reduction, reach, pass_options, face, row0, j_start, i_start, acc, scratch, lanes, exact,
+               out):
     """First pass over one tile of an RGB panorama; marks in ``exact`` the texels that need no
     refinement.
 
     Rows ``j`` are the face's; the tables hold a band of them from ``row0``.  A texel split at a
     pole is read from the pole tables where they hold it (``pole_tables``: the same bytes).  With
-    ``ahead`` 1 the pixels of the texel below are asked for (``_prefetch_footprint``)."""
+    PREFETCH_TEXELS in ``pass_options`` the pixels of the texel below are asked for
+    (``_prefetch_footprint``), and with TALL_RUNS tall texels are summed by
+    ``_tall_footprint_mean``."""
     height, width, channels = pano.shape
     no_entries = acc[:0]
     j_stop = min_of(size, j_start + TILE)
     i_stop = min_of(size, i_start + TILE)
     for j in range(j_start, j_stop):
         b0 = j * scale + offset
-        below = ahead == 1 and j + 1 < j_stop
+        below = pass_options & PREFETCH_TEXELS != 0 and j + 1 < j_stop
         later_row = min_of(j + PLAN_PREFETCH_ROWS, j_stop - 1) - row0
         for i in range(i_start, i_stop):
             if below:
@@ -1790,9 +1973,11 @@ def _area_tile(pano, pano_flat, row_weight, block_max, block_min, bright, size, 
             first = int_of(math.floor(x0))
             last = int_of(math.floor(x1))
             pole_split = split and _near_pole(major, face, a0, b0, half, reach)
-            if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and _footprint_mean(
+            if split and not pole_split and half <= TALL_FOOTPRINT_MAX_HALF and (_call_tall_footprint_mean((
+                    pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre, 0.5 * (y0 + y1),
+                    acc)) if pass_options & TALL_RUNS else _footprint_mean(
                     pano, row_weight, major, axis_u, axis_v, face, a0, b0, half, u_sign, x_centre,
-                    0.5 * (y0 + y1), acc, no_entries):
+                    0.5 * (y0 + y1), acc, no_entries)):
                 # a tall texel's parallelogram is exact where sub-texel boxes only approach it,
                 # and it needs no refinement
                 exact[j - j_start, i - i_start] = True
@@ -1973,7 +2158,7 @@ def _refine_tile(pano, pano_flat, row_weight, block_max, block_min, block_flag, 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size, preset, major, axis_u, axis_v, scale,
           offset, half, boxes, pixels, weights, reach_table, flag_blocks, footprints, footprint_weights, pole_slots,
-          pole_offsets, pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, ahead, row0, out,
+          pole_offsets, pole_pixels, pole_weights, u_shift, u_sign, refine, reduction, bright, pass_options, row0, out,
           tile_entry, refine_entry, counter, acc, scratch, window, texel_weights, exact, lanes):
     height, width, channels = pano.shape
     pano_flat = pano.reshape(-1)
@@ -1996,7 +2181,7 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         if not call_compiled(tile_entry[0], tile_entry[1], (
                 pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
                 scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
-                u_shift, u_sign, reduction, reach, ahead, face, row0, j_start, i_start, acc, scratch, lanes, exact,
+                u_shift, u_sign, reduction, reach, pass_options, face, row0, j_start, i_start, acc, scratch, lanes, exact,
                 out)):
             raise TypeError("_area: _area_tile's entry point is for other argument types")
         j_stop = min_of(size, j_start + TILE)
@@ -2467,6 +2652,11 @@ _call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], nu
 #: the process compiling ahead compiles it last, with the pole tables' reader, for later runs.
 PREFETCH_SIGNATURE = "(float32[::1], float32[:, :, :, ::1], int64, int64, int64, float64, int64, int64, int64)"
 _call_prefetch_footprint = linked("texbake_prefetch_footprint", PREFETCH_SIGNATURE, numba.types.none)
+#: ``_tall_footprint_mean``'s arguments.  Not in AREA_AHEAD either: only bakes of tall texels
+#: (faces of 128 or more from a panorama at least about 24 times as wide) call it.
+TALL_SIGNATURE = (f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, float64, "
+                  f"{_VECTOR})")
+_call_tall_footprint_mean = linked("texbake_tall_footprint_mean", TALL_SIGNATURE, numba.types.boolean)
 
 
 def link_area_helpers(pole_reader: bool = True) -> None:
@@ -2500,6 +2690,32 @@ def link_prefetch() -> None:
     link(_call_prefetch_footprint, _prefetch_footprint)
 
 
+def has_tall_texels(height: int, half: float) -> bool:
+    """Whether the area filter's first pass may meet a texel it integrates over its
+    parallelogram for its height (faces of ``half`` from a panorama of ``height`` rows, as
+    shrunk): one of half TALL_FOOTPRINT_MAX_HALF or less and taller than SPLIT_ROWS, where the
+    tallest, at a face's centre, is ``2 half height / pi`` rows (``_texel_rows``).
+
+    Parameters
+    ----------
+    height : int
+        The panorama's rows (after ``reduced_panorama``).
+    half : float
+        The texels' half-width in face-plane units.
+
+    Returns
+    -------
+    bool
+    """
+    return half <= TALL_FOOTPRINT_MAX_HALF and 2.0 * half * height / math.pi > SPLIT_ROWS
+
+
+def link_tall_sums() -> None:
+    """Fill the cell of the first pass's sums over tall texels (``_tall_footprint_mean``),
+    compiled or loaded from numba's cache: before a bake that has such texels."""
+    link(_call_tall_footprint_mean, _tall_footprint_mean)
+
+
 def compile_area_ahead(builder: bool = True) -> None:
     """Compile the area filter's per-texel helpers (``AREA_AHEAD``) into numba's cache, or
     load them from it.
@@ -2508,7 +2724,8 @@ def compile_area_ahead(builder: bool = True) -> None:
     ----------
     builder : bool
         Also the pole tables' reader and builder (last), which no first bake needs: it has no
-        pole tables; and the prefetch of big panoramas (``link_prefetch``).
+        pole tables; and the prefetch of big panoramas (``link_prefetch``) and the sums over
+        tall texels (``link_tall_sums``).
     """
     from numba.core import sigutils
 
@@ -2518,6 +2735,7 @@ def compile_area_ahead(builder: bool = True) -> None:
         globals()[name].compile(tuple(argument_types))
     if builder:
         link_prefetch()
+        link_tall_sums()
 
 
 _TABLES = {}
@@ -3031,7 +3249,7 @@ def _u_sign(preset_id: int) -> float:
 
 
 def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, preset_id, bases, scale, offset, half,
-               boxes, box_key, row0, u_shift, u_sign, refine, factor, bright, ahead, out) -> None:
+               boxes, box_key, row0, u_shift, u_sign, refine, factor, bright, pass_options, out) -> None:
     """The area filter's bake of one band of ``boxes`` (faces ``bases``, rows from ``row0``) at
     ``u_shift`` into ``out``: its plan, footprint windows and pole tables, then the kernel."""
     if pano32.shape[2] != 3:
@@ -3050,7 +3268,7 @@ def _area_band(pano32, row_weight, block_max, block_min, block_flag, size, prese
         arguments = (pano32, row_weight, block_max, block_min, block_flag, int(size), int(preset_id), *bases,
                      float(scale), float(offset), float(half), boxes, pixels, weights, reach, flag_blocks,
                      footprints, footprint_weights, *poles, float(u_shift), float(u_sign), float(refine),
-                     float(factor), bright, ahead, int(row0), out)
+                     float(factor), bright, pass_options, int(row0), out)
         rows = boxes.shape[1]
         run_tasks(_area, boxes.shape[0] * -(-rows // TILE) * -(-size // TILE), *arguments, *_area_entries(arguments),
                   scratch=lambda: _area_scratch(pano32.shape[2]), claims=True)
@@ -3192,9 +3410,12 @@ def _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, si
                 out) -> None:
     """The area filter's bake of an RGB panorama (``resample_faces``' statistics of it, or of
     the panorama it is three channels of) into ``out``, band by band of its tables."""
-    ahead = int(pano32.size >= PREFETCH_MIN_VALUES)
-    if ahead:
+    pass_options = PREFETCH_TEXELS if pano32.size >= PREFETCH_MIN_VALUES else 0
+    if pass_options:
         link_prefetch()
+    if has_tall_texels(pano32.shape[0], half):
+        link_tall_sums()
+        pass_options |= TALL_RUNS
     # tables kept in memory are all six faces' at once (one parallel loop over every tile);
     # bigger ones a band of one face at a time: all of them take 40 bytes a texel, more than
     # the faces they make, so the side faces that are one face turned about +Y are baked from
@@ -3217,6 +3438,6 @@ def _area_faces(pano32, row_weight, block_max, block_min, block_flag, bright, si
             box_key = box_table_key(size, preset_id, pano32.shape, layout_key, *band, half)
             for first_face, band_shift in members:
                 _area_band(pano32, row_weight, block_max, block_min, block_flag, size, preset_id, bases, scale,
-                           offset, half, boxes, box_key, row0, band_shift, u_sign, refine, factor, bright, ahead,
+                           offset, half, boxes, box_key, row0, band_shift, u_sign, refine, factor, bright, pass_options,
                            out[first_face:first_face + faces[1] - faces[0]])
             del boxes

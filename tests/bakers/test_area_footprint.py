@@ -615,28 +615,32 @@ def test_sun_energy_kept_by_tall_texels(where, bound, size):
     assert abs(area_energy_error(pano, size)) <= bound
 
 
-@pytest.mark.parametrize("face, a, b, seam", [(4, 0.1, -0.3, False), (0, -0.83, 0.77, False), (1, 0.6, 0.05, False),
-                                              (5, 0.97, 0.02, False), (0, 0.2, 0.1, True), (2, 0.6, -0.55, False),
-                                              (3, -0.65, 0.4, False), (2, 0.5, 0.4, True), (2, 0.05, 0.02, False)])
-def test_tall_footprint_mean_is_the_exact_overlap_mean(face, a, b, seam):
+@pytest.mark.parametrize("face, a, b, moved", [(4, 0.1, -0.3, None), (0, -0.83, 0.77, None), (1, 0.6, 0.05, None),
+                                               (5, 0.97, 0.02, None), (4, 0.1, -0.3, "aligned"), (0, 0.2, 0.1, "seam"),
+                                               (2, 0.6, -0.55, None), (3, -0.65, 0.4, None), (2, 0.5, 0.4, "seam"),
+                                               (2, 0.05, 0.02, None)])
+def test_tall_footprint_mean_is_the_exact_overlap_mean(face, a, b, moved):
     """A tall texel's first pass sums its footprint by pieces, each row's covered columns in one
     run (``_quadrilateral_runs``): the mean polygon clipping gives, and the general sums' to
     rounding.  Texels about 14 rows tall: side faces' parallelograms (upright sides) and pole
-    faces' (turned), and the exact quadrilaterals near a corner; across the u = 0/1 seam (the
-    footprint moved there), whose columns wrap, the general sums'; near a pole neither takes it.
-    On the pole faces texels about 7 rows tall, far enough from the pole for a parallelogram.
-    (Shown: a covered run one column short, or no seam test, fails.)"""
+    faces' (turned), and the exact quadrilaterals near a corner; a side face's with its upright
+    sides moved onto a pixel column's edge; across the u = 0/1 seam (the footprint moved there),
+    whose columns wrap, the general sums'; near a pole neither takes it.  On the pole faces
+    texels about 7 rows tall, far enough from the pole for a parallelogram.  (Shown: a covered
+    run one column short, an aligned side's column counted twice, or no seam test, fails.)"""
     rng = np.random.default_rng(face + 10)
     height, width = 512, 1024
     pano = np.exp(rng.normal(0.0, 2.0, (height, width, 3))).astype(np.float32)
     row_weight = sphere.latlong_row_bands(height)
     half = 1.0 / 48 if face in (2, 3) else 1.0 / 24
     centre, corners = footprint(face, a, b, half, height, width)
-    if seam:
-        shift = 2.0 - centre[0]
+    if moved:
+        left = min(x for x, _ in corners)
+        shift = 2.0 - centre[0] if moved == "seam" else math.ceil(left) - left
         centre = centre + np.array([shift, 0.0])
         corners = [(x + shift, y) for x, y in corners]
-        assert min(x for x, _ in corners) < 0.0
+        left = min(x for x, _ in corners)
+        assert left < 0.0 if moved == "seam" else left == math.floor(left)
     u_sign = resample._u_sign(sphere.PRESET_IDS["openexr"])
     runs, sums = np.full(4, 7.0), np.empty(3)
     ok = tall_footprint_mean(pano, row_weight, *_bases(), face, a, b, half, u_sign, float(centre[0]),

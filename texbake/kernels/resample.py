@@ -1361,9 +1361,11 @@ def _run_rgb(typingctx, pano, row, first, stop):
 def _quadrilateral_runs(pano, row_weight, corners, out):
     """``_quadrilateral_sum``'s red, green and blue sums into ``out`` and its total weight, for a
     quadrilateral within the panorama's columns (no wrap) and rows, faster: its pieces one at a
-    time, each piece's slopes once, and in each pixel row the columns the piece covers all the
-    way down summed before they are weighted.  The same overlaps, other roundings (about 1e-14
-    of the mean), so only for sums that no weight list repeats: a tall texel's first pass."""
+    time, each piece's slopes once, in each pixel row the columns the piece covers all the way
+    down summed before they are weighted, and a piece with upright sides (a side face's: its
+    azimuth does not change along the face's v) its columns' shares once for all its rows.  The
+    same overlaps, other roundings (up to about 2e-14 of the mean), so only for sums that no
+    weight list repeats: a tall texel's first pass."""
     top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
     left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
     for corner_row in range(4):
@@ -1392,6 +1394,33 @@ def _quadrilateral_runs(pano, row_weight, corners, out):
             continue
         left_slope = (to_left - from_left) / (y_to - y_from)
         right_slope = (to_right - from_right) / (y_to - y_from)
+        first_col = int_of(math.floor(from_left))
+        covered_0 = int_of(math.ceil(from_left))
+        covered_1 = int_of(math.floor(from_right))
+        if left_slope == 0.0 and right_slope == 0.0 and covered_0 < covered_1:
+            # upright sides (a side face's texel, between its slanted top and bottom): every row
+            # of the piece has the same columns and shares, the edges' as ``_mean_share`` has them
+            left_share = 1.0 - min_of(max_of(from_left - first_col, 0.0), 1.0) if first_col < covered_0 else 0.0
+            right_share = min_of(max_of(from_right - covered_1, 0.0), 1.0)
+            shares = (covered_1 - covered_0) + left_share + right_share
+            at_left = np.uint64(first_col)
+            at_right = np.uint64(covered_1)
+            for row in range(int_of(math.floor(y_from)), int_of(math.floor(y_to)) + 1):
+                ya = max_of(float(row), y_from)
+                yb = min_of(row + 1.0, y_to)
+                if yb <= ya:
+                    continue
+                piece_w = (yb - ya) * row_weight[row]
+                at_row = np.uint64(row)
+                row_red, row_green, row_blue = _run_rgb(pano, row, covered_0, covered_1)
+                red += piece_w * (row_red + left_share * pano[at_row, at_left, np.uint64(0)]
+                                  + right_share * pano[at_row, at_right, np.uint64(0)])
+                green += piece_w * (row_green + left_share * pano[at_row, at_left, np.uint64(1)]
+                                    + right_share * pano[at_row, at_right, np.uint64(1)])
+                blue += piece_w * (row_blue + left_share * pano[at_row, at_left, np.uint64(2)]
+                                   + right_share * pano[at_row, at_right, np.uint64(2)])
+                total += piece_w * shares
+            continue
         for row in range(int_of(math.floor(y_from)), int_of(math.floor(y_to)) + 1):
             ya = max_of(float(row), y_from)
             yb = min_of(row + 1.0, y_to)

@@ -687,6 +687,32 @@ def test_tall_texels_in_runs_give_the_general_sums_to_float32_rounding(monkeypat
         np.testing.assert_allclose(run, general, rtol=2.5e-7, atol=0.0)
 
 
+def test_tall_sums_compiled_here_say_so_first(monkeypatch):
+    """The tall texels' sums compile only for bakes that have them, after a first run's notice
+    has been said: where they compile (neither compiled nor cached), the compile notice for
+    large inputs comes first (``kernels.set_compile_notice``), once; nothing where they are."""
+    from texbake import kernels
+    from texbake.kernels import _jit
+
+    said = []
+    kernels.set_compile_notice(lambda: said.append("compiling"))
+    try:
+        _jit.link(_jit.linked("texbake_test_tall_cached", resample.TALL_SIGNATURE, numba.types.boolean),
+                  resample._tall_footprint_mean, notice=True)
+        assert said == []
+        monkeypatch.setattr(_jit, "compiled_or_cached", lambda dispatcher, argument_types: False)
+        for name in ("texbake_test_tall_first", "texbake_test_tall_second"):
+            _jit.link(_jit.linked(name, resample.TALL_SIGNATURE, numba.types.boolean), resample._tall_footprint_mean,
+                      notice=True)
+        assert said == ["compiling"]
+    finally:
+        kernels.set_compile_notice(None)
+    options = []
+    monkeypatch.setattr(resample, "link", lambda caller, dispatcher, **given: options.append(given))
+    resample.link_tall_sums()
+    assert options == [{"notice": True}]
+
+
 @pytest.mark.parametrize("size", [128, 256])
 def test_rgb_windows_in_registers_give_the_channel_loops_bytes(size):
     """Refined RGB texels take their windows' three means in one pass; the same sky with a

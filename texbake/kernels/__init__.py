@@ -25,16 +25,19 @@ COMPILE_NOTICE = [None]
 #: That call's line on a terminal: the compile of a run after the first, for an input larger
 #: than those numpy's way takes (the half floats and block statistics of a 4096 x 2048 default
 #: cube's second run: 2.1 s of compile events, 2.0 and 3.8 s longer than its third run, AMD
-#: host, slow phases).
+#: host, slow phases), or with tall texels (small faces of a big panorama: their sums,
+#: ``resample.link_tall_sums``, 1.5-2 s by hand).
 LARGE_INPUT_NOTICE = "texbake: compiling kernels for large inputs, about 2 s once (cached for later runs)"
 
 
 def set_compile_notice(callback) -> None:
     """Have ``callback()`` called once, just before a kernel with a numpy way to the same bits
-    (the half floats, cube mips, the area filter's block statistics) first compiles in this
-    process.  Those take numpy's way while they are not cached, for inputs up to
-    ``_jit.NUMPY_WAY_VALUES`` values, so a first run's notice cannot say whether a later run
-    compiles them: that depends on the input's size, known only as the bake runs.
+    (the half floats, cube mips, the area filter's block statistics) or the area filter's tall
+    texels' sums (``resample.link_tall_sums``) first compiles in this process.  The former take
+    numpy's way while they are not cached, for inputs up to ``_jit.NUMPY_WAY_VALUES`` values,
+    and only small faces of a big panorama have the latter, so a first run's notice cannot say
+    whether a later run compiles them: that depends on the input's size, known only as the bake
+    runs.
 
     Parameters
     ----------

@@ -505,7 +505,7 @@ def linked(symbol: str, signature, result):
     return call
 
 
-def link(caller, dispatcher) -> None:
+def link(caller, dispatcher, notice: bool = False) -> None:
     """Fill the cell of ``caller`` (a ``linked`` intrinsic) with ``dispatcher``'s machine code
     for its signature, compiled here or loaded from numba's cache first; before any kernel that
     uses ``caller`` runs (one that calls an empty cell crashes the process).
@@ -516,9 +516,20 @@ def link(caller, dispatcher) -> None:
         From ``linked``.
     dispatcher : numba.core.registry.CPUDispatcher
         The helper, compiled with ``BORROWS_ARRAYS``.
+    notice : bool
+        Where it compiles here (neither compiled nor cached), first the compile notice
+        (``kernels.set_compile_notice``), once: for a helper that only large inputs need, and
+        whose compile a first run's notice does not count.
     """
     cell, formal_types, result = _LINKS[caller]
     if not cell.value:
+        if notice:
+            from . import COMPILE_NOTICE
+
+            callback = COMPILE_NOTICE[0]
+            if callback is not None and not compiled_or_cached(dispatcher, formal_types()):
+                COMPILE_NOTICE[0] = None
+                callback()
         address, _ = entry_point(dispatcher, formal_types())
         returned = dispatcher.overloads[formal_types()].signature.return_type
         if returned != result:

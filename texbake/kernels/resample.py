@@ -1535,7 +1535,7 @@ def _tall_footprint_mean(pano, row_weight, major, axis_u, axis_v, face, a, b, ha
     """``_footprint_mean`` of a tall texel's first pass (an RGB panorama, no weight list), its
     sums by ``_quadrilateral_runs`` where the footprint lies within the panorama's columns and
     rows: the same overlaps, other roundings.  Linked into the first pass only for bakes that
-    have such texels (``link_tall_sums``): it costs a first run about a second of compiling."""
+    have such texels (``link_tall_sums``): its compile is theirs alone."""
     height, width, channels = pano.shape
     ok, corners = _footprint_corners(major, axis_u, axis_v, face, a, b, half, u_sign, height, width, x_c, y_c)
     if not ok:
@@ -2682,7 +2682,7 @@ _call_pole_mean = linked("texbake_pole_mean", dict(AREA_AHEAD)["_pole_mean"], nu
 PREFETCH_SIGNATURE = "(float32[::1], float32[:, :, :, ::1], int64, int64, int64, float64, int64, int64, int64)"
 _call_prefetch_footprint = linked("texbake_prefetch_footprint", PREFETCH_SIGNATURE, numba.types.none)
 #: ``_tall_footprint_mean``'s arguments.  Not in AREA_AHEAD either: only bakes of tall texels
-#: (faces of 128 or more from a panorama at least about 24 times as wide) call it.
+#: (faces of 128 or more from a panorama at least about 19 times as wide: 6 pi) call it.
 TALL_SIGNATURE = (f"({_ARRAY_3}, {_VECTOR}, {_BASES}, int64, float64, float64, float64, float64, float64, float64, "
                   f"{_VECTOR})")
 _call_tall_footprint_mean = linked("texbake_tall_footprint_mean", TALL_SIGNATURE, numba.types.boolean)
@@ -2741,8 +2741,9 @@ def has_tall_texels(height: int, half: float) -> bool:
 
 def link_tall_sums() -> None:
     """Fill the cell of the first pass's sums over tall texels (``_tall_footprint_mean``),
-    compiled or loaded from numba's cache: before a bake that has such texels."""
-    link(_call_tall_footprint_mean, _tall_footprint_mean)
+    compiled or loaded from numba's cache: before a bake that has such texels.  Its compile
+    (1.5-2 s by hand on the AMD host) comes after the compile notice for large inputs."""
+    link(_call_tall_footprint_mean, _tall_footprint_mean, notice=True)
 
 
 def compile_area_ahead(builder: bool = True) -> None:

@@ -1203,6 +1203,46 @@ def _quad_section(y, corners):
     return left, right
 
 
+@numba.njit(cache=True, inline="always")
+def _piece_row(ya, yb, y_from, from_left, from_right, left_slope, right_slope):
+    """A pixel row's part ``ya`` to ``yb`` of a quadrilateral's piece from row ``y_from``, whose
+    sides start at ``from_left`` and ``from_right`` and move by their slopes a row: where each side
+    starts and ends in it, their ``_edge_inverse``, the left side's rightmost and the right side's
+    leftmost point, and the columns covered all the way down the part, ``covered_0`` to
+    ``covered_1`` (from the first at or right of both left ends to the last left of both right
+    starts)."""
+    left0 = from_left + (ya - y_from) * left_slope
+    left1 = from_left + (yb - y_from) * left_slope
+    right0 = from_right + (ya - y_from) * right_slope
+    right1 = from_right + (yb - y_from) * right_slope
+    left_end = max_of(left0, left1)
+    right_start = min_of(right0, right1)
+    return (left0, left1, right0, right1, _edge_inverse(left0, left1), _edge_inverse(right0, right1), left_end,
+            right_start, int_of(math.ceil(left_end)), int_of(math.floor(right_start)))
+
+
+@numba.njit(cache=True, inline="always")
+def _corner_sections(corners):
+    """The convex quadrilateral ``corners``' corner rows in order, ``(top, upper, lower,
+    bottom)``, then its cross-section at each (``_quad_section``), left and right: a piece's sides
+    come from the two rows bounding it (one section a corner row, none a pixel row; a loop, as
+    ``_footprint_quad``'s corners, so that the section is inlined once)."""
+    top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
+    left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
+    for corner_row in range(4):
+        y = top if corner_row == 0 else upper if corner_row == 1 else lower if corner_row == 2 else bottom
+        left, right = _quad_section(y, corners)
+        if corner_row == 0:
+            left_0, right_0 = left, right
+        elif corner_row == 1:
+            left_1, right_1 = left, right
+        elif corner_row == 2:
+            left_2, right_2 = left, right
+        else:
+            left_3, right_3 = left, right
+    return top, upper, lower, bottom, left_0, right_0, left_1, right_1, left_2, right_2, left_3, right_3
+
+
 @numba.njit(cache=True, **BORROWS_ARRAYS)
 def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries):
     """Sum over the convex quadrilateral ``corners`` (``(x0, y0, ..., x3, y3)`` in pixels, in
@@ -1230,22 +1270,8 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
     red = 0.0
     green = 0.0
     blue = 0.0
-    # the corners' rows, in order, and the cross-section at each: a piece's sides come from the
-    # two rows bounding it (one section a corner row, none a pixel row; a loop, as
-    # ``_footprint_quad``'s corners, so that the section is inlined once)
-    top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
-    left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
-    for corner_row in range(4):
-        y = top if corner_row == 0 else upper if corner_row == 1 else lower if corner_row == 2 else bottom
-        left, right = _quad_section(y, corners)
-        if corner_row == 0:
-            left_0, right_0 = left, right
-        elif corner_row == 1:
-            left_1, right_1 = left, right
-        elif corner_row == 2:
-            left_2, right_2 = left, right
-        else:
-            left_3, right_3 = left, right
+    top, upper, lower, bottom, left_0, right_0, left_1, right_1, left_2, right_2, left_3, right_3 = _corner_sections(
+        corners)
     total = 0.0
     for row in range(int_of(math.floor(top)), int_of(math.floor(bottom)) + 1):
         y_low = max_of(float(row), top)
@@ -1268,19 +1294,9 @@ def _quadrilateral_sum(pano, row_weight, corners, out, row_0, column_0, entries)
             # yb > ya within [y_from, y_to], so the piece has a height to divide by
             left_slope = (to_left - from_left) / (y_to - y_from)
             right_slope = (to_right - from_right) / (y_to - y_from)
-            left0 = from_left + (ya - y_from) * left_slope
-            left1 = from_left + (yb - y_from) * left_slope
-            right0 = from_right + (ya - y_from) * right_slope
-            right1 = from_right + (yb - y_from) * right_slope
-            inverse_left = _edge_inverse(left0, left1)
-            inverse_right = _edge_inverse(right0, right1)
+            (left0, left1, right0, right1, inverse_left, inverse_right, left_end, right_start, covered_0,
+             covered_1) = _piece_row(ya, yb, y_from, from_left, from_right, left_slope, right_slope)
             piece_w = (yb - ya) * row_weight[row]
-            # columns wholly between the two edges are covered all the way down the piece:
-            # from the first at or right of both left ends to the last left of both right starts
-            left_end = max_of(left0, left1)
-            right_start = min_of(right0, right1)
-            covered_0 = int_of(math.ceil(left_end))
-            covered_1 = int_of(math.floor(right_start))
             for col in range(int_of(math.floor(min_of(left0, left1))), int_of(math.floor(max_of(right0, right1))) + 1):
                 if covered_0 <= col < covered_1:
                     weight = piece_w
@@ -1366,19 +1382,8 @@ def _quadrilateral_runs(pano, row_weight, corners, out):
     azimuth does not change along the face's v) its columns' shares once for all its rows.  The
     same overlaps, other roundings (up to about 2e-14 of the mean), so only for sums that no
     weight list repeats: a tall texel's first pass."""
-    top, upper, lower, bottom = _sorted_rows(corners[1], corners[3], corners[5], corners[7])
-    left_0 = right_0 = left_1 = right_1 = left_2 = right_2 = left_3 = right_3 = 0.0
-    for corner_row in range(4):
-        y = top if corner_row == 0 else upper if corner_row == 1 else lower if corner_row == 2 else bottom
-        left, right = _quad_section(y, corners)
-        if corner_row == 0:
-            left_0, right_0 = left, right
-        elif corner_row == 1:
-            left_1, right_1 = left, right
-        elif corner_row == 2:
-            left_2, right_2 = left, right
-        else:
-            left_3, right_3 = left, right
+    top, upper, lower, bottom, left_0, right_0, left_1, right_1, left_2, right_2, left_3, right_3 = _corner_sections(
+        corners)
     red = 0.0
     green = 0.0
     blue = 0.0
@@ -1426,17 +1431,9 @@ def _quadrilateral_runs(pano, row_weight, corners, out):
             yb = min_of(row + 1.0, y_to)
             if yb <= ya:
                 continue
-            left0 = from_left + (ya - y_from) * left_slope
-            left1 = from_left + (yb - y_from) * left_slope
-            right0 = from_right + (ya - y_from) * right_slope
-            right1 = from_right + (yb - y_from) * right_slope
-            inverse_left = _edge_inverse(left0, left1)
-            inverse_right = _edge_inverse(right0, right1)
+            (left0, left1, right0, right1, inverse_left, inverse_right, left_end, right_start, covered_0,
+             covered_1) = _piece_row(ya, yb, y_from, from_left, from_right, left_slope, right_slope)
             piece_w = (yb - ya) * row_weight[row]
-            left_end = max_of(left0, left1)
-            right_start = min_of(right0, right1)
-            covered_0 = int_of(math.ceil(left_end))
-            covered_1 = int_of(math.floor(right_start))
             first_col = int_of(math.floor(min_of(left0, left1)))
             last_col = int_of(math.floor(max_of(right0, right1)))
             at_row = np.uint64(row)

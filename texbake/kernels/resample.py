@@ -1355,17 +1355,17 @@ def _run_rgb(typingctx, pano, row, first, stop):
         row_base = builder.mul(builder.add(builder.mul(row_index, width), first_column), index(3))
         count = builder.sub(stop_column, first_column)
         pairs = builder.sdiv(count, index(2))
+
+        def add_pixel(sums, base):
+            lanes = builder.fpext(_pixel_lanes(builder, array, base, size), quad)
+            builder.store(builder.fadd(builder.load(sums), lanes), sums)
+
         with cgutils.for_range(builder, pairs) as loop:
             base = builder.add(row_base, builder.mul(loop.index, index(6)))
-            builder.store(builder.fadd(builder.load(even), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
-                          even)
-            base = builder.add(base, index(3))
-            builder.store(builder.fadd(builder.load(odd), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
-                          odd)
+            add_pixel(even, base)
+            add_pixel(odd, builder.add(base, index(3)))
         with builder.if_then(builder.icmp_signed(">", count, builder.mul(pairs, index(2)))):
-            base = builder.add(row_base, builder.mul(pairs, index(6)))
-            builder.store(builder.fadd(builder.load(even), builder.fpext(_pixel_lanes(builder, array, base, size), quad)),
-                          even)
+            add_pixel(even, builder.add(row_base, builder.mul(pairs, index(6))))
         result = builder.fadd(builder.load(even), builder.load(odd))
         values = [builder.extract_element(result, word(lane)) for lane in range(3)]
         return context.make_tuple(builder, signature.return_type, values)
@@ -2207,8 +2207,8 @@ def _area(start, stop, pano, row_weight, block_max, block_min, block_flag, size,
         if not call_compiled(tile_entry[0], tile_entry[1], (
                 pano, pano_flat, row_weight, block_max, block_min, bright, size, preset, major, axis_u, axis_v,
                 scale, offset, half, boxes, pixels, weights, pole_slots, pole_offsets, pole_pixels, pole_weights,
-                u_shift, u_sign, reduction, reach, pass_options, face, row0, j_start, i_start, acc, scratch, lanes, exact,
-                out)):
+                u_shift, u_sign, reduction, reach, pass_options, face, row0, j_start, i_start, acc, scratch, lanes,
+                exact, out)):
             raise TypeError("_area: _area_tile's entry point is for other argument types")
         j_stop = min_of(size, j_start + TILE)
         i_stop = min_of(size, i_start + TILE)

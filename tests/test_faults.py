@@ -433,8 +433,9 @@ def test_workers_die_with_the_parent(tmp_path, how):
     assert wait_gone(workers) == [], "orphaned workers survived the parent"
     if how != signal.SIGKILL:
         assert process.returncode == 130 and "interrupted" in stderr
-    # whatever finished is kept; the next run bakes the rest and leaves no temporary
-    assert texbake("bake", scene).returncode == 0
+    # whatever finished is kept; the next run bakes the rest and leaves no temporary (two workers:
+    # the two slow volumes at once)
+    assert texbake("bake", scene, "-j", 2).returncode == 0
     assert not [p for p in (tmp_path / "out").iterdir() if atomic.TMP_MARKER in p.name]
 
 
